@@ -1,1 +1,12 @@
-"""dbc"""
+"""The contract between the nodes: the DBC, its E2E-protected frame codec, and the
+bus and clock layers every node (plant, brake unit, RCU, tools) is built on.
+
+- ``trike.dbc``        the wire contract (cantools-readable)
+- :mod:`dbc.e2e`      AUTOSAR E2E Profile 2 protection and the receiver state machine
+- :mod:`dbc.codec`    ``FrameEncoder.encode`` / ``FrameDecoder.decode`` with an exact status
+- :mod:`dbc.bus`      opening a python-can ``Bus`` from options or python-can's config
+- :mod:`dbc.clock`    ``WallClock`` / ``SimClock`` and a fixed-rate scheduler
+"""
+from pathlib import Path
+
+DBC_PATH = Path(__file__).with_name("trike.dbc")
