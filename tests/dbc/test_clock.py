@@ -1,0 +1,47 @@
+"""Scheduler on simulated and wall clocks: exact ticks, no drift, skips instead of bursts."""
+import time
+
+import numpy as np
+
+from dbc.clock import FixedRateScheduler, SimClock, WallClock
+
+
+def test_simclock_ticks_are_exact_and_deterministic():
+    def run():
+        clk = SimClock()
+        s = FixedRateScheduler(clk, 0.01, t0=0.0)
+        return [s.wait_next() for _ in range(1000)], s
+    a, s = run()
+    b, _ = run()
+    assert a == b
+    assert a[0] == 0.0 and a[-1] == 999 * 0.01  # absolute deadlines: k * period, no accumulation
+    assert s.deadline_misses == 0 and s.skipped == 0 and max(s.lateness) == 0.0
+
+
+def test_simclock_late_caller_skips_not_bursts():
+    clk = SimClock()
+    s = FixedRateScheduler(clk, 0.002, t0=0.0)
+    s.wait_next()
+    clk.advance(0.015)  # the work took 15 ms
+    t = s.wait_next()
+    # deadlines 2..12 ms fell inside the stall and are skipped; 14 ms runs (1 ms late)
+    assert s.skipped == 6 and s.deadline_misses == 1
+    assert t == 7 * 0.002 and abs(s.lateness[-1] - 0.001) < 1e-12
+    assert s.wait_next() == 8 * 0.002
+
+
+def test_wallclock_no_drift_and_stall_counted_as_skipped():
+    clk = WallClock()
+    s = FixedRateScheduler(clk, 0.002)
+    times = [s.wait_next() for _ in range(500)]
+    woke = np.array(s.lateness) + np.array(times)
+    period = np.diff(woke).mean()
+    assert abs(period - 0.002) / 0.002 < 0.01, period
+    assert s.skipped == 0 or s.skipped < 5  # a shared machine may lose the odd tick; no drift either way
+    before = s.skipped
+    time.sleep(0.015)  # injected stall
+    t_after = s.wait_next()
+    gap = s.skipped - before
+    assert gap >= 6, gap           # ~7 deadlines fell inside the stall
+    nxt = s.wait_next()
+    assert abs((nxt - t_after) - 0.002) < 1e-12  # no burst: the next tick is one period later

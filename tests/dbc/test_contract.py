@@ -1,0 +1,77 @@
+"""The DBC itself: loads in cantools, is complete, and follows the contract's rules."""
+import subprocess
+import sys
+
+import cantools
+import pytest
+
+from dbc import DBC_PATH
+from dbc.codec import load_contract
+
+REQUIRED = {  # ID -> (sender) from the foundation issue's table
+    0x080: "PLANT", 0x0A0: "RCU", 0x0B0: "BRAKE", 0x100: "SAS", 0x110: "IMU",
+    0x120: "WSS", 0x300: "RCU", 0x301: "RCU", 0x7F0: "PLANT",
+}
+CONSUMED_BY_RCU_OR_BRAKE = {"Sync", "BrakeCmd", "BrakeStatus", "Steering", "Imu", "WheelSpeeds"}
+
+
+@pytest.fixture(scope="module")
+def db():
+    return cantools.database.load_file(str(DBC_PATH))
+
+
+def test_required_messages_and_senders(db):
+    for fid, sender in REQUIRED.items():
+        m = db.get_message_by_frame_id(fid)
+        assert m.senders == [sender], m.name
+        assert not m.is_extended_frame
+
+
+def test_every_message_has_cycle_sender_length_comments(db):
+    for m in db.messages:
+        assert m.cycle_time == 10, m.name
+        assert m.senders, m.name
+        assert m.length == 8, m.name
+        assert m.comment, m.name
+        for s in m.signals:
+            assert s.comment, f"{m.name}.{s.name} has no comment"
+
+
+def test_bus_attributes(db):
+    assert db.dbc.attributes["Baudrate"].value == 500000
+
+
+def test_enumerations_have_value_tables(db):
+    for msg, sig in [("BrakeCmd", "RcuMode"), ("RcuStatus", "RcuMode"), ("RcuStatus", "FilterState"),
+                     ("RcuStatus", "ControlLaw"), ("Imu", "ImuStatus"), ("PlantTruthB", "RolledOver")]:
+        assert db.get_message_by_name(msg).get_signal_by_name(sig).choices, f"{msg}.{sig}"
+
+
+def test_resolutions_at_least_as_fine_as_required(db):
+    need = {("BrakeCmd", "PressureDemandLeft"): 0.01, ("BrakeCmd", "PressureDemandRight"): 0.01,
+            ("Steering", "SteerAngle"): 1e-4, ("Imu", "YawRate"): 1e-4, ("Imu", "AccelLat"): 1e-3,
+            ("Imu", "AccelLong"): 1e-3, ("WheelSpeeds", "WheelSpeedFront"): 0.01,
+            ("WheelSpeeds", "WheelSpeedRearLeft"): 0.01, ("WheelSpeeds", "WheelSpeedRearRight"): 0.01}
+    for (msg, sig), res in need.items():
+        s = db.get_message_by_name(msg).get_signal_by_name(sig)
+        assert s.scale <= res * (1 + 1e-12), f"{msg}.{sig}"
+    cmd = db.get_message_by_name("BrakeCmd").get_signal_by_name("PressureDemandLeft")
+    assert cmd.minimum == 0 and cmd.maximum >= 200 and cmd.unit == "bar"
+
+
+def test_e2e_layout_on_every_consumed_message():
+    c = load_contract()
+    for name in CONSUMED_BY_RCU_OR_BRAKE:
+        spec = c[name]
+        assert spec.protected and len(spec.data_ids) == 16, name
+        sig = {s.name: s for s in spec.cantools_message.signals}
+        assert (sig["CRC"].start, sig["CRC"].length) == (0, 8)
+        assert (sig["Counter"].start, sig["Counter"].length) == (8, 4)
+    all_ids = [d for s in c.by_name.values() if s.protected for d in s.data_ids]
+    assert len(all_ids) == len(set(all_ids)), "Data IDs must be unique across messages"
+
+
+def test_cantools_dump_works():
+    out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
+                         capture_output=True, text=True, check=True).stdout
+    assert "BrakeCmd" in out and "RcuEstimate" in out

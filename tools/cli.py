@@ -1,0 +1,76 @@
+"""``trike``: one command, many subcommands.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; the module is imported only when its subcommand runs, so
+``trike controller`` never loads the plant or matplotlib.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, summary). Order = order in `trike --help`.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("tools.demo", "the paper's experiment (Section V): off / paper / threshold on the virtual bus"),
+    "sim": ("tools.sim", "one closed-loop run in simulated time, every knob exposed"),
+    "plant": ("plant_sim.cli", "run the plant (vehicle, sensors, brake unit) as a CAN node"),
+    "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
+    "hil": ("tools.hil", "plant and controller as separate processes on a bus, logged"),
+    "analyze": ("tools.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
+    "replay": ("tools.replay", "replay a log's sensor frames through the firmware and diff its commands"),
+    "timing": ("tools.timing", "measure loop timing, jitter and latency in real time"),
+    "faults": ("tools.faults", "fault-injection campaign against the safety goals"),
+    "stability": ("firmware_py.stability_cli", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
+    "vcan-vm": ("tools.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
+}
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    lines = "\n".join(f"  {n:<11} {h}" for n, (_, h) in SUBCOMMANDS.items())
+    p = argparse.ArgumentParser(
+        prog="trike",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Rollover-mitigation controller (RCU) for delta three-wheelers, its plant and its bench tools.",
+        epilog=f"subcommands:\n{lines}\n\n'trike SUBCOMMAND --help' shows each one's options and examples.\n"
+               "Subcommands that report results take --json and print one JSON object on stdout.",
+    )
+    p.add_argument("subcommand", nargs="?", help="one of: " + ", ".join(SUBCOMMANDS))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in SUBCOMMANDS:
+        top = _top_parser()
+        if argv and argv[0] not in ("-h", "--help"):
+            top.print_usage(sys.stderr)
+            print(f"trike: unknown subcommand {argv[0]!r}; choose from {', '.join(SUBCOMMANDS)}", file=sys.stderr)
+            return 2
+        top.print_help()
+        return 0
+    name, rest = argv[0], argv[1:]
+    module_name, summary = SUBCOMMANDS[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name == module_name:
+            print(f"trike {name}: not built yet ({module_name} is missing)", file=sys.stderr)
+            return 2
+        raise
+    parser = argparse.ArgumentParser(prog=f"trike {name}", description=summary,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        print(f"trike {name}: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError) as exc:  # config errors: a clear message, no traceback
+        print(f"trike {name}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
