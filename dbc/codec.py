@@ -9,7 +9,6 @@ decided here, once, at the edge: the rest of a node trusts ``DecodedFrame.ok``.
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -94,8 +93,10 @@ def _spec_from_message(m: Message) -> MessageSpec:
             raise ValueError(f"message {m.name}: E2EDataIDList needs 16 values in 0..255, got {raw!r}")
     if m.cycle_time is None or m.cycle_time <= 0:
         raise ValueError(f"message {m.name}: GenMsgCycleTime missing or not positive")
-    ranges = tuple((s.name, float(s.minimum), float(s.maximum)) for s in m.signals
-                   if s.name not in E2E_SIGNALS and s.minimum is not None and s.maximum is not None)
+    inf = float("inf")
+    ranges = tuple((s.name, -inf if s.minimum is None else float(s.minimum),
+                    inf if s.maximum is None else float(s.maximum))
+                   for s in m.signals if s.name not in E2E_SIGNALS)
     return MessageSpec(m.name, m.frame_id, m.length, m.cycle_time / 1000.0, tuple(m.senders),
                        data_ids, ranges, m)
 
@@ -137,21 +138,13 @@ class FrameEncoder:
         values beyond the DBC range saturate at its limit. ``counter`` overrides the
         alive counter (for fault injection); otherwise it advances by one per call."""
         spec = self.contract[name]
-        m = spec.cantools_message
-        data = {}
-        for s in m.signals:
-            if s.name in E2E_SIGNALS:
-                data[s.name] = 0
-                continue
-            v = float(values.get(s.name, 0.0))
-            if not math.isfinite(v):
-                v = 0.0 if math.isnan(v) else (s.maximum if v > 0 else s.minimum)
-            if s.minimum is not None and v < s.minimum:
-                v = s.minimum
-            elif s.maximum is not None and v > s.maximum:
-                v = s.maximum
-            data[s.name] = v
-        payload = bytearray(m.encode(data, scaling=True, padding=False, strict=False))
+        data: dict[str, float] = {"CRC": 0, "Counter": 0} if spec.data_ids is not None else {}
+        for sname, lo, hi in spec.ranges:
+            v = float(values.get(sname, 0.0))
+            if not (lo <= v <= hi):  # saturate like a sensor; NaN becomes 0
+                v = 0.0 if v != v else (hi if v > hi else lo)
+            data[sname] = v
+        payload = bytearray(spec.cantools_message.encode(data, scaling=True, padding=False, strict=False))
         if spec.data_ids is not None:
             if counter is None:
                 counter = self._counters.get(name, -1) + 1

@@ -10,21 +10,34 @@ The 16-entry Data ID list of each message is defined once, in the DBC attribute
 frame with a valid CRC for one message is rejected when it appears under another ID.
 
 The CRC detects corruption, not forgery: any node that knows the DBC computes it.
+
+The reference implementation is cantools' ``compute_profile2_crc``; it is bitwise
+pure Python (≈ 13 µs per frame here). The hot path uses anycrc's table-driven C
+implementation of the same CRC-8/AUTOSAR (≈ 0.9 µs); tests check the two agree
+bit for bit, so the CRC is still not hand-written.
 """
 from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
 
+import anycrc
 from cantools.autosar.end_to_end import compute_profile2_crc
+
+_CRC8_AUTOSAR = anycrc.Model("CRC8-AUTOSAR")
 
 COUNTER_MODULO = 16
 
 
 def profile2_crc(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> int:
     """CRC-8H2F of ``payload[1:]`` followed by ``data_ids[counter]`` (Profile 2)."""
+    return _CRC8_AUTOSAR.calc(bytes(payload[1:]) + bytes((data_ids[payload[1] & 0x0F],)))
+
+
+def profile2_crc_reference(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> int:
+    """The same CRC through cantools' reference implementation (slow; for tests)."""
     crc = compute_profile2_crc(bytes(payload), data_ids[payload[1] & 0x0F])
-    assert crc is not None  # payload has 8 bytes: never None
+    assert crc is not None  # payloads of >= 2 bytes always give a CRC
     return crc
 
 

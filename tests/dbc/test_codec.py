@@ -43,6 +43,14 @@ def test_values_beyond_range_saturate():
     assert r.ok and r.signals["PressureDemandLeft"] == 200 and r.signals["PressureDemandRight"] == 0
 
 
+@settings(max_examples=2000, deadline=None)
+@given(st.binary(min_size=8, max_size=8), st.sampled_from(PROTECTED))
+def test_fast_crc_equals_cantools_reference(payload, name):
+    from dbc.e2e import profile2_crc_reference
+    ids = C[name].data_ids
+    assert profile2_crc(payload, ids) == profile2_crc_reference(payload, ids)
+
+
 def test_crc_is_cantools_profile2():
     # facts.md: compute_profile2_crc(bytes(8), 0) == 0x21 (measured)
     assert compute_profile2_crc(bytes(8), 0) == 0x21
