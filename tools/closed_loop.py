@@ -1,0 +1,136 @@
+"""One closed-loop run in one process: plant + brake unit, RCU and a logger on
+python-can's ``virtual`` bus, stepped in lock-step simulated time.
+
+Every frame goes through the real encode → bus → decode path. The order of events
+per control period is the lock-step protocol that ``trike hil --clock lockstep``
+runs across processes, so both give the same frames::
+
+    plant.publish()      sensors, BrakeStatus, PlantTruth*, then Sync(k)
+    rcu.service_sync()   one RCU cycle at Sync(k).SimTime → BrakeCmd(SyncEcho=k), RcuStatus, RcuEstimate
+    plant.receive()      the brake unit takes the BrakeCmd
+    plant.advance()      integrate one period
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import can
+
+from dbc.bus import open_bus
+from dbc.codec import load_contract
+
+from .run_summary import RunSeries, summarize
+
+_channel_ids = itertools.count()
+
+PLANT_CONSUMES = ("BrakeCmd",)
+RCU_CONSUMES = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a run; same config (and seed) → same frames, bit for bit."""
+
+    maneuver: str = "dlc"
+    speed: float = 13.9
+    amplitude_deg: float | None = None     # None: the manoeuvre's default
+    duration: float | None = None          # None: the manoeuvre's default
+    vehicle: Path | None = None            # None: plant_sim/vehicles/paper_table1.toml
+    calibration: Path | None = None        # None: firmware_py/calibration/paper_table1.toml
+    law: str = "paper"
+    rate_hz: float = 100.0
+    seed: int = 0
+
+
+@dataclass
+class SimResult:
+    config: SimConfig
+    metrics: dict
+    series: RunSeries
+    frames: list[can.Message] = field(repr=False)
+    rcu_counters: dict = field(default_factory=dict)
+    outcome: str = ""
+
+
+def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
+    """The plant node and the RCU for ``cfg`` on the given buses."""
+    from firmware_py.calibration import load_calibration
+    from firmware_py.rcu import Rcu
+    from plant_sim.maneuvers import make_maneuver
+    from plant_sim.node import PlantNode
+    from plant_sim.params import load_vehicle
+
+    vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
+    maneuver = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed,
+                             duration=cfg.duration)
+    calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
+    plant = PlantNode(plant_bus, vehicle, maneuver, seed=cfg.seed, control_period=1.0 / cfg.rate_hz,
+                      duration=maneuver.duration)
+    rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz)
+    return plant, rcu
+
+
+def _drain(bus: can.BusABC, into: list[can.Message]) -> None:
+    while (m := bus.recv(timeout=0)) is not None:
+        m.channel = None  # the virtual channel's name is per-run; logs name the interface they replay on
+        into.append(m)
+
+
+def rejected_frames(counters: dict) -> int:
+    """Frames the RCU did not accept, from its per-message, per-kind counters."""
+    total = 0
+    for per_kind in counters.values():
+        if isinstance(per_kind, dict):
+            total += sum(v for k, v in per_kind.items() if k not in ("ok", "accepted", "received"))
+    return total
+
+
+def run_closed_loop(cfg: SimConfig, reference_path=None,
+                    progress: Callable[[float, float], None] | None = None) -> SimResult:
+    """Run ``cfg`` to the end (duration or rollover) and summarise it."""
+    contract = load_contract()
+    channel = f"trike-sim-{next(_channel_ids)}"
+    kw = dict(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
+    plant_bus = open_bus(consumed_ids=contract.ids(PLANT_CONSUMES), **kw)
+    rcu_bus = open_bus(consumed_ids=contract.ids(RCU_CONSUMES), **kw)
+    log_bus = open_bus(**kw)
+    frames: list[can.Message] = []
+    try:
+        plant, rcu = build_nodes(cfg, plant_bus, rcu_bus)
+        total = plant.duration if hasattr(plant, "duration") else (cfg.duration or 0.0)
+        while not plant.done:
+            plant.publish()
+            rcu.service_sync()
+            plant.receive()
+            _drain(log_bus, frames)
+            plant.advance()
+            if progress is not None and plant.tick % 50 == 0:
+                progress(plant.t, total)
+        plant.publish()  # the final state, so the log ends with the truth at the end time
+        rcu.service_sync()
+        _drain(log_bus, frames)
+        metrics, series = summarize(frames, reference_path, contract)
+        counters = dict(rcu.counters)
+        metrics["frames_rejected"] = rejected_frames(counters)
+        outcome = str(getattr(plant, "outcome", ""))
+        metrics["outcome"] = outcome
+        return SimResult(cfg, metrics, series, frames, counters, outcome)
+    finally:
+        for b in (plant_bus, rcu_bus, log_bus):
+            b.shutdown()
+
+
+def run_with_reference(cfg: SimConfig, progress=None) -> tuple[SimResult, SimResult | None]:
+    """Run ``cfg``; unless it is the uncontrolled run itself, also run law=off for the
+    reference path that ``max_lateral_deviation_m`` is measured against."""
+    ref = None
+    if cfg.law != "off":
+        ref = run_closed_loop(replace(cfg, law="off"))
+        path = (ref.series.x, ref.series.y)
+    else:
+        path = None
+    res = run_closed_loop(cfg, reference_path=path, progress=progress)
+    return res, ref

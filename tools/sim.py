@@ -1,0 +1,99 @@
+"""``trike sim``: one closed-loop run in simulated time on the virtual bus."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .closed_loop import SimConfig, run_with_reference
+
+METRIC_ROWS = [
+    ("peak_abs_ri_true", "peak |RI| true", "{:.3f}"),
+    ("peak_abs_ri_est", "peak |RI| estimated", "{:.3f}"),
+    ("ri_rmse", "RI RMSE (on ground)", "{:.3f}"),
+    ("beta_rmse_rad", "beta RMSE [deg]", "deg"),
+    ("wheel_lift_s", "wheel lifted [s]", "{:.2f}"),
+    ("lift_ay_mps2", "a_y at first lift [m/s^2]", "{:.2f}"),
+    ("rolled_over", "rolled over", "{}"),
+    ("min_speed_mps", "min speed [m/s]", "{:.2f}"),
+    ("max_brake_bar", "peak brake pressure [bar]", "{:.1f}"),
+    ("brake_work_bar_s", "brake work [bar*s]", "{:.1f}"),
+    ("max_lateral_deviation_m", "max lateral deviation [m]", "{:.2f}"),
+    ("deadline_misses", "deadline misses", "{}"),
+    ("frames_rejected", "frames rejected", "{}"),
+]
+
+
+def format_value(v, fmt: str) -> str:
+    if v is None:
+        return "-"
+    if fmt == "deg":
+        return f"{v * 57.29577951308232:.2f}"
+    return fmt.format(v)
+
+
+def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None:
+    g = parser.add_argument_group("run")
+    g.add_argument("--maneuver", "-m", default="dlc",
+                   help="dlc, iso3888-1, fishhook, step-steer, sine-dwell, ramp-steer, constant, csv:FILE (default dlc)")
+    g.add_argument("--speed", type=float, default=13.9, help="initial speed in m/s (default 13.9, the paper's)")
+    g.add_argument("--amplitude", type=float, default=None,
+                   help="steering amplitude in degrees at the road wheel, + = left (default: the manoeuvre's)")
+    g.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the manoeuvre's)")
+    g.add_argument("--vehicle", type=Path, default=None, help="plant vehicle TOML (default paper_table1)")
+    g.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
+    if law:
+        g.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+    g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
+    g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+
+
+def config_from_args(args: argparse.Namespace, law: str | None = None) -> SimConfig:
+    return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
+                     duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
+                     law=law or args.law, rate_hz=args.rate, seed=args.seed)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = """examples:
+  trike sim                                     # paper law, dlc at 13.9 m/s, Table I
+  trike sim --law off --json                    # uncontrolled: does a wheel lift?
+  trike sim --law threshold --maneuver fishhook --speed 12 --plot fishhook.png
+  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --law threshold
+  trike sim --seed 3 --log run.log              # same seed -> same log, byte for byte
+
+JSON keys: peak_abs_ri_true, peak_abs_ri_est, ri_rmse, beta_rmse_rad, wheel_lift_s, lift_ay_mps2,
+rolled_over, min_speed_mps, max_brake_bar, max_brake_demand_bar, brake_work_bar_s,
+max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejected, frames, outcome, config."""
+    add_sim_arguments(parser)
+    o = parser.add_argument_group("output")
+    o.add_argument("--log", type=Path, default=None, help="write every frame as a candump -L log")
+    o.add_argument("--plot", type=Path, default=None, help="write a PNG of steering, RI, loads and pressures")
+    o.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    if not 50 <= cfg.rate_hz <= 1000:
+        raise ValueError(f"--rate {cfg.rate_hz} Hz outside 50..1000 Hz")
+    res, _ = run_with_reference(cfg)
+    if args.log:
+        from .logio import write_candump
+        args.log.parent.mkdir(parents=True, exist_ok=True)
+        write_candump(args.log, res.frames)
+    if args.plot:
+        from .figures import plot_run
+        plot_run(res.series, args.plot, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
+    out = dict(res.metrics)
+    out["config"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}
+    if args.json:
+        json.dump(out, sys.stdout)
+        print()
+    else:
+        print(f"trike sim: {cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}, seed {cfg.seed}: {res.outcome}")
+        for key, label, fmt in METRIC_ROWS:
+            print(f"  {label:<30} {format_value(res.metrics.get(key), fmt)}")
+        if args.log:
+            print(f"  log: {args.log}")
+    return 0
