@@ -1,0 +1,374 @@
+"""RCU calibration: the only knowledge the firmware has of the vehicle.
+
+A calibration is a TOML file in ``firmware_py/calibration/`` (Table I of the paper by
+default, ``paper_table1.toml``). It may differ from the plant's true vehicle: that is
+how model mismatch is tested.
+
+Every value is checked at start-up against the range declared next to its field
+below. A wrong, missing or unknown key is a :class:`CalibrationError` naming the
+file, the key, the value and the allowed range -- never a silent default. A file may
+start from another one explicitly with a top-level ``base = "paper_table1.toml"``
+(resolved next to the file, then in the package directory) and override only some
+keys; nothing else is inherited.
+
+Units are SI unless the key says otherwise (``_bar``, ``_bar_per_s``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+CALIBRATION_DIR = Path(__file__).with_name("calibration")
+DEFAULT_CALIBRATION = CALIBRATION_DIR / "paper_table1.toml"
+
+
+class CalibrationError(ValueError):
+    """A calibration file is unreadable, incomplete or has a value out of range."""
+
+
+def _p(lo: float, hi: float, unit: str, doc: str, *, lo_open: bool = False, kind: type = float) -> Any:
+    """A calibration field: allowed range [lo, hi] (``lo_open``: (lo, hi]), unit, meaning."""
+    return field(metadata={"lo": lo, "hi": hi, "unit": unit, "doc": doc, "lo_open": lo_open, "kind": kind})
+
+
+def _flag(doc: str) -> Any:
+    return field(metadata={"kind": bool, "doc": doc, "unit": ""})
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Table I of the paper (symbols as in the paper)."""
+
+    m: float = _p(50, 5000, "kg", "mass m_CoG", lo_open=True)
+    J: float = _p(10, 20000, "kg m^2", "yaw moment of inertia J", lo_open=True)
+    l_f: float = _p(0.05, 5, "m", "CoG to front axle l_f")
+    l_r: float = _p(0.05, 5, "m", "CoG to rear axle l_r")
+    b_l: float = _p(0.05, 2, "m", "CoG to left rear wheel b_l")
+    b_r: float = _p(0.05, 2, "m", "CoG to right rear wheel b_r")
+    h: float = _p(0.05, 3, "m", "CoG height h")
+    C_alpha_f: float = _p(1e3, 1e6, "N/rad", "front cornering stiffness C_alpha_f")
+    C_alpha_r: float = _p(1e3, 1e6, "N/rad", "rear cornering stiffness C_alpha_r (both rear tyres)")
+    g: float = _p(9.7, 9.9, "m/s^2", "gravitational acceleration g")
+
+    @property
+    def l(self) -> float:
+        """Wheelbase l = l_f + l_r (m)."""
+        return self.l_f + self.l_r
+
+    @property
+    def b(self) -> float:
+        """Rear track b = b_l + b_r (m)."""
+        return self.b_l + self.b_r
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """RMS noise of each sensor signal as the RCU receives it (facts.md figures)."""
+
+    yaw_rate: float = _p(1e-5, 0.5, "rad/s", "yaw-rate noise RMS", lo_open=True)
+    accel_lat: float = _p(1e-4, 5, "m/s^2", "lateral acceleration noise RMS", lo_open=True)
+    steer_angle: float = _p(1e-6, 0.05, "rad", "front road-wheel angle noise RMS", lo_open=True)
+    wheel_speed: float = _p(1e-4, 2, "m/s", "wheel speed noise RMS", lo_open=True)
+
+
+@dataclass(frozen=True)
+class EstimatorTuning:
+    """Kalman filter tuning (state_estimator.py). Process noise is a white lateral force
+    and a white yaw moment acting on the body, given as spectral densities so that Q
+    does not depend on the loop rate."""
+
+    lateral_force_noise_density: float = _p(0, 1e5, "N/sqrt(Hz)", "unmodelled lateral force")
+    yaw_moment_noise_density: float = _p(0, 1e5, "N m/sqrt(Hz)", "unmodelled yaw moment")
+    initial_beta_std: float = _p(1e-5, 1, "rad", "initial std of beta", lo_open=True)
+    initial_yaw_rate_std: float = _p(1e-5, 5, "rad/s", "initial std of yaw rate", lo_open=True)
+    nis_average_time: float = _p(0.01, 10, "s", "time constant of the NIS moving average", lo_open=True)
+    nis_diverged: float = _p(2, 1e9, "-", "averaged NIS above which the filter is declared DIVERGED and reset")
+    beta_limit: float = _p(0.01, 1.5, "rad", "|beta| above which the estimate is declared DIVERGED")
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Rear brakes: the paper's linear actuator F_x = 380 P (Section V) and limits."""
+
+    brake_gain: float = _p(1, 1e5, "N/bar", "braking force per bar at one rear wheel", lo_open=True)
+    pressure_max_bar: float = _p(0, 200, "bar", "pressure limit (BrakeCmd carries 0..200)", lo_open=True)
+    rate_up_bar_per_s: float = _p(0, 1e5, "bar/s", "pressure rise rate limit", lo_open=True)
+    rate_down_bar_per_s: float = _p(0, 1e5, "bar/s", "pressure release rate limit", lo_open=True)
+    failsafe_ramp_bar_per_s: float = _p(0, 1e5, "bar/s", "ramp to zero on loss of a required input", lo_open=True)
+
+
+@dataclass(frozen=True)
+class PaperLaw:
+    """The paper's law M_z = k J psi_dot (Section IV)."""
+
+    k: float = _p(-1000, 1000, "1/s", "gain k (paper: -80)")
+
+
+@dataclass(frozen=True)
+class ThresholdLaw:
+    """Our law: PI on the RI excess above an on/off hysteresis, outer rear wheel."""
+
+    ri_on: float = _p(0.05, 1.5, "-", "|RI| that engages braking")
+    ri_off: float = _p(0.0, 1.5, "-", "|RI| that releases braking (and the PI's set-point)")
+    kp_bar: float = _p(0, 1e4, "bar", "proportional gain, bar per unit RI excess")
+    ki_bar_per_s: float = _p(0, 1e5, "bar/s", "integral gain, bar per second per unit RI excess")
+    pressure_max_bar: float = _p(0, 200, "bar", "this law's own pressure cap", lo_open=True)
+    speed_reduction: bool = _flag("brake both rear wheels when |RI| stays above ri_on")
+    speed_reduction_delay: float = _p(0, 10, "s", "time above ri_on before the speed reduction starts")
+    speed_reduction_pressure_bar: float = _p(0, 200, "bar", "symmetric pressure of the speed reduction")
+
+
+@dataclass(frozen=True)
+class ControlTuning:
+    min_speed: float = _p(0.5, 20, "m/s", "below this the model is singular: no estimate, no control")
+    min_speed_hysteresis: float = _p(0, 5, "m/s", "speed must exceed min_speed + this to re-arm")
+    paper: PaperLaw = field(default_factory=PaperLaw)
+    threshold: ThresholdLaw = field(default_factory=ThresholdLaw)
+
+
+@dataclass(frozen=True)
+class ValidationParams:
+    """Input validation (input_validation.py): timeouts, ranges, rates, plausibility, stuck."""
+
+    timeout_cycles: float = _p(1, 100, "cycles", "message timeout in its own cycle times")
+    e2e_n_valid: int = _p(1, 100, "frames", "good frames in a row before a message is VALID", kind=int)
+    e2e_m_invalid: int = _p(1, 100, "frames", "error tally that makes a message INVALID", kind=int)
+    steer_angle_max: float = _p(0.01, 1, "rad", "|delta| range")
+    steer_rate_max: float = _p(0.01, 10, "rad/s", "|SteerRate| range")
+    yaw_rate_max: float = _p(0.01, 3, "rad/s", "|psi_dot| range")
+    accel_lat_max: float = _p(0.1, 30, "m/s^2", "|a_y| range")
+    accel_long_max: float = _p(0.1, 30, "m/s^2", "|a_x| range")
+    wheel_speed_max: float = _p(1, 60, "m/s", "wheel speed range")
+    brake_pressure_max_bar: float = _p(1, 250, "bar", "measured brake pressure range")
+    steer_angle_rate_max: float = _p(0.01, 100, "rad/s", "max change of delta between frames, per s")
+    yaw_rate_rate_max: float = _p(0.01, 1000, "rad/s^2", "max change of psi_dot between frames, per s")
+    accel_lat_rate_max: float = _p(0.1, 1e4, "m/s^3", "max change of a_y between frames, per s")
+    wheel_speed_rate_max: float = _p(0.1, 1e4, "m/s^2", "max change of a wheel speed between frames, per s")
+    brake_pressure_rate_max_bar_per_s: float = _p(1, 1e6, "bar/s", "max change of a measured pressure, per s")
+    yaw_vs_accel_band: float = _p(0.001, 3, "rad/s", "band for |psi_dot - a_y/v| (absolute part)")
+    yaw_vs_accel_band_rel: float = _p(0, 5, "-", "band for |psi_dot - a_y/v| (part relative to |psi_dot|)")
+    yaw_vs_steer_band: float = _p(0.001, 3, "rad/s", "band for |psi_dot - steering model| (absolute part)")
+    yaw_vs_steer_band_rel: float = _p(0, 5, "-", "band for |psi_dot - steering model| (relative part)")
+    steer_check_accel_max: float = _p(0.1, 30, "m/s^2", "steering-model check only below this |a_y| (linear tyres)")
+    steer_check_pressure_max_bar: float = _p(0, 200, "bar", "steering-model check only below this brake pressure")
+    plausibility_filter_time: float = _p(0.001, 10, "s", "low-pass time constant of the plausibility residuals", lo_open=True)
+    plausibility_debounce_time: float = _p(0, 10, "s", "residual out of band this long before a fault")
+    stuck_time: float = _p(0.05, 60, "s", "bit-identical value this long while its witness moves = stuck")
+    stuck_witness_accel_lat: float = _p(0.01, 30, "m/s^2", "a_y excursion that proves the yaw rate must move")
+    stuck_witness_yaw_rate: float = _p(0.001, 3, "rad/s", "psi_dot excursion that proves a_y must move")
+    stuck_witness_steer_rate: float = _p(0.001, 10, "rad/s", "|SteerRate| that proves delta must move")
+    stuck_witness_accel_long: float = _p(0.01, 30, "m/s^2", "|a_x| that proves the wheel speeds must move")
+
+
+@dataclass(frozen=True)
+class SupervisorParams:
+    init_timeout: float = _p(0.01, 60, "s", "INIT -> FAILSAFE if the inputs are not all valid by then")
+    recovery_time: float = _p(0, 60, "s", "run of valid cycles needed to leave FAILSAFE")
+    degraded_pressure_scale: float = _p(0, 1, "-", "pressure limit factor in DEGRADED")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    vehicle: VehicleParams
+    sensors: SensorNoise
+    estimator: EstimatorTuning
+    actuator: ActuatorParams
+    control: ControlTuning
+    validation: ValidationParams
+    supervisor: SupervisorParams
+    source: str = ""  # file it was loaded from (for messages)
+
+    def replace(self, **sections: Any) -> "Calibration":
+        """Copy with whole sections replaced, e.g. ``cal.replace(vehicle=...)``; the
+        result is validated like a loaded file."""
+        new = dataclasses.replace(self, **sections)
+        _check_all(new, new.source or "<replace>")
+        return new
+
+
+_SECTIONS: tuple[tuple[str, type], ...] = (
+    ("vehicle", VehicleParams), ("sensors", SensorNoise), ("estimator", EstimatorTuning),
+    ("actuator", ActuatorParams), ("control", ControlTuning), ("validation", ValidationParams),
+    ("supervisor", SupervisorParams),
+)
+
+
+def _range_text(md: Mapping[str, Any]) -> str:
+    lb = "(" if md.get("lo_open") else "["
+    unit = f" {md['unit']}" if md.get("unit") and md["unit"] != "-" else ""
+    return f"{lb}{md['lo']:g}, {md['hi']:g}]{unit}"
+
+
+def _build(cls: type, table: Any, where: str, src: str) -> Any:
+    """Instantiate dataclass ``cls`` from TOML ``table``, checking every key."""
+    if not isinstance(table, dict):
+        raise CalibrationError(f"{src}: [{where}] must be a table, got {type(table).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise CalibrationError(f"{src}: unknown key(s) in [{where}]: {', '.join(unknown)}; "
+                               f"allowed: {', '.join(fields)}")
+    missing = [n for n in fields if n not in table]
+    if missing:
+        raise CalibrationError(f"{src}: missing key(s) in [{where}]: {', '.join(missing)} "
+                               "(no defaults: every value must be given, or inherited with base = ...)")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        key = f"{where}.{name}"
+        val = table[name]
+        if dataclasses.is_dataclass(f.type) or isinstance(f.default_factory, type):  # nested table
+            sub = f.default_factory if isinstance(f.default_factory, type) else f.type
+            kwargs[name] = _build(sub, val, key, src)
+            continue
+        kwargs[name] = _check_value(f, val, key, src)
+    return cls(**kwargs)
+
+
+def _check_value(f: dataclasses.Field, val: Any, key: str, src: str) -> Any:
+    md = f.metadata
+    kind = md.get("kind", float)
+    if kind is bool:
+        if not isinstance(val, bool):
+            raise CalibrationError(f"{src}: {key} = {val!r}: must be true or false ({md['doc']})")
+        return val
+    if isinstance(val, bool) or not isinstance(val, (int, float)):
+        raise CalibrationError(f"{src}: {key} = {val!r}: must be a number in {_range_text(md)} ({md['doc']})")
+    if kind is int and (not float(val).is_integer()):
+        raise CalibrationError(f"{src}: {key} = {val!r}: must be an integer in {_range_text(md)} ({md['doc']})")
+    v = float(val)
+    lo, hi = md["lo"], md["hi"]
+    ok = math.isfinite(v) and (v > lo if md.get("lo_open") else v >= lo) and v <= hi
+    if not ok:
+        raise CalibrationError(f"{src}: {key} = {val!r} is outside the allowed range {_range_text(md)} ({md['doc']})")
+    return int(v) if kind is int else v
+
+
+def _check_all(cal: Calibration, src: str) -> None:
+    """Range of every field (also for programmatic copies) and the cross-field rules."""
+    for sname, _ in _SECTIONS:
+        _check_dataclass(getattr(cal, sname), sname, src)
+    th = cal.control.threshold
+    if not th.ri_off < th.ri_on:
+        raise CalibrationError(f"{src}: control.threshold.ri_off = {th.ri_off:g} must be below "
+                               f"control.threshold.ri_on = {th.ri_on:g} (hysteresis)")
+    if th.pressure_max_bar > cal.actuator.pressure_max_bar:
+        raise CalibrationError(f"{src}: control.threshold.pressure_max_bar = {th.pressure_max_bar:g} exceeds "
+                               f"actuator.pressure_max_bar = {cal.actuator.pressure_max_bar:g}")
+    if cal.validation.steer_angle_max > 1.0:  # BrakeCmd/Steering DBC range
+        raise CalibrationError(f"{src}: validation.steer_angle_max beyond the DBC range of SteerAngle")
+
+
+def _check_dataclass(obj: Any, where: str, src: str) -> None:
+    for f in dataclasses.fields(obj):
+        val = getattr(obj, f.name)
+        if dataclasses.is_dataclass(val):
+            _check_dataclass(val, f"{where}.{f.name}", src)
+        elif f.metadata:
+            _check_value(f, val, f"{where}.{f.name}", src)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    if path in seen:
+        raise CalibrationError(f"{path}: circular 'base' chain: {' -> '.join(map(str, seen + (path,)))}")
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise CalibrationError(f"calibration file {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CalibrationError(f"{path}: not valid TOML: {exc}") from None
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise CalibrationError(f"{path}: base = {base!r} must be a file name")
+    cand = [path.parent / base, CALIBRATION_DIR / base]
+    bpath = next((c for c in cand if c.is_file()), None)
+    if bpath is None:
+        raise CalibrationError(f"{path}: base file {base!r} not found (looked in {path.parent} and {CALIBRATION_DIR})")
+    return _merge(_read(bpath.resolve(), seen + (path,)), data)
+
+
+def load_calibration(path: str | Path | None = None) -> Calibration:
+    """Load and check a calibration file (default: Table I, ``paper_table1.toml``).
+
+    A bare name such as ``"paper_table1"`` is looked up in the package directory.
+    Raises :class:`CalibrationError` (a ``ValueError``) naming file, key and range.
+    """
+    if path is None:
+        p = DEFAULT_CALIBRATION
+    else:
+        p = Path(path)
+        if not p.exists() and not p.suffix and (CALIBRATION_DIR / f"{p}.toml").is_file():
+            p = CALIBRATION_DIR / f"{p}.toml"
+    p = p.resolve()
+    data = _read(p)
+    src = str(p)
+    unknown = sorted(set(data) - {n for n, _ in _SECTIONS})
+    if unknown:
+        raise CalibrationError(f"{src}: unknown table(s): {', '.join(unknown)}; "
+                               f"allowed: {', '.join(n for n, _ in _SECTIONS)}")
+    sections = {}
+    for name, cls in _SECTIONS:
+        if name not in data:
+            raise CalibrationError(f"{src}: missing table [{name}]")
+        if name == "control":
+            sections[name] = _build_control(data[name], src)
+        else:
+            sections[name] = _build(cls, data[name], name, src)
+    cal = Calibration(**sections, source=src)
+    _check_all(cal, src)
+    return cal
+
+
+def _build_control(table: Any, src: str) -> ControlTuning:
+    if not isinstance(table, dict):
+        raise CalibrationError(f"{src}: [control] must be a table")
+    t = dict(table)
+    paper = _build(PaperLaw, t.pop("paper", None) if "paper" in t else _missing(src, "control.paper"), "control.paper", src)
+    thr = _build(ThresholdLaw, t.pop("threshold", None) if "threshold" in t else _missing(src, "control.threshold"),
+                 "control.threshold", src)
+    plain = {f.name for f in dataclasses.fields(ControlTuning)} - {"paper", "threshold"}
+    unknown = sorted(set(t) - plain)
+    if unknown:
+        raise CalibrationError(f"{src}: unknown key(s) in [control]: {', '.join(unknown)}; "
+                               f"allowed: {', '.join(sorted(plain))}, [control.paper], [control.threshold]")
+    missing = sorted(plain - set(t))
+    if missing:
+        raise CalibrationError(f"{src}: missing key(s) in [control]: {', '.join(missing)}")
+    fmap = {f.name: f for f in dataclasses.fields(ControlTuning)}
+    vals = {n: _check_value(fmap[n], t[n], f"control.{n}", src) for n in plain}
+    return ControlTuning(paper=paper, threshold=thr, **vals)
+
+
+def _missing(src: str, table: str) -> Any:
+    raise CalibrationError(f"{src}: missing table [{table}]")
+
+
+def describe() -> list[tuple[str, str, str, str]]:
+    """(key, allowed range, unit, meaning) of every calibration value, for docs/help."""
+    rows = []
+
+    def walk(cls: type, prefix: str) -> None:
+        for f in dataclasses.fields(cls):
+            if isinstance(f.default_factory, type):
+                walk(f.default_factory, f"{prefix}{f.name}.")
+            elif f.metadata:
+                md = f.metadata
+                rng = "true/false" if md.get("kind") is bool else _range_text(md)
+                rows.append((prefix + f.name, rng, md.get("unit", ""), md["doc"]))
+
+    for name, cls in _SECTIONS:
+        walk(cls, f"{name}.")
+    return rows

@@ -1,0 +1,135 @@
+"""Control laws: from the (validated) estimate to a :class:`BrakeRequest`.
+
+- ``paper`` (Section IV): ``B u = [0, k psi_dot]^T``, i.e. a demanded yaw moment
+  ``M_z = k J psi_dot_hat`` (N m), k = -80 1/s, always active above the minimum speed.
+  A left turn (psi_dot > 0) gives M_z < 0, which brake_allocation realises on the
+  RIGHT rear wheel (eq. 10: braking on the right gives -b_r F_xrr).
+- ``threshold`` (ours): brake only while the rollover risk is high. Engages when
+  |RI| > ri_on, releases when |RI| < ri_off (hysteresis). While engaged, a PI law on
+  the excess ``e = |RI| - ri_off`` gives the pressure of the OUTER rear wheel -- the
+  heavily loaded one: RI < 0 (load on the right, left turn) -> right wheel. Braking
+  it yaws the vehicle out of the turn and slows it, lowering a_y. Optionally, if
+  |RI| stays above ri_on for ``speed_reduction_delay``, both rear wheels get a
+  symmetric pressure until release.
+- ``off``: never brakes (open loop, for comparison).
+
+Every law returns a request; the one allocation stage applies limits and rate limits.
+Laws run only on validated data: the supervisor decides whether they run at all.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from .brake_allocation import NO_BRAKING, BrakeRequest
+from .calibration import Calibration
+
+# DBC RcuStatus.ControlLaw value table
+LAW_CODES = {"off": 0, "paper": 1, "threshold": 2}
+
+
+@dataclass(frozen=True)
+class LawInput:
+    """What a law may use (all validated): yaw rate (rad/s), rollover index (-),
+    speed (m/s)."""
+
+    yaw_rate: float
+    ri: float
+    speed: float
+
+
+class ControlLaw(Protocol):
+    name: str
+    code: int
+
+    def step(self, inp: LawInput, dt: float) -> BrakeRequest: ...
+
+    def reset(self) -> None: ...
+
+
+class OffLaw:
+    name, code = "off", LAW_CODES["off"]
+
+    def step(self, inp: LawInput, dt: float) -> BrakeRequest:
+        return NO_BRAKING
+
+    def reset(self) -> None:
+        pass
+
+
+class PaperLaw:
+    """M_z = k J psi_dot (N m); k in 1/s, J in kg m^2."""
+
+    name, code = "paper", LAW_CODES["paper"]
+
+    def __init__(self, k: float, J: float) -> None:
+        self.k, self.J = k, J
+
+    def yaw_moment(self, yaw_rate: float) -> float:
+        return self.k * self.J * yaw_rate
+
+    def step(self, inp: LawInput, dt: float) -> BrakeRequest:
+        return BrakeRequest(yaw_moment=self.yaw_moment(inp.yaw_rate))
+
+    def reset(self) -> None:
+        pass
+
+
+class ThresholdLaw:
+    """Hysteresis + PI on the RI excess, outer rear wheel; optional speed reduction."""
+
+    name, code = "threshold", LAW_CODES["threshold"]
+
+    def __init__(self, cal: Calibration) -> None:
+        t = cal.control.threshold
+        self.p = t
+        self.b_l, self.b_r = cal.vehicle.b_l, cal.vehicle.b_r
+        self.gain = cal.actuator.brake_gain
+        self.engaged = False
+        self.integral = 0.0     # bar
+        self.high_time = 0.0    # s with |RI| > ri_on since engagement
+        self.reducing = False
+
+    def reset(self) -> None:
+        self.engaged = False
+        self.integral = 0.0
+        self.high_time = 0.0
+        self.reducing = False
+
+    def step(self, inp: LawInput, dt: float) -> BrakeRequest:
+        p = self.p
+        r = abs(inp.ri)
+        if not math.isfinite(r):
+            self.reset()
+            return NO_BRAKING
+        if not self.engaged and r > p.ri_on:
+            self.engaged = True
+        elif self.engaged and r < p.ri_off:
+            self.reset()
+        if not self.engaged:
+            return NO_BRAKING
+        e = r - p.ri_off
+        unsat = p.kp_bar * e + self.integral
+        # conditional integration (anti-windup): do not integrate further into saturation
+        if not (unsat >= p.pressure_max_bar and e > 0):
+            self.integral = min(max(self.integral + p.ki_bar_per_s * e * dt, 0.0), p.pressure_max_bar)
+        pressure = min(max(p.kp_bar * e + self.integral, 0.0), p.pressure_max_bar)
+        self.high_time = self.high_time + dt if r > p.ri_on else 0.0
+        if p.speed_reduction and self.high_time >= p.speed_reduction_delay:
+            self.reducing = True
+        # outer wheel: RI < 0 -> load on the right -> brake right -> M_z = -b_r F
+        m_z = -self.b_r * self.gain * pressure if inp.ri < 0 else self.b_l * self.gain * pressure
+        sym = p.speed_reduction_pressure_bar if self.reducing else 0.0
+        return BrakeRequest(yaw_moment=m_z, symmetric_bar=sym, pressure_cap_bar=p.pressure_max_bar)
+
+
+def make_law(name: str, cal: Calibration) -> ControlLaw:
+    """``paper`` | ``threshold`` | ``off``."""
+    if name == "paper":
+        return PaperLaw(cal.control.paper.k, cal.vehicle.J)
+    if name == "threshold":
+        return ThresholdLaw(cal)
+    if name == "off":
+        return OffLaw()
+    raise ValueError(f"unknown control law {name!r}; choose paper, threshold or off")
