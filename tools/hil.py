@@ -1,0 +1,262 @@
+"""``trike hil``: plant (with its brake unit) and controller as separate nodes on a
+real bus, every frame recorded, the same summary as ``trike sim``.
+
+On ``socketcan`` the nodes are separate OS processes (``trike plant``, ``trike
+controller``) and this process records the bus. On ``virtual`` they are threads of
+this process, because python-can's virtual bus cannot cross processes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from dbc.bus import open_bus
+
+from .closed_loop import SimConfig, rejected_frames, run_closed_loop
+from .process_group import ProcessGroup, child_env, python_module_argv
+from .run_summary import summarize
+from .sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = """examples:
+  trike hil --interface socketcan --channel vcan0 --clock lockstep --log hil.log --json
+  trike hil --interface socketcan --channel vcan0 --clock real --law threshold --duration 6
+  trike hil --interface virtual --clock lockstep        # nodes as threads of this process
+  trike vcan-vm -- trike hil --interface socketcan --channel vcan0 --clock lockstep --json
+
+--clock lockstep: the plant advances one period only after the RCU's BrakeCmd answered
+its Sync, so the result does not depend on machine speed and equals `trike sim` for
+the same seed. --clock real: both run free on wall clocks, like a bench; the summary
+adds timing (deadline misses, sensor-to-command latency, plant overruns).
+On --interface virtual the nodes are threads of this one process (python-can's
+virtual bus cannot cross processes); on socketcan they are separate OS processes."""
+    g = parser.add_argument_group("bus")
+    g.add_argument("--interface", "-i", default="virtual", help="socketcan or virtual (default virtual)")
+    g.add_argument("--channel", "-c", default=None, help="e.g. vcan0 (default vcan0 on socketcan, a private name on virtual)")
+    add_sim_arguments(parser)
+    h = parser.add_argument_group("hil")
+    h.add_argument("--clock", choices=("lockstep", "real"), default="lockstep", help="default lockstep")
+    h.add_argument("--log", type=Path, default=None, help="candump -L log of every frame on the bus")
+    h.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds (default 600)")
+    h.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+class Recorder:
+    """Receives every frame on the bus in a thread (the bench's logger)."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.frames: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            m = self.bus.recv(timeout=0.05)
+            if m is not None:
+                self.frames.append(m)
+
+    def start(self) -> "Recorder":
+        self._thread.start()
+        return self
+
+    def stop(self, settle: float = 0.2) -> list[can.Message]:
+        time.sleep(settle)  # frames still in flight
+        self._stop.set()
+        self._thread.join(timeout=5)
+        return self.frames
+
+
+def latency_stats(frames: list[can.Message], sensor_id: int = 0x110, cmd_id: int = 0x0A0) -> dict:
+    """Wall time from the newest sensor frame to the BrakeCmd that followed it."""
+    last = None
+    lat = []
+    for m in frames:
+        if m.arbitration_id == sensor_id:
+            last = m.timestamp
+        elif m.arbitration_id == cmd_id and last is not None:
+            lat.append(m.timestamp - last)
+            last = None
+    if not lat:
+        return {"samples": 0}
+    a = np.asarray(lat) * 1e3
+    return {"samples": len(lat), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max())}
+
+
+def _node_args(cfg: SimConfig, interface: str, channel: str) -> tuple[list[str], list[str]]:
+    common = ["--interface", interface, "--channel", channel]
+    plant = common + ["--maneuver", cfg.maneuver, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
+                      "--rate", str(cfg.rate_hz)]
+    if cfg.amplitude_deg is not None:
+        plant += ["--amplitude", str(cfg.amplitude_deg)]
+    if cfg.duration is not None:
+        plant += ["--duration", str(cfg.duration)]
+    if cfg.vehicle is not None:
+        plant += ["--vehicle", str(cfg.vehicle)]
+    ctrl = common + ["--law", cfg.law, "--rate", str(cfg.rate_hz)]
+    if cfg.calibration is not None:
+        ctrl += ["--calibration", str(cfg.calibration)]
+    return plant, ctrl
+
+
+def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, timeout: float,
+                  say=lambda s: print(s, file=sys.stderr)) -> dict:
+    """Plant and controller as OS processes; returns frames and both nodes' reports."""
+    plant_args, ctrl_args = _node_args(cfg, interface, channel)
+    group = ProcessGroup()
+    ready = Path(group.workdir) / "controller.ready"
+    recorder = Recorder(open_bus(interface, channel)).start()
+    result: dict = {"workdir": str(group.workdir)}
+    old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        ctrl = group.start("controller", python_module_argv(
+            "tools.cli", "controller", *ctrl_args, "--clock", "sync" if clock == "lockstep" else "real",
+            "--json", "--ready-file", str(ready)), env=child_env())
+        end = time.monotonic() + timeout
+        while not ready.exists():
+            if ctrl.returncode() is not None:
+                raise ChildFailed(ctrl.describe_exit())
+            if time.monotonic() > end:
+                raise TimeoutError("controller did not become ready")
+            time.sleep(0.05)
+        plant = group.start("plant", python_module_argv(
+            "tools.cli", "plant", *plant_args, "--clock", clock, "--json"), env=child_env())
+        bad = group.wait("plant", timeout=max(1.0, end - time.monotonic()))
+        if bad is not None:
+            raise ChildFailed(bad.describe_exit())
+        if plant.returncode() != 0:
+            raise ChildFailed(plant.describe_exit())
+        group.stop("controller")
+        result["plant"] = _json_of(plant.stdout())
+        result["controller"] = _json_of(ctrl.stdout())
+        if ctrl.returncode() not in (0, -signal.SIGINT, 130):
+            result["controller_exit"] = ctrl.describe_exit()
+    finally:
+        group.stop_all()
+        signal.signal(signal.SIGTERM, old)
+        result["frames"] = recorder.stop()
+        recorder.bus.shutdown()
+    return result
+
+
+def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dict:
+    """Plant and controller as threads of this process on the virtual bus."""
+    from firmware_py.rcu import run_controller
+    from plant_sim.node import run_plant
+
+    from .closed_loop import PLANT_CONSUMES, RCU_CONSUMES, load_contract
+    contract = load_contract()
+    kw = dict(interface="virtual", channel=channel, receive_own_messages=False)
+    recorder = Recorder(open_bus(**kw)).start()
+    plant_bus = open_bus(consumed_ids=contract.ids(PLANT_CONSUMES), **kw)
+    rcu_bus = open_bus(consumed_ids=contract.ids(RCU_CONSUMES), **kw)
+    stop = threading.Event()
+    out: dict = {}
+    errors: list[str] = []
+
+    def controller() -> None:
+        from firmware_py.calibration import load_calibration
+        try:
+            cal = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
+            out["controller"] = run_controller(rcu_bus, cal, cfg.law, cfg.rate_hz,
+                                               clock="sync" if clock == "lockstep" else "real", stop_event=stop)
+        except Exception as exc:  # reported, and the plant is stopped
+            errors.append(f"controller thread failed: {type(exc).__name__}: {exc}")
+            stop.set()
+
+    ct = threading.Thread(target=controller, name="controller", daemon=True)
+    ct.start()
+    time.sleep(0.05)
+    try:
+        from plant_sim.maneuvers import make_maneuver
+        from plant_sim.params import load_vehicle
+        vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
+        man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
+        out["plant"] = run_plant(plant_bus, vehicle, man, seed=cfg.seed, clock=clock, duration=man.duration,
+                                 control_period=1.0 / cfg.rate_hz, stop=stop)
+    finally:
+        stop.set()
+        ct.join(timeout=5)
+        out["frames"] = recorder.stop()
+        for b in (recorder.bus, plant_bus, rcu_bus):
+            b.shutdown()
+    if errors:
+        raise ChildFailed("; ".join(errors))
+    return out
+
+
+class ChildFailed(RuntimeError):
+    pass
+
+
+def _json_of(text: str) -> dict:
+    for line in reversed(text.strip().splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except json.JSONDecodeError:
+                break
+    return {"unparsed_output": text[-2000:]}
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    interface = args.interface
+    channel = args.channel or ("vcan0" if interface == "socketcan" else f"trike-hil-{os.getpid()}")
+    t0 = time.monotonic()
+    try:
+        if interface == "virtual":
+            rep = run_threads(cfg, channel, args.clock, args.timeout)
+        else:
+            rep = run_processes(cfg, interface, channel, args.clock, args.timeout)
+    except ChildFailed as exc:
+        print(f"trike hil: a node failed, the others were stopped: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("trike hil: interrupted; all nodes stopped", file=sys.stderr)
+        return 130
+    wall = time.monotonic() - t0
+    frames = rep.pop("frames")
+    if args.log:
+        from .logio import write_candump
+        args.log.parent.mkdir(parents=True, exist_ok=True)
+        write_candump(args.log, frames, channel=channel)
+    ref = run_closed_loop(SimConfig(**{**vars(cfg), "law": "off"})) if cfg.law != "off" else None
+    metrics, _ = summarize(frames, (ref.series.x, ref.series.y) if ref else None)
+    ctrl = rep.get("controller") or {}
+    if isinstance(ctrl.get("counters"), dict):
+        metrics["frames_rejected"] = rejected_frames(ctrl["counters"])
+    if isinstance(ctrl.get("deadline_misses"), int):
+        metrics["deadline_misses"] = ctrl["deadline_misses"]
+    out = dict(metrics)
+    out["hil"] = {"interface": interface, "channel": channel, "clock": args.clock,
+                  "nodes": "threads" if interface == "virtual" else "processes", "wall_s": round(wall, 3),
+                  "emulated": os.environ.get("TRIKE_IN_VCAN_VM") == "1",
+                  "plant": rep.get("plant"), "controller": ctrl}
+    if args.clock == "real":
+        out["hil"]["latency_sensor_to_cmd"] = latency_stats(frames)
+    if args.json:
+        json.dump(out, sys.stdout, default=str)
+        print()
+    else:
+        kind = "emulated (QEMU TCG)" if out["hil"]["emulated"] else "native"
+        print(f"trike hil: {interface}/{channel}, {args.clock} clock, nodes as {out['hil']['nodes']}, {kind}, "
+              f"{wall:.1f} s wall")
+        for key, label, fmt in METRIC_ROWS:
+            print(f"  {label:<30} {format_value(metrics.get(key), fmt)}")
+        if args.clock == "real":
+            print(f"  latency sensor->BrakeCmd       {out['hil']['latency_sensor_to_cmd']}")
+    return 0

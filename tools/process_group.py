@@ -1,0 +1,129 @@
+"""Child processes that live and die together (the HIL bench's nodes).
+
+Every child gets ``PR_SET_PDEATHSIG`` (Linux), so it is killed if the orchestrator
+dies without cleaning up. ``stop_all`` asks politely (SIGINT, then SIGTERM) and
+then kills; ``watch`` reports the first child that exits unexpectedly, with its
+exit code and the tail of its stderr.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen
+    stdout_path: Path
+    stderr_path: Path
+    expected_exit: bool = False   # True once we asked it to stop, or it is allowed to finish
+
+    def returncode(self) -> int | None:
+        return self.proc.poll()
+
+    def stdout(self) -> str:
+        return self.stdout_path.read_text(errors="replace") if self.stdout_path.exists() else ""
+
+    def stderr_tail(self, lines: int = 15) -> str:
+        if not self.stderr_path.exists():
+            return ""
+        return "\n".join(self.stderr_path.read_text(errors="replace").splitlines()[-lines:])
+
+    def describe_exit(self) -> str:
+        rc = self.proc.returncode
+        if rc is None:
+            return f"{self.name} is still running"
+        why = f"killed by signal {signal.Signals(-rc).name}" if rc < 0 else f"exited with status {rc}"
+        tail = self.stderr_tail()
+        return f"{self.name} {why}" + (f"; its last stderr lines:\n{tail}" if tail else "")
+
+
+@dataclass
+class ProcessGroup:
+    """Start, watch and stop a set of named child processes."""
+
+    workdir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="trike-hil-")))
+    children: dict[str, Child] = field(default_factory=dict)
+
+    def start(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Child:
+        out = self.workdir / f"{name}.stdout"
+        err = self.workdir / f"{name}.stderr"
+        with open(out, "wb") as fo, open(err, "wb") as fe:
+            proc = subprocess.Popen(argv, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
+                                    env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        child = Child(name, argv, proc, out, err)
+        self.children[name] = child
+        return child
+
+    def unexpected_exit(self) -> Child | None:
+        """The first child that has exited without being asked to, or None."""
+        for c in self.children.values():
+            if not c.expected_exit and c.returncode() is not None:
+                return c
+        return None
+
+    def wait(self, name: str, timeout: float, poll: float = 0.05) -> Child | None:
+        """Wait for ``name`` to exit; return another child that died meanwhile, if any."""
+        end = time.monotonic() + timeout
+        target = self.children[name]
+        target.expected_exit = True
+        while time.monotonic() < end:
+            if target.returncode() is not None:
+                return None
+            bad = self.unexpected_exit()
+            if bad is not None:
+                return bad
+            time.sleep(poll)
+        raise TimeoutError(f"{name} did not finish within {timeout:.0f} s")
+
+    def stop(self, name: str, grace: float = 5.0) -> int | None:
+        c = self.children[name]
+        c.expected_exit = True
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            if c.returncode() is not None:
+                break
+            try:
+                c.proc.send_signal(sig)
+            except ProcessLookupError:
+                break
+            try:
+                c.proc.wait(timeout=wait)
+            except subprocess.TimeoutExpired:
+                continue
+        return c.returncode()
+
+    def stop_all(self, grace: float = 5.0) -> None:
+        for name in reversed(list(self.children)):
+            self.stop(name, grace)
+
+    def alive(self) -> list[str]:
+        return [n for n, c in self.children.items() if c.returncode() is None]
+
+
+def python_module_argv(module: str, *args: str) -> list[str]:
+    """argv that runs ``python -m module args`` with this interpreter."""
+    return [sys.executable, "-m", module, *args]
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    env.update(extra)
+    return env
