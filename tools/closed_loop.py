@@ -88,9 +88,21 @@ def rejected_frames(counters: dict) -> int:
     return total
 
 
+BusWrapper = Callable[[can.BusABC], can.BusABC]
+
+
 def run_closed_loop(cfg: SimConfig, reference_path=None,
-                    progress: Callable[[float, float], None] | None = None) -> SimResult:
-    """Run ``cfg`` to the end (duration or rollover) and summarise it."""
+                    progress: Callable[[float, float], None] | None = None,
+                    rcu_bus_wrapper: BusWrapper | None = None,
+                    plant_bus_wrapper: BusWrapper | None = None,
+                    on_tick: Callable[[object, object, int], None] | None = None) -> SimResult:
+    """Run ``cfg`` to the end (duration or rollover) and summarise it.
+
+    Fault injection hooks: ``rcu_bus_wrapper`` / ``plant_bus_wrapper`` wrap the bus
+    each node sees (a wrapper is a ``can.BusABC`` that alters what passes through);
+    ``on_tick(plant, rcu, tick)`` runs after ``publish()`` each period, before the RCU
+    cycle (actuator faults, CPU hogs). The logger always sees the bus itself.
+    """
     contract = load_contract()
     channel = f"trike-sim-{next(_channel_ids)}"
     kw = dict(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
@@ -98,11 +110,15 @@ def run_closed_loop(cfg: SimConfig, reference_path=None,
     rcu_bus = open_bus(consumed_ids=contract.ids(RCU_CONSUMES), **kw)
     log_bus = open_bus(**kw)
     frames: list[can.Message] = []
+    plant_side = plant_bus_wrapper(plant_bus) if plant_bus_wrapper else plant_bus
+    rcu_side = rcu_bus_wrapper(rcu_bus) if rcu_bus_wrapper else rcu_bus
     try:
-        plant, rcu = build_nodes(cfg, plant_bus, rcu_bus)
+        plant, rcu = build_nodes(cfg, plant_side, rcu_side)
         total = plant.duration if hasattr(plant, "duration") else (cfg.duration or 0.0)
         while not plant.done:
             plant.publish()
+            if on_tick is not None:
+                on_tick(plant, rcu, plant.tick)
             rcu.service_sync()
             plant.receive()
             _drain(log_bus, frames)
