@@ -1,0 +1,113 @@
+"""Synthetic trike bus logs with the structure of a ``trike sim`` run, for tests and benchmarks.
+
+Every 10 ms tick carries, in this order: ``Sync``; the sensor frames ``Steering``, ``Imu``,
+``WheelSpeeds``, ``BrakeStatus`` (a few hundred µs later); the RCU's ``RcuStatus``,
+``RcuEstimate``, ``BrakeCmd`` (≈ 1.5 ms after the Sync); and the plant truth
+``PlantTruthA/B/C``. The signals follow a sine-steer manoeuvre whose rollover index peaks
+above 1, so the log has brake interventions, threshold crossings and a wheel lift.
+All frames are encoded by :class:`dbc.codec.FrameEncoder` (valid CRC and alive counters).
+
+:func:`synth_messages` builds a list of ``can.Message``; :func:`write_synth_candump` writes a
+big log fast by repeating a 16 s tile (1600 ticks: counters, a multiple of 16, continue
+seamlessly) with shifted timestamps.
+"""
+from __future__ import annotations
+
+import math
+import os
+
+import can
+import numpy as np
+
+from dbc.codec import FrameEncoder, load_contract
+
+TICK = 0.010
+ORDER = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus", "RcuStatus", "RcuEstimate",
+         "BrakeCmd", "PlantTruthA", "PlantTruthB", "PlantTruthC")
+OFFSETS = {"Sync": 0.0, "Steering": 0.00012, "Imu": 0.00021, "WheelSpeeds": 0.00030,
+           "BrakeStatus": 0.00040, "RcuStatus": 0.00150, "RcuEstimate": 0.00160,
+           "BrakeCmd": 0.00170, "PlantTruthA": 0.00020, "PlantTruthB": 0.00025, "PlantTruthC": 0.00028}
+
+
+def synth_ticks(n_ticks: int, seed: int = 0, period_s: float = 4.0, ri_amp: float = 1.15):
+    """Per-tick physical values ``{message: {signal: value}}`` for ``n_ticks`` ticks."""
+    rng = np.random.default_rng(seed)
+    ticks = []
+    mode = 1
+    for k in range(n_ticks):
+        t = k * TICK
+        ph = 2 * math.pi * t / period_s
+        env = min(1.0, t / 2.0)                       # steer ramps in over 2 s
+        ri = ri_amp * env * math.sin(ph)
+        ay = ri * 5.2
+        steer = 0.08 * env * math.sin(ph - 0.3)
+        v = 12.0
+        yaw = ay / v
+        mode = 2 if t > 0.5 else 1
+        pl = max(0.0, min(200.0, (ri - 0.6) * 250.0)) if ri > 0.6 else 0.0
+        pr = max(0.0, min(200.0, (-ri - 0.6) * 250.0)) if ri < -0.6 else 0.0
+        lift_l = ri < -1.0
+        lift_r = ri > 1.0
+        fzl = max(0.0, 0.35 * (1 - ri))
+        fzr = max(0.0, 0.35 * (1 + ri))
+        ticks.append({
+            "Sync": {"SyncCounter": k & 0xFFFF, "SimTime": round(t, 3)},
+            "Steering": {"SteerAngle": steer + rng.normal(0, 2e-4), "SteerRate": 0.2 * math.cos(ph)},
+            "Imu": {"YawRate": yaw + rng.normal(0, 3e-3), "AccelLat": ay + rng.normal(0, 0.05),
+                    "AccelLong": rng.normal(0, 0.05)},
+            "WheelSpeeds": {"WheelSpeedFront": v, "WheelSpeedRearLeft": v - 0.3 * ri,
+                            "WheelSpeedRearRight": v + 0.3 * ri},
+            "BrakeStatus": {"PressureLeft": pl * 0.9, "PressureRight": pr * 0.9},
+            "RcuStatus": {"RcuMode": mode, "RiControl": ri, "RcuFaults": 0, "ControlLaw": 2},
+            "RcuEstimate": {"BetaEst": 0.01 * ri, "YawRateEst": yaw, "RiModel": ri, "RiMeasured": ri},
+            "BrakeCmd": {"RcuMode": mode, "PressureDemandLeft": pl, "PressureDemandRight": pr,
+                         "SyncEcho": k & 0xFFFF},
+            "PlantTruthA": {"RiTrue": ri, "BetaTrue": 0.01 * ri, "FzRearLeftNorm": fzl, "FzRearRightNorm": fzr},
+            "PlantTruthB": {"WheelLiftLeft": int(lift_l), "WheelLiftRight": int(lift_r), "RolledOver": 0,
+                            "RollAngle": 0.02 * ri, "SpeedTrue": v, "YawRateTrue": yaw, "FzFrontNorm": 0.3},
+            "PlantTruthC": {"PosX": v * t, "PosY": 0.0, "AccelLatTrue": ay},
+        })
+    return ticks
+
+
+def synth_messages(duration_s: float = 10.0, t0: float = 1_700_000_000.0, seed: int = 0,
+                   jitter_s: float = 20e-6, names=ORDER, contract=None) -> list[can.Message]:
+    """Frames of a ``duration_s`` run starting at epoch time ``t0``, in bus order."""
+    contract = contract or load_contract()
+    enc = FrameEncoder(contract)
+    rng = np.random.default_rng(seed + 1)
+    n = int(round(duration_s / TICK))
+    out = []
+    for k, vals in enumerate(synth_ticks(n, seed)):
+        base = t0 + k * TICK
+        for name in names:
+            jit = float(rng.uniform(0, jitter_s)) if name != "Sync" else 0.0
+            ts = round(base + OFFSETS[name] + jit, 6)
+            out.append(enc.encode(name, vals[name], timestamp=ts))
+    return out
+
+
+def write_synth_candump(path: str | os.PathLike, n_frames: int, t0: float = 1_700_000_000.0,
+                        channel: str = "vcan0", seed: int = 0) -> int:
+    """Write about ``n_frames`` frames (whole ticks) as candump -L; returns the count."""
+    tile_ticks = 1600
+    tile = synth_messages(tile_ticks * TICK, t0=0.0, seed=seed)
+    per_tick = len(ORDER)
+    rel_us = [int(round(m.timestamp * 1e6)) for m in tile]
+    rest = [f" {channel} {m.arbitration_id:03X}#{bytes(m.data).hex().upper()}\n" for m in tile]
+    t0_us = int(round(t0 * 1e6))
+    n_ticks = (n_frames + per_tick - 1) // per_tick
+    written = 0
+    with open(path, "w", encoding="ascii", newline="\n") as f:
+        tile_no = 0
+        while written < n_ticks * per_tick:
+            base = t0_us + tile_no * tile_ticks * 10_000
+            take = min(len(tile), n_ticks * per_tick - written)
+            lines = []
+            for i in range(take):
+                us = base + rel_us[i]
+                lines.append(f"({us // 1_000_000:010d}.{us % 1_000_000:06d}){rest[i]}")
+            f.write("".join(lines))
+            written += take
+            tile_no += 1
+    return written
