@@ -1,0 +1,48 @@
+"""HIL orchestration: a child that dies is reported with its reason, the others are stopped."""
+import sys
+import time
+
+from tools.process_group import ProcessGroup
+
+SLEEPER = [sys.executable, "-c", "import time\nwhile True: time.sleep(0.05)"]
+CRASHER = [sys.executable, "-c", "import sys, time\ntime.sleep(0.3)\nprint('boom: lost the bus', file=sys.stderr)\nsys.exit(7)"]
+
+
+def test_crashing_child_is_reported_and_others_stopped():
+    g = ProcessGroup()
+    sleeper = g.start("controller", SLEEPER)
+    g.start("plant", CRASHER)
+    deadline = time.monotonic() + 20
+    bad = None
+    while bad is None and time.monotonic() < deadline:
+        bad = g.unexpected_exit()
+        time.sleep(0.05)
+    assert bad is not None and bad.name == "plant"
+    text = bad.describe_exit()
+    assert "exited with status 7" in text and "boom: lost the bus" in text
+    g.stop_all(grace=2)
+    assert sleeper.returncode() is not None
+    assert g.alive() == []
+
+
+def test_wait_returns_the_other_child_that_died():
+    g = ProcessGroup()
+    g.start("plant", SLEEPER)
+    g.start("controller", CRASHER)
+    bad = g.wait("plant", timeout=20)
+    assert bad is not None and bad.name == "controller"
+    g.stop_all(grace=2)
+    assert g.alive() == []
+
+
+def test_stop_escalates_to_kill_for_a_child_that_ignores_signals():
+    stubborn = [sys.executable, "-c",
+                "import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+                "signal.signal(signal.SIGTERM, signal.SIG_IGN)\nprint('up', flush=True)\nwhile True: time.sleep(0.05)"]
+    g = ProcessGroup()
+    c = g.start("stubborn", stubborn)
+    end = time.monotonic() + 20
+    while "up" not in c.stdout() and time.monotonic() < end:
+        time.sleep(0.05)
+    rc = g.stop("stubborn", grace=0.3)
+    assert rc == -9
