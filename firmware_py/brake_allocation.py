@@ -61,6 +61,18 @@ class BrakeAllocator:
         g = self.act.brake_gain
         return self.b_l * g * left_bar - self.b_r * g * right_bar
 
+    def tyre_limited_moment(self, left_bar: float, right_bar: float, ri: float, rear_load: float,
+                            mu: float) -> float:
+        """Yaw moment (N m) the brakes can actually produce: each wheel's braking force
+        ``brake_gain P`` capped at ``mu F_z`` of that wheel, with the rear load
+        ``rear_load`` (N) split by the rollover index, eq. (19):
+        F_zrl = rear_load (1 + RI)/2, F_zrr = rear_load (1 - RI)/2."""
+        g = self.act.brake_gain
+        ri = min(max(ri, -1.0), 1.0) if math.isfinite(ri) else 0.0
+        f_l = min(g * max(left_bar, 0.0), mu * rear_load * (1.0 + ri) * 0.5)
+        f_r = min(g * max(right_bar, 0.0), mu * rear_load * (1.0 - ri) * 0.5)
+        return self.b_l * f_l - self.b_r * f_r
+
     def step(self, req: BrakeRequest, dt: float, scale: float = 1.0) -> tuple[float, float]:
         """Next (left, right) pressure demand in bar for request ``req`` after ``dt`` s.
         ``scale`` multiplies the pressure limit (DEGRADED)."""

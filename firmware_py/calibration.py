@@ -88,6 +88,7 @@ class EstimatorTuning:
     nis_average_time: float = _p(0.01, 10, "s", "time constant of the NIS moving average", lo_open=True)
     nis_diverged: float = _p(2, 1e9, "-", "averaged NIS above which the filter is declared DIVERGED and reset")
     beta_limit: float = _p(0.01, 1.5, "rad", "|beta| above which the estimate is declared DIVERGED")
+    tyre_friction: float = _p(0.05, 2, "-", "mu bounding the brake force the filter assumes (mu F_z per wheel)")
 
 
 @dataclass(frozen=True)

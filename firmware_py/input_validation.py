@@ -1,0 +1,416 @@
+"""Input validation at the edge: after this, the rest of the RCU trusts its inputs.
+
+Per frame (:meth:`InputValidator.on_frame`), in arrival order:
+
+1. transport (``dbc.codec``): ID, DLC, E2E Profile 2 CRC and alive counter, DBC range.
+   Good and bad frames feed one :class:`dbc.e2e.E2EReceiver` per message (VALID after
+   ``e2e_n_valid`` good frames, INVALID when the error tally reaches ``e2e_m_invalid``).
+2. content: the sensor's own status (INITIALISING -> not usable, FAULT -> fault),
+   calibrated ranges, and rate of change against the last accepted value.
+   A frame that fails is not used and does not refresh the message's age.
+
+Per cycle (:meth:`InputValidator.evaluate`):
+
+3. timeouts: a message is lost when its last accepted frame is older than
+   ``timeout_cycles`` of its own cycle time. Ages are measured in the ``now`` of the
+   cycle in which a frame was received, never in hardware timestamps, so a lock-step
+   run is deterministic. (Lost when the age exceeds (timeout_cycles - 0.5) cycle
+   times: with 3, the cycle in which the third frame in a row is missing.)
+4. stuck signals: a value bit-identical for ``stuck_time`` while a witness says it
+   must have moved (yaw rate vs a_y and the kinematic v delta / l; a_y vs yaw rate;
+   steering angle vs the sensor's own SteerRate; a non-zero wheel speed vs |a_x|).
+5. plausibility (above the minimum speed), residuals low-passed and debounced:
+   psi_dot against a_y / v (steady-state kinematics; an IMU that disagrees with
+   itself -> critical), and psi_dot against the steering model (bicycle model driven
+   by delta and the measured brake moment, trusted only in the linear range and
+   without braking; disagreement -> DEGRADED, as it may be the vehicle, e.g. low mu).
+
+Fault bits are those of ``RcuStatus.RcuFaults`` (trike.dbc).
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+from dbc.codec import Contract, DecodedFrame, DecodeStatus
+from dbc.e2e import E2EReceiver, E2EState
+
+from .calibration import Calibration
+
+
+class Fault(enum.IntFlag):
+    """RcuStatus.RcuFaults bits (signal comment in trike.dbc)."""
+
+    STEER_TIMEOUT = 1 << 0
+    IMU_TIMEOUT = 1 << 1
+    WSS_TIMEOUT = 1 << 2
+    BRAKE_STATUS_TIMEOUT = 1 << 3
+    STEER_E2E = 1 << 4
+    IMU_E2E = 1 << 5
+    WSS_E2E = 1 << 6
+    BRAKE_STATUS_E2E = 1 << 7
+    YAW_PLAUSIBILITY = 1 << 8
+    STUCK_SIGNAL = 1 << 9
+    RANGE = 1 << 10
+    RATE_OF_CHANGE = 1 << 11
+    ACTUATOR_FAULT = 1 << 12
+    LOW_SPEED = 1 << 13
+    DEADLINE_OVERRUN = 1 << 14
+    SYNC_LOST = 1 << 15
+
+
+REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+CONSUMED = ("Sync",) + REQUIRED
+TIMEOUT_BIT = {"Steering": Fault.STEER_TIMEOUT, "Imu": Fault.IMU_TIMEOUT,
+               "WheelSpeeds": Fault.WSS_TIMEOUT, "BrakeStatus": Fault.BRAKE_STATUS_TIMEOUT}
+E2E_BIT = {"Steering": Fault.STEER_E2E, "Imu": Fault.IMU_E2E,
+           "WheelSpeeds": Fault.WSS_E2E, "BrakeStatus": Fault.BRAKE_STATUS_E2E}
+STATUS_SIGNAL = {"Steering": "SasStatus", "Imu": "ImuStatus", "WheelSpeeds": "WssStatus"}
+SENSOR_OK, SENSOR_INITIALISING = 0, 1
+# BrakeStatus.BrakeFaults: bit 0 command timeout, 1 command rejected, 2/3 actuator fault
+BRAKE_CMD_PROBLEM, BRAKE_ACTUATOR_FAULT = 0b0011, 0b1100
+
+# transport statuses that count against the E2E tally of a consumed message
+_E2E_ERRORS = {DecodeStatus.CRC_ERROR, DecodeStatus.COUNTER_REPEATED, DecodeStatus.COUNTER_JUMP,
+               DecodeStatus.WRONG_DLC, DecodeStatus.REMOTE_FRAME}
+
+
+@dataclass
+class _Check:
+    """Range [lo, hi] and max rate of change (per s) of one signal."""
+
+    signal: str
+    lo: float
+    hi: float
+    rate: float
+
+
+@dataclass
+class MessageMonitor:
+    """Everything known about one consumed message."""
+
+    name: str
+    period: float
+    e2e: E2EReceiver
+    checks: list[_Check]
+    values: dict[str, float] = field(default_factory=dict)   # last accepted
+    accepted_at: float | None = None     # cycle time of the last accepted frame
+    fresh: bool = False                  # a frame was accepted in this cycle
+    ever_valid: bool = False
+    status_fault: bool = False           # the sensor says FAULT (until an OK frame)
+    range_error: bool = False            # last frame out of range (until accepted)
+    rate_error: bool = False
+    timed_out: bool = False
+
+
+@dataclass
+class _Stuck:
+    """Bit-identical run of one signal and its witness excursion."""
+
+    value: float | None = None
+    since: float = 0.0
+    w_min: float = math.inf
+    w_max: float = -math.inf
+    w_sum: float = 0.0
+    n: int = 0
+    k_min: float = math.inf      # second (kinematic) witness
+    k_max: float = -math.inf
+
+    def feed(self, value: float, now: float, witness: float, kin: float = 0.0) -> None:
+        if value != self.value:
+            self.value, self.since = value, now
+            self.w_min = self.w_max = witness
+            self.k_min = self.k_max = kin
+            self.w_sum, self.n = abs(witness), 1
+        else:
+            self.w_min, self.w_max = min(self.w_min, witness), max(self.w_max, witness)
+            self.k_min, self.k_max = min(self.k_min, kin), max(self.k_max, kin)
+            self.w_sum += abs(witness)
+            self.n += 1
+
+    def duration(self, now: float) -> float:
+        return now - self.since if self.value is not None else 0.0
+
+    @property
+    def excursion(self) -> float:
+        return self.w_max - self.w_min if self.n else 0.0
+
+    @property
+    def kin_excursion(self) -> float:
+        return self.k_max - self.k_min if self.n else 0.0
+
+    @property
+    def mean_abs(self) -> float:
+        return self.w_sum / self.n if self.n else 0.0
+
+
+@dataclass
+class _Debounced:
+    """Low-passed residual with band and debounce time."""
+
+    value: float = 0.0
+    out_since: float | None = None
+    fault: bool = False
+
+    def reset(self) -> None:
+        self.value, self.out_since, self.fault = 0.0, None, False
+
+    def update(self, residual: float, band: float, dt: float, tau: float, debounce: float, now: float) -> bool:
+        a = min(1.0, dt / tau) if tau > 0 else 1.0
+        self.value += a * (residual - self.value)
+        if abs(self.value) > band:
+            if self.out_since is None:
+                self.out_since = now
+            self.fault = now - self.out_since >= debounce - 1e-9
+        else:
+            self.out_since, self.fault = None, False
+        return self.fault
+
+
+@dataclass
+class Health:
+    """Result of :meth:`InputValidator.evaluate` for one cycle."""
+
+    valid: dict[str, bool]         # usable this cycle (fresh enough, E2E VALID, no fault)
+    faults: int                    # RcuFaults bits set by validation
+    critical: bool                 # a required input is lost or wrong -> FAILSAFE
+    degraded: bool                 # a warning-level problem -> DEGRADED
+    steer_suspect: bool            # yaw rate disagrees with the steering model
+    all_seen: bool                 # every required message has been valid at least once
+    reasons: list[str]
+
+    @property
+    def inputs_valid(self) -> bool:
+        return all(self.valid[n] for n in REQUIRED)
+
+
+class InputValidator:
+    """Frame checks, timeouts, stuck detection and plausibility for the RCU's inputs."""
+
+    def __init__(self, cal: Calibration, contract: Contract) -> None:
+        self.cal = cal
+        vc = cal.validation
+        self.v = vc
+        checks = {
+            "Steering": [_Check("SteerAngle", -vc.steer_angle_max, vc.steer_angle_max, vc.steer_angle_rate_max),
+                         _Check("SteerRate", -vc.steer_rate_max, vc.steer_rate_max, math.inf)],
+            "Imu": [_Check("YawRate", -vc.yaw_rate_max, vc.yaw_rate_max, vc.yaw_rate_rate_max),
+                    _Check("AccelLat", -vc.accel_lat_max, vc.accel_lat_max, vc.accel_lat_rate_max),
+                    _Check("AccelLong", -vc.accel_long_max, vc.accel_long_max, math.inf)],
+            "WheelSpeeds": [_Check(s, 0.0, vc.wheel_speed_max, vc.wheel_speed_rate_max)
+                            for s in ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight")],
+            "BrakeStatus": [_Check(s, 0.0, vc.brake_pressure_max_bar, vc.brake_pressure_rate_max_bar_per_s)
+                            for s in ("PressureLeft", "PressureRight")],
+            "Sync": [],
+        }
+        self.monitors: dict[str, MessageMonitor] = {}
+        for name in CONSUMED:
+            period = contract[name].cycle_time
+            # lost in the cycle where the timeout_cycles-th frame in a row is missing
+            rx = E2EReceiver(period, n_valid=vc.e2e_n_valid, m_invalid=vc.e2e_m_invalid,
+                             timeout_cycles=vc.timeout_cycles - 0.5)
+            self.monitors[name] = MessageMonitor(name, period, rx, checks[name])
+        self._stuck = {k: _Stuck() for k in ("YawRate", "AccelLat", "SteerAngle",
+                                             "WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight")}
+        self.stuck_signals: set[str] = set()
+        self.yaw_vs_accel = _Debounced()
+        self.yaw_vs_steer = _Debounced()
+        self._ref: tuple[float, float] | None = None     # open-loop steering model state
+        self.sync_counter: int | None = None
+        self.sync_jumps = 0
+
+    # --- per frame -------------------------------------------------------------------
+    def start_cycle(self) -> None:
+        for m in self.monitors.values():
+            m.fresh = False
+
+    def on_frame(self, res: DecodedFrame, now: float) -> str:
+        """Check one decoded frame of a consumed message at cycle time ``now``.
+        Returns the counter kind: ``accepted`` or why it was not used."""
+        mon = self.monitors.get(res.name or "")
+        if mon is None:
+            return res.status.value
+        if not res.ok:
+            if res.status in _E2E_ERRORS:
+                mon.e2e.on_frame(False, now)
+            elif res.status is DecodeStatus.OUT_OF_RANGE:
+                mon.range_error = True
+            return res.status.value
+        sig = res.signals
+        stat_name = STATUS_SIGNAL.get(mon.name)
+        if stat_name is not None:
+            st = int(sig.get(stat_name, 0))
+            if st == SENSOR_INITIALISING:
+                return "status_init"
+            if st != SENSOR_OK:
+                mon.status_fault = True
+                return "status_fault"
+        for c in mon.checks:
+            x = sig[c.signal]
+            if not (c.lo <= x <= c.hi) or not math.isfinite(x):
+                mon.range_error = True
+                return "range"
+        if mon.accepted_at is not None and not mon.timed_out and mon.values:
+            dt = max(now - mon.accepted_at, mon.period)
+            for c in mon.checks:
+                if abs(sig[c.signal] - mon.values[c.signal]) > c.rate * dt:
+                    mon.rate_error = True
+                    return "rate"
+        # accepted
+        mon.e2e.on_frame(True, now)
+        kind = "superseded" if mon.fresh else "accepted"
+        mon.values = sig
+        mon.accepted_at = now
+        mon.fresh = True
+        mon.status_fault = mon.range_error = mon.rate_error = False
+        if mon.name == "Sync":
+            sc = int(sig["SyncCounter"])
+            if self.sync_counter is not None and (sc - self.sync_counter) % 65536 != 1:
+                self.sync_jumps += 1
+            self.sync_counter = sc
+        return kind
+
+    # --- per cycle -------------------------------------------------------------------
+    def value(self, message: str, signal: str, default: float = 0.0) -> float:
+        return self.monitors[message].values.get(signal, default)
+
+    def evaluate(self, now: float) -> Health:
+        """Timeouts, E2E state, content faults and stuck signals at cycle time ``now``."""
+        faults = 0
+        critical = degraded = False
+        reasons: list[str] = []
+        valid: dict[str, bool] = {}
+        for name, mon in self.monitors.items():
+            st = mon.e2e.check(now)
+            was = mon.timed_out
+            mon.timed_out = st is E2EState.TIMEOUT or (st is E2EState.NODATA and mon.ever_valid)
+            ok = st is E2EState.VALID and not mon.status_fault
+            if ok:
+                mon.ever_valid = True
+            valid[name] = ok
+            if name == "Sync":
+                continue
+            if mon.timed_out:
+                faults |= TIMEOUT_BIT[name]
+                if not was:
+                    reasons.append(f"{name} timeout")
+            if st is E2EState.INVALID:
+                faults |= E2E_BIT[name]
+                reasons.append(f"{name} E2E invalid")
+            if mon.status_fault:
+                faults |= Fault.RANGE
+                reasons.append(f"{name} sensor reports FAULT")
+            if mon.range_error:
+                faults |= Fault.RANGE
+            if mon.rate_error:
+                faults |= Fault.RATE_OF_CHANGE
+            if not ok and mon.ever_valid:
+                critical = True
+        all_seen = all(self.monitors[n].ever_valid for n in REQUIRED)
+        # stuck signals (fed once per fresh frame)
+        self._feed_stuck(now)
+        if self.stuck_signals:
+            faults |= Fault.STUCK_SIGNAL
+            critical = True
+            reasons.append("stuck: " + ", ".join(sorted(self.stuck_signals)))
+            for n, sigs in (("Imu", ("YawRate", "AccelLat")), ("Steering", ("SteerAngle",)),
+                            ("WheelSpeeds", ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight"))):
+                if self.stuck_signals.intersection(sigs):
+                    valid[n] = False
+        bs = self.monitors["BrakeStatus"]
+        if valid["BrakeStatus"]:
+            bf = int(bs.values.get("BrakeFaults", 0))
+            if bf & BRAKE_ACTUATOR_FAULT:
+                faults |= Fault.ACTUATOR_FAULT
+                critical = True
+                reasons.append("brake actuator fault")
+            elif bf & BRAKE_CMD_PROBLEM:
+                faults |= Fault.ACTUATOR_FAULT
+                degraded = True
+                reasons.append("brake unit reports command timeout/rejection")
+        return Health(valid, int(faults), critical, degraded, False, all_seen, reasons)
+
+    def _feed_stuck(self, now: float) -> None:
+        vc = self.v
+        imu, steer, wss = self.monitors["Imu"], self.monitors["Steering"], self.monitors["WheelSpeeds"]
+        v = self.speed()
+        l = self.cal.vehicle.l
+        delta = steer.values.get("SteerAngle", 0.0)
+        if imu.fresh:
+            r, ay = imu.values["YawRate"], imu.values["AccelLat"]
+            # witnesses: a_y, and the kinematic yaw rate v delta / l (and a_y = v^2 delta / l)
+            s_r, s_a = self._stuck["YawRate"], self._stuck["AccelLat"]
+            s_r.feed(r, now, ay, v * delta / l)
+            s_a.feed(ay, now, r, v * v * delta / l)
+            self._judge("YawRate", s_r, now, s_r.excursion >= vc.stuck_witness_accel_lat
+                        or s_r.kin_excursion >= vc.stuck_witness_yaw_rate)
+            self._judge("AccelLat", s_a, now, s_a.excursion >= vc.stuck_witness_yaw_rate
+                        or s_a.kin_excursion >= vc.stuck_witness_accel_lat)
+        if steer.fresh:
+            s = self._stuck["SteerAngle"]
+            s.feed(steer.values["SteerAngle"], now, steer.values["SteerRate"])
+            self._judge("SteerAngle", s, now, s.mean_abs >= vc.stuck_witness_steer_rate)
+        if wss.fresh:
+            ax = imu.values.get("AccelLong", 0.0)
+            for name in ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight"):
+                s = self._stuck[name]
+                w = wss.values[name]
+                s.feed(w, now, ax)
+                # a wheel at 0.00 is stopped or locked, which is not a stuck sensor
+                self._judge(name, s, now, w != 0.0 and s.mean_abs >= vc.stuck_witness_accel_long)
+
+    def _judge(self, name: str, s: _Stuck, now: float, witness_moved: bool) -> None:
+        if s.duration(now) >= self.v.stuck_time - 1e-9 and witness_moved:
+            self.stuck_signals.add(name)
+        elif s.duration(now) == 0.0:
+            self.stuck_signals.discard(name)   # the value moved again
+
+    def speed(self) -> float:
+        """Vehicle speed: median of the three wheel speeds (one braked, slipping or
+        locked rear wheel cannot pull it down; the paper takes v_wf ~ v_CoG)."""
+        w = self.monitors["WheelSpeeds"].values
+        if not w:
+            return 0.0
+        a, b, c = w["WheelSpeedFront"], w["WheelSpeedRearLeft"], w["WheelSpeedRearRight"]
+        return max(min(a, b), min(max(a, b), c))
+
+    def plausibility(self, now: float, dt: float, speed_ok: bool, dm, brake_moment: float,
+                     pressure_max_bar: float) -> tuple[bool, bool]:
+        """Yaw-rate plausibility (step 5). ``dm`` is this cycle's discrete model (or
+        None below the minimum speed). Returns (imu_inconsistent, steer_suspect)."""
+        vc = self.v
+        imu, steer = self.monitors["Imu"], self.monitors["Steering"]
+        if not (speed_ok and dm is not None and imu.values and steer.values):
+            self.yaw_vs_accel.reset()
+            self.yaw_vs_steer.reset()
+            self._ref = None
+            return False, False
+        v = self.speed()
+        r, ay = imu.values["YawRate"], imu.values["AccelLat"]
+        delta = steer.values["SteerAngle"]
+        tau, deb = vc.plausibility_filter_time, vc.plausibility_debounce_time
+        band_a = vc.yaw_vs_accel_band + vc.yaw_vs_accel_band_rel * abs(r)
+        bad_a = self.yaw_vs_accel.update(r - ay / v, band_a, dt, tau, deb, now)
+        # steering model: open-loop bicycle model, trusted in the linear range only
+        linear = abs(ay) <= vc.steer_check_accel_max and pressure_max_bar <= vc.steer_check_pressure_max_bar
+        if not linear or self._ref is None:
+            hb, hr, d = _output_row(self.cal, v)
+            self._ref = ((ay - d * delta - hr * r) / hb, r)   # re-anchor on the measurement
+            self.yaw_vs_steer.reset()
+            return bad_a, False
+        b0, r0 = self._ref
+        (p11, p12), (p21, p22) = dm.Phi.tolist()
+        (g11, g12), (g21, g22) = dm.Gamma.tolist()
+        self._ref = (p11 * b0 + p12 * r0 + g11 * delta + g12 * brake_moment,
+                     p21 * b0 + p22 * r0 + g21 * delta + g22 * brake_moment)
+        r_ref = self._ref[1]
+        band_s = vc.yaw_vs_steer_band + vc.yaw_vs_steer_band_rel * abs(r_ref)
+        bad_s = self.yaw_vs_steer.update(r - r_ref, band_s, dt, tau, deb, now)
+        return bad_a, bad_s
+
+
+def _output_row(cal: Calibration, v: float) -> tuple[float, float, float]:
+    p = cal.vehicle
+    return (-(p.C_alpha_f + p.C_alpha_r) / p.m, (p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f) / (p.m * v),
+            p.C_alpha_f / p.m)

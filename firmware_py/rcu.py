@@ -1,0 +1,496 @@
+"""The RCU: one fixed-rate control cycle over CAN, openpilot style.
+
+Each :meth:`Rcu.cycle` (or each valid ``Sync`` in lock-step, :meth:`Rcu.service_sync`):
+
+1. RX: drain the bus without blocking; every frame is decoded once
+   (``dbc.codec.FrameDecoder``); the newest accepted frame of each message is kept,
+   everything else is counted per message and per kind (``counters``).
+2. validate (input_validation.py): timeouts, E2E state, content, stuck, plausibility.
+   Validity is decided here, once; the rest of the cycle trusts it.
+3. estimate (state_estimator.py): LPV Kalman filter on [beta, psi_dot].
+4. rollover index (rollover_index.py): eq. (29), eq. (26), and their fusion.
+5. supervise (supervisor.py), then control (control_laws.py) and allocation
+   (brake_allocation.py) -- or, without valid inputs, a ramp of the demand to zero.
+6. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter), ``RcuStatus``,
+   ``RcuEstimate``, E2E-protected, every cycle, whatever arrived.
+
+Nothing raises out of a cycle: an internal error is counted, forces FAILSAFE (the
+demand ramps to zero), and the status frames still go out.
+
+The firmware knows the vehicle only through its calibration and the bus: it never
+imports ``plant_sim``.
+"""
+from __future__ import annotations
+
+import gc
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import can
+
+from dbc.codec import Contract, DecodedFrame, DecodeStatus, FrameDecoder, FrameEncoder, load_contract
+
+from .bicycle_model import BicycleModel
+from .brake_allocation import BrakeAllocator
+from .calibration import Calibration
+from .control_laws import LAW_CODES, LawInput, make_law
+from .input_validation import CONSUMED, Fault, InputValidator
+from .rollover_index import RolloverIndex, fuse
+from .state_estimator import FilterState, StateEstimator
+from .supervisor import Mode, SpeedGate, Supervisor
+
+RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 1000.0
+WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
+MAX_FRAMES_PER_DRAIN = 2000  # a flooding bus cannot starve the cycle (the rest waits)
+MAX_PENDING = 4096
+
+
+class EstimateValues(NamedTuple):
+    """Telemetry: beta_hat (rad), psi_dot_hat (rad/s), RI eq. (29), RI eq. (26), RI used."""
+
+    beta: float
+    yaw_rate: float
+    ri_model: float
+    ri_measured: float
+    ri_control: float
+
+
+_NAN_ESTIMATE = EstimateValues(math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+class Rcu:
+    """Rollover control unit on ``bus`` (a python-can ``Bus``).
+
+    ``law`` is ``paper`` | ``threshold`` | ``off``; ``rate_hz`` 50..1000 (the cycle
+    period the filter and the rate limits assume when no cycle time is known yet).
+    """
+
+    def __init__(self, bus: can.BusABC, calibration: Calibration, law: str = "paper",
+                 rate_hz: float = 100.0, contract: Contract | None = None) -> None:
+        if not (RATE_MIN_HZ <= float(rate_hz) <= RATE_MAX_HZ):
+            raise ValueError(f"rate_hz = {rate_hz!r}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
+        self._bus = bus
+        self.cal = calibration
+        self.law_name = law
+        self._law = make_law(law, calibration)  # raises ValueError for an unknown law
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        self.contract = contract or load_contract()
+        self._enc = FrameEncoder(self.contract)
+        self._dec = FrameDecoder(self.contract, consumed=CONSUMED)
+        self._val = InputValidator(calibration, self.contract)
+        self._model = BicycleModel(calibration.vehicle)
+        self._est = StateEstimator(calibration)
+        self._ri = RolloverIndex.from_vehicle(calibration.vehicle)
+        self._alloc = BrakeAllocator(calibration.vehicle, calibration.actuator)
+        p = calibration.vehicle
+        self._rear_load = p.m * p.g * p.l_f / p.l   # static rear axle load (N), from eq. (21)
+        self._sup = Supervisor(calibration)
+        self._gate = SpeedGate(calibration.control.min_speed, calibration.control.min_speed_hysteresis)
+        self._pending: list[DecodedFrame] = []
+        self._counters: dict[str, dict[str, int]] = {}
+        self._last_now: float | None = None
+        self._deadline_misses = 0
+        self._misses_seen = 0
+        self._sync_jumps_seen = 0
+        self._sync_lost_pending = False
+        self._ran = 0
+        self._deadline_until = -math.inf
+        self._sync_lost_until = -math.inf
+        self._diverged_until = -math.inf
+        self._fault_bits = 0
+        self._demand = (0.0, 0.0)
+        self._estimate = _NAN_ESTIMATE
+        self._filter_state = FilterState.HOLD_LOW_SPEED
+        self._speed = 0.0
+        self._sim_time: float | None = None
+        self.cycles = 0
+        self.reasons: list[str] = []
+        self.last_error: str = ""
+
+    # --- read-only telemetry ---------------------------------------------------------
+    @property
+    def mode(self) -> Mode:
+        return self._sup.mode
+
+    @property
+    def fault_bits(self) -> int:
+        return self._fault_bits
+
+    @property
+    def counters(self) -> dict[str, dict[str, int]]:
+        """Per message (or ``unknown``, ``bus``, ``rcu``, ``tx``) per kind. Frame kinds:
+        ``received``, ``accepted``, ``superseded`` (a newer accepted frame came in the same
+        cycle) and the rejections (decode statuses such as ``crc_error``,
+        ``counter_repeated``, ``wrong_dlc``; content: ``range``, ``rate``,
+        ``status_init``, ``status_fault``). Event kinds: ``timeout`` (onsets)."""
+        return {k: dict(v) for k, v in self._counters.items()}
+
+    @property
+    def frames_rejected(self) -> int:
+        """Frames received but not used (not counting ``superseded`` ones)."""
+        skip = {"received", "accepted", "superseded", "timeout", "exception", "send_error",
+                "pending_overflow"}
+        return sum(n for per in self._counters.values() for k, n in per.items() if k not in skip)
+
+    @property
+    def deadline_misses(self) -> int:
+        return self._deadline_misses
+
+    @property
+    def last_demand(self) -> tuple[float, float]:
+        """(left, right) pressure demand in bar, as last sent."""
+        return self._demand
+
+    @property
+    def estimate(self) -> EstimateValues:
+        return self._estimate
+
+    @property
+    def filter_state(self) -> FilterState:
+        return self._filter_state
+
+    @property
+    def speed(self) -> float:
+        return self._speed
+
+    @property
+    def sim_time(self) -> float | None:
+        """SimTime of the last valid Sync (None before the first)."""
+        return self._sim_time
+
+    @property
+    def transitions(self) -> list[tuple[float, str, str, str]]:
+        return list(self._sup.transitions)
+
+    # --- inputs from the runner -----------------------------------------------------
+    def report_deadline_misses(self, total: int) -> None:
+        """The scheduler's running total of missed deadlines (published in RcuStatus)."""
+        self._deadline_misses = int(total)
+
+    def note_sync_lost(self) -> None:
+        """The lock-step runner saw no Sync for too long (RcuFaults bit 15)."""
+        self._sync_lost_pending = True
+
+    # --- the cycle ------------------------------------------------------------------
+    def cycle(self, now: float) -> None:
+        """One full cycle at time ``now`` (s): RX drain, ..., TX. Never raises."""
+        try:
+            self._drain(sync=False)
+        except Exception as exc:  # a broken bus must not stop the status
+            self._count("rcu", "exception")
+            self.last_error = f"rx: {type(exc).__name__}: {exc}"
+        self._run(now)
+
+    def service_sync(self, first: can.Message | None = None) -> int:
+        """Lock-step: drain the bus; each valid ``Sync`` runs one cycle at its SimTime
+        with the frames that arrived before it. ``first`` is a frame already taken off
+        the bus by the caller. Returns the number of cycles run."""
+        self._ran = 0
+        try:
+            if first is not None:
+                self._ingest(first, sync=True)
+            self._drain(sync=True)
+        except Exception as exc:
+            self._count("rcu", "exception")
+            self.last_error = f"rx: {type(exc).__name__}: {exc}"
+        return self._ran
+
+    def _drain(self, sync: bool) -> None:
+        recv = self._bus.recv
+        for _ in range(MAX_FRAMES_PER_DRAIN):
+            msg = recv(timeout=0)
+            if msg is None:
+                return
+            self._ingest(msg, sync)
+
+    def _ingest(self, msg: can.Message, sync: bool) -> None:
+        res = self._dec.decode(msg)
+        name = res.name
+        if name is None or res.status is DecodeStatus.NOT_CONSUMED:
+            key = "bus" if res.status in (DecodeStatus.ERROR_FRAME, DecodeStatus.EXTENDED_ID) else (
+                "unknown" if name is None else name)
+            self._count(key, res.status.value)
+            return
+        if len(self._pending) >= MAX_PENDING:
+            self._pending.pop(0)
+            self._count("rcu", "pending_overflow")
+        self._pending.append(res)
+        if sync and name == "Sync" and res.ok:
+            self._sim_time = res.signals["SimTime"]
+            self._run(self._sim_time)
+            self._ran += 1
+
+    def _count(self, key: str, kind: str, n: int = 1) -> None:
+        per = self._counters.get(key)
+        if per is None:
+            per = self._counters[key] = {}
+        per[kind] = per.get(kind, 0) + n
+
+    def _run(self, now: float) -> None:
+        try:
+            self._process(now)
+        except Exception as exc:  # internal error: count it, fail safe, keep sending
+            self._count("rcu", "exception")
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            try:
+                self._sup.force_failsafe(now, f"internal error: {type(exc).__name__}")
+                self._law.reset()
+                self._demand = self._alloc.ramp_to_zero(self.period)
+            except Exception:
+                self._demand = (0.0, 0.0)
+        self.cycles += 1
+        self._transmit(now)
+
+    def _process(self, now: float) -> None:
+        cal = self.cal
+        dt = self.period if self._last_now is None else now - self._last_now
+        if not math.isfinite(dt) or dt < 0:
+            dt = 0.0
+        dt = min(dt, 0.1)  # after a long gap, rate limits and the filter see at most 100 ms
+        self._last_now = now
+        val = self._val
+
+        # 1-2. RX frames in arrival order, then the cycle-level checks
+        val.start_cycle()
+        for res in self._pending:
+            kind = val.on_frame(res, now)
+            per = self._counters.setdefault(res.name, {})
+            per["received"] = per.get("received", 0) + 1
+            per[kind] = per.get(kind, 0) + 1
+        self._pending.clear()
+        was_out = {n: m.timed_out for n, m in val.monitors.items()}
+        health = val.evaluate(now)
+        for n, m in val.monitors.items():
+            if m.timed_out and not was_out[n]:
+                self._count(n, "timeout")
+        valid = health.valid
+        faults = health.faults
+        critical, degraded = health.critical, health.degraded
+        reasons = list(health.reasons)
+
+        wss_ok, imu_ok, steer_ok, bs_ok = (valid["WheelSpeeds"], valid["Imu"], valid["Steering"],
+                                           valid["BrakeStatus"])
+        v = val.speed() if wss_ok else 0.0
+        self._speed = v
+        speed_ok = self._gate.update(v) if wss_ok else self._gate.update(0.0)
+        if wss_ok and not speed_ok:
+            faults |= Fault.LOW_SPEED
+        # yaw moment the brakes actually produce (eq. 10), from BrakeStatus
+        if bs_ok:
+            p_l, p_r = val.value("BrakeStatus", "PressureLeft"), val.value("BrakeStatus", "PressureRight")
+        else:
+            p_l, p_r = self._demand   # only feeds the filter; FAILSAFE anyway
+        sensors_ok = steer_ok and imu_ok and wss_ok
+        delta = val.value("Steering", "SteerAngle")
+        r_meas = val.value("Imu", "YawRate")
+        ay_meas = val.value("Imu", "AccelLat")
+        # the filter's input: 380 P per wheel, but no more than the tyre can transmit
+        m_brake = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(ay_meas), self._rear_load,
+                                                  cal.estimator.tyre_friction)
+        dm = self._model.discretize(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
+
+        # 5 (validation part). plausibility of the yaw rate
+        if sensors_ok:
+            bad_a, bad_s = val.plausibility(now, dt, speed_ok, dm, m_brake, max(p_l, p_r))
+            if bad_a:
+                faults |= Fault.YAW_PLAUSIBILITY
+                critical = True
+                reasons.append("yaw rate disagrees with a_y / v")
+            if bad_s:
+                faults |= Fault.YAW_PLAUSIBILITY
+                degraded = True
+                reasons.append("yaw rate disagrees with the steering model")
+        else:
+            bad_s = False
+            val.plausibility(now, dt, False, None, 0.0, 0.0)
+
+        # 3. estimate
+        if sensors_ok and dt > 0:
+            z = (r_meas, ay_meas) if val.monitors["Imu"].fresh else None
+            est = self._est.step(dt, v, delta, m_brake, z, active=speed_ok, dm=dm)
+        elif sensors_ok:
+            est = self._est.current()
+        else:
+            est = self._est.invalidate()
+        self._filter_state = est.state
+        if est.state is FilterState.DIVERGED:
+            self._diverged_until = now + cal.supervisor.recovery_time
+            reasons.append("filter diverged (reset)")
+        estimator_suspect = now < self._diverged_until
+
+        # 4. rollover index
+        if sensors_ok:
+            ri_meas = self._ri.from_accel(ay_meas)
+            if est.state is FilterState.RUNNING:
+                ri_mod = self._ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, delta, v))
+            else:
+                ri_mod = ri_meas
+            ri_ctl = fuse(ri_mod, ri_meas)
+            self._estimate = EstimateValues(est.beta, est.yaw_rate, ri_mod, ri_meas, ri_ctl)
+        else:
+            self._estimate = _NAN_ESTIMATE
+
+        # warnings held for a while: deadline overruns, lost Sync ticks
+        if self._deadline_misses > self._misses_seen:
+            self._deadline_until = now + WARNING_HOLD
+        self._misses_seen = self._deadline_misses
+        if val.sync_jumps > self._sync_jumps_seen or self._sync_lost_pending:
+            self._sync_lost_until = now + WARNING_HOLD
+        self._sync_jumps_seen = val.sync_jumps
+        self._sync_lost_pending = False
+        if now < self._deadline_until:
+            faults |= Fault.DEADLINE_OVERRUN
+            degraded = True
+        if now < self._sync_lost_until:
+            faults |= Fault.SYNC_LOST
+            degraded = True
+        degraded = degraded or estimator_suspect
+
+        # 5. supervise, control, allocate
+        dec = self._sup.step(now, dt, critical=critical, all_seen=health.all_seen, degraded=degraded,
+                             use_measured=bad_s or estimator_suspect, speed_ok=speed_ok,
+                             reason="; ".join(reasons))
+        if dec.control and sensors_ok and bs_ok:
+            e = self._estimate
+            if dec.use_measured:
+                inp = LawInput(r_meas, e.ri_measured, v)
+            else:
+                inp = LawInput(e.yaw_rate, e.ri_control, v)
+            req = self._law.step(inp, dt)
+            self._demand = self._alloc.step(req, dt, dec.pressure_scale)
+        else:
+            self._law.reset()
+            self._demand = self._alloc.ramp_to_zero(dt)
+        self._fault_bits = int(faults) & 0xFFFF
+        self.reasons = reasons
+
+    def _transmit(self, now: float) -> None:
+        mode = int(self._sup.mode)
+        left, right = self._demand
+        e = self._estimate
+        sync_echo = self._val.sync_counter or 0
+        frames = (
+            ("BrakeCmd", {"RcuMode": mode, "PressureDemandLeft": left, "PressureDemandRight": right,
+                          "SyncEcho": sync_echo}),
+            ("RcuStatus", {"RcuMode": mode, "RiControl": e.ri_control, "RcuFaults": self._fault_bits,
+                           "DeadlineMisses": self._deadline_misses % 4096,
+                           "FilterState": int(self._filter_state), "ControlLaw": LAW_CODES[self.law_name]}),
+            ("RcuEstimate", {"BetaEst": e.beta, "YawRateEst": e.yaw_rate, "RiModel": e.ri_model,
+                             "RiMeasured": e.ri_measured}),
+        )
+        for name, values in frames:
+            try:
+                self._bus.send(self._enc.encode(name, values, timestamp=now))
+            except Exception as exc:  # e.g. can.CanOperationError on a full TX queue
+                self._count("tx", "send_error")
+                self.last_error = f"tx {name}: {type(exc).__name__}: {exc}"
+
+    # --- summary --------------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        e = self._estimate
+        return {
+            "law": self.law_name,
+            "rate_hz": self.rate_hz,
+            "cycles": self.cycles,
+            "mode": self.mode.name,
+            "fault_bits": self._fault_bits,
+            "faults": [f.name for f in Fault if self._fault_bits & f],
+            "filter_state": self._filter_state.name,
+            "deadline_misses": self._deadline_misses,
+            "last_demand_bar": list(self._demand),
+            "estimate": {k: (None if not math.isfinite(x) else x) for k, x in e._asdict().items()},
+            "frames_rejected": self.frames_rejected,
+            "counters": self.counters,
+            "transitions": [list(t) for t in self._sup.transitions[-20:]],
+            "last_error": self.last_error,
+        }
+
+
+def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper", rate_hz: float = 100.0,
+                   clock: str = "real", duration: float | None = None,
+                   stop_event: threading.Event | None = None, sync_timeout: float = 0.5,
+                   contract: Contract | None = None) -> dict[str, Any]:
+    """Run an :class:`Rcu` on ``bus`` until ``duration`` or ``stop_event``.
+
+    - ``clock="real"``: a :class:`dbc.clock.FixedRateScheduler` on the wall clock at
+      ``rate_hz`` (absolute deadlines, missed ones skipped and counted, reported in
+      RcuStatus.DeadlineMisses); ``duration`` in wall-clock seconds. The garbage
+      collector is disabled meanwhile (openpilot practice: no GC pauses in the loop).
+    - ``clock="sync"``: lock-step; a blocking receive loop, one cycle per valid
+      ``Sync``; ``duration`` in simulated seconds (SimTime since the first Sync). If no
+      Sync comes for ``sync_timeout`` wall seconds after the first, the RCU still
+      sends its status (a cycle at extrapolated time, flagging Sync lost).
+
+    Returns the RCU summary plus the loop's timing figures.
+    """
+    from dbc.clock import FixedRateScheduler, WallClock
+
+    if clock not in ("real", "sync"):
+        raise ValueError(f"clock = {clock!r}: choose real or sync")
+    rcu = Rcu(bus, calibration, law=law, rate_hz=rate_hz, contract=contract)
+    stop = stop_event or threading.Event()
+    cycle_cpu: list[float] = []
+    extra: dict[str, Any] = {"clock": clock}
+    if clock == "real":
+        wall = WallClock()
+        sched = FixedRateScheduler(wall, 1.0 / rate_hz)
+        t_end = None if duration is None else wall.now() + duration
+        gc_was = gc.isenabled()
+        gc.disable()
+        try:
+            while not stop.is_set():
+                t = sched.wait_next()
+                if t_end is not None and t >= t_end:
+                    break
+                rcu.report_deadline_misses(sched.deadline_misses)
+                c0 = time.perf_counter()
+                rcu.cycle(t)
+                cycle_cpu.append(time.perf_counter() - c0)
+                if len(cycle_cpu) > 200_000:
+                    del cycle_cpu[:100_000]
+        finally:
+            if gc_was:
+                gc.enable()
+        lat = sorted(sched.lateness)
+        extra.update(deadline_misses=sched.deadline_misses, skipped=sched.skipped, ticks=sched.ticks,
+                     lateness_us=_percentiles(lat))
+    else:
+        first_sim: float | None = None
+        last_sync_wall: float | None = None
+        last_status_wall = 0.0
+        while not stop.is_set():
+            msg = bus.recv(timeout=0.05)
+            wall_now = time.monotonic()
+            if msg is None:
+                if (last_sync_wall is not None and wall_now - last_sync_wall > sync_timeout
+                        and wall_now - last_status_wall >= 0.1):
+                    rcu.note_sync_lost()
+                    rcu.cycle((rcu.sim_time or 0.0) + (wall_now - last_sync_wall))
+                    last_status_wall = wall_now
+                continue
+            c0 = time.perf_counter()
+            n = rcu.service_sync(first=msg)
+            if n:
+                cycle_cpu.append((time.perf_counter() - c0) / n)
+                last_sync_wall = wall_now
+                if first_sim is None:
+                    first_sim = rcu.sim_time
+                if (duration is not None and first_sim is not None and rcu.sim_time is not None
+                        and rcu.sim_time - first_sim >= duration - 1e-9):
+                    break
+    out = rcu.summary()
+    out.update(extra)
+    out["cycle_cpu_us"] = _percentiles(sorted(cycle_cpu))
+    return out
+
+
+def _percentiles(xs: list[float]) -> dict[str, float | None]:
+    if not xs:
+        return {"p50": None, "p99": None, "max": None, "n": 0}
+    def q(p: float) -> float:
+        return xs[min(len(xs) - 1, int(p * (len(xs) - 1) + 0.5))] * 1e6
+    return {"p50": q(0.5), "p99": q(0.99), "max": xs[-1] * 1e6, "n": len(xs)}

@@ -1,0 +1,117 @@
+"""Mode state machine of the RCU (RcuStatus.RcuMode)::
+
+    INIT ──all required inputs valid──▶ STANDBY ◀──▶ ACTIVE ◀──▶ DEGRADED
+      │                                   │            │           │
+      └──init_timeout──▶ FAILSAFE ◀───────┴──critical──┴───────────┘
+                            │
+                            └── recovery_time of valid cycles in a row ──▶ STANDBY/ACTIVE/DEGRADED
+
+- STANDBY: inputs valid, speed below the minimum (model singular): no control.
+- ACTIVE: inputs valid, speed above the minimum (with hysteresis): the law runs.
+- DEGRADED: inputs valid but a warning-level check failed (yaw rate disagrees with the
+  steering model, the filter diverged, the brake unit reports rejected/timed-out
+  commands, a deadline overrun, lost Sync ticks). The law still runs, with its pressure
+  limit scaled by ``degraded_pressure_scale``; if the steering model or the filter is
+  the suspect, the law uses the measured yaw rate and eq. (26) instead of the estimate.
+- FAILSAFE: a required input is lost (timeout), fails E2E, reports FAULT, is stuck or
+  implausible, or the actuator is faulty, or the loop itself failed. No pressure is
+  computed: the demand ramps to zero at ``failsafe_ramp_bar_per_s``. It is left only
+  after ``recovery_time`` of consecutive fully valid cycles.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+from .calibration import Calibration
+
+
+class Mode(enum.IntEnum):
+    """DBC RcuMode value table."""
+
+    INIT = 0
+    STANDBY = 1
+    ACTIVE = 2
+    DEGRADED = 3
+    FAILSAFE = 4
+
+
+@dataclass(frozen=True)
+class Decision:
+    mode: Mode
+    control: bool           # run the law and allocate pressure this cycle
+    use_measured: bool      # the law uses measured yaw rate / eq. (26), not the estimate
+    pressure_scale: float   # factor on the pressure limit
+
+
+class SpeedGate:
+    """Minimum-speed hysteresis: on above min_speed + hysteresis, off below min_speed."""
+
+    def __init__(self, min_speed: float, hysteresis: float) -> None:
+        self.lo, self.hi = min_speed, min_speed + hysteresis
+        self.on = False
+
+    def update(self, v: float) -> bool:
+        if self.on and not v >= self.lo:
+            self.on = False
+        elif not self.on and v >= self.hi:
+            self.on = True
+        return self.on
+
+
+@dataclass
+class Supervisor:
+    cal: Calibration
+    mode: Mode = Mode.INIT
+    t_start: float | None = None
+    valid_time: float = 0.0
+    last_reason: str = ""
+    transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
+
+    def _go(self, now: float, mode: Mode, reason: str) -> None:
+        if mode is not self.mode:
+            self.transitions.append((now, self.mode.name, mode.name, reason))
+            del self.transitions[:-200]
+            if mode is Mode.FAILSAFE:
+                self.valid_time = 0.0
+            self.mode = mode
+            self.last_reason = reason
+
+    def force_failsafe(self, now: float, reason: str) -> None:
+        """Internal error: FAILSAFE now, and the full recovery run before leaving it."""
+        self._go(now, Mode.FAILSAFE, reason)
+        self.valid_time = 0.0
+
+    def step(self, now: float, dt: float, *, critical: bool, all_seen: bool, degraded: bool,
+             use_measured: bool, speed_ok: bool, reason: str = "") -> Decision:
+        sp = self.cal.supervisor
+        if self.t_start is None:
+            self.t_start = now
+        healthy = all_seen and not critical
+        if self.mode is Mode.INIT:
+            if healthy:
+                self._go(now, self._normal(degraded, speed_ok), "inputs valid")
+            elif now - self.t_start >= sp.init_timeout - 1e-9:
+                self._go(now, Mode.FAILSAFE, reason or "inputs not valid within init_timeout")
+        elif self.mode is Mode.FAILSAFE:
+            if healthy:
+                self.valid_time += dt
+                if self.valid_time >= sp.recovery_time - 1e-9:
+                    self._go(now, self._normal(degraded, speed_ok), "recovered")
+            else:
+                self.valid_time = 0.0
+        else:
+            if not healthy:
+                self._go(now, Mode.FAILSAFE, reason or "required input lost")
+            else:
+                self._go(now, self._normal(degraded, speed_ok), reason)
+        m = self.mode
+        control = m in (Mode.ACTIVE, Mode.DEGRADED) and speed_ok
+        scale = sp.degraded_pressure_scale if m is Mode.DEGRADED else 1.0
+        return Decision(m, control, bool(use_measured and m is Mode.DEGRADED), scale)
+
+    @staticmethod
+    def _normal(degraded: bool, speed_ok: bool) -> Mode:
+        if degraded:
+            return Mode.DEGRADED
+        return Mode.ACTIVE if speed_ok else Mode.STANDBY
