@@ -228,6 +228,7 @@ class _MsgStats:
     counter_jumps: int = 0
     counter_lost: int = 0
     last_counter: int | None = None
+    rejected_since_good: int = 0
     periods: Sample = field(default_factory=lambda: Sample(SAMPLE_CAP, np.float64))
 
 
@@ -373,10 +374,10 @@ class LogAnalyzer:
                 for r in bad[: max(0, MAX_EVENTS - len(self.dlc_events))].tolist():
                     self.dlc_events.append({"t_s": int(ts[r]), "line": int(fa.line[r]), "message": md.name,
                                             "detail": f"DLC {int(fa.dlc[r])}, expected {md.length}"})
-                rows = rows[good_len]
-            if md.data_ids is not None and rows.size:
-                rows = self._e2e(st, md, fa, rows)
-            rows_ok[md.name] = rows
+            if md.data_ids is not None:
+                rows_ok[md.name] = self._e2e(st, md, fa, rows, good_len)
+            else:
+                rows_ok[md.name] = rows[good_len]
         self._rollover(fa, rows_ok)
         if self.reestimate is not None:
             self.reestimate.feed(fa, rows_ok)
@@ -446,40 +447,55 @@ class LogAnalyzer:
                 st.missing += int((np.rint(p[big] / st.cycle) - 1).sum())
         st.periods.add(p)
 
-    def _e2e(self, st: _MsgStats, md, fa: FrameArrays, rows: np.ndarray) -> np.ndarray:
-        data = fa.data[rows]
-        crc = profile2_crc_vec(data, md.data_ids, md.length)
-        bad = crc != data[:, 0]
-        if bad.any():
-            st.crc_errors += int(bad.sum())
-            for r in rows[bad][: max(0, MAX_EVENTS - len(self.e2e_events))].tolist():
-                self.e2e_events.append({"t_s": int(fa.ts_ns[r]), "line": int(fa.line[r]), "message": md.name,
-                                        "kind": "crc", "detail": f"CRC 0x{int(fa.data[r, 0]):02X} does not match"})
-            rows = rows[~bad]
-            data = data[~bad]
-        if rows.size == 0:
-            return rows
-        c = (data[:, 1] & 0x0F).astype(np.int16)
+    def _e2e(self, st: _MsgStats, md, fa: FrameArrays, rows: np.ndarray, good_len: np.ndarray) -> np.ndarray:
+        """CRC and alive-counter checks; returns the rows that pass (DLC and CRC good).
+
+        The counter is followed over the accepted frames; each rejected frame (wrong DLC
+        or CRC) between two accepted ones is taken to have used one counter value, so a
+        corrupted frame is counted once, as a CRC (or DLC) error, not again as a jump."""
+        good = good_len.copy()
+        lr = rows[good_len]
+        if lr.size:
+            data = fa.data[lr]
+            crc = profile2_crc_vec(data, md.data_ids, md.length)
+            bad = crc != data[:, 0]
+            if bad.any():
+                st.crc_errors += int(bad.sum())
+                for r in lr[bad][: max(0, MAX_EVENTS - len(self.e2e_events))].tolist():
+                    self.e2e_events.append({"t_s": int(fa.ts_ns[r]), "line": int(fa.line[r]), "message": md.name,
+                                            "kind": "crc", "detail": f"CRC 0x{int(fa.data[r, 0]):02X} does not match"})
+                good[np.flatnonzero(good_len)[bad]] = False
+        pos = np.flatnonzero(good)          # positions of accepted frames among this chunk's rows
+        ok_rows = rows[pos]
+        if pos.size == 0:
+            st.rejected_since_good += rows.size
+            return ok_rows
+        c = (fa.data[ok_rows, 1] & 0x0F).astype(np.int16)
+        skipped = np.diff(pos, prepend=-1) - 1     # rejected frames before each accepted one
+        skipped[0] += st.rejected_since_good
+        st.rejected_since_good = int(rows.size - 1 - pos[-1])
         if st.last_counter is not None:
             cc = np.concatenate(([st.last_counter], c))
-            rr = np.concatenate(([-1], rows))
+            rr = np.concatenate(([-1], ok_rows))
+            sk = skipped
         else:
-            cc, rr = c, rows
+            cc, rr, sk = c, ok_rows, skipped[1:]
         st.last_counter = int(c[-1])
         if cc.size >= 2:
             d = np.diff(cc) % 16
             rep = d == 0
-            jmp = d > 1
+            dj = d - sk
+            jmp = dj > 1
             st.counter_repeated += int(rep.sum())
             st.counter_jumps += int(jmp.sum())
-            st.counter_lost += int((d[jmp] - 1).sum())
+            st.counter_lost += int((dj[jmp] - 1).sum())
             if (rep | jmp).any() and len(self.e2e_events) < MAX_EVENTS:
                 for j in np.flatnonzero(rep | jmp)[: MAX_EVENTS - len(self.e2e_events)].tolist():
                     r = int(rr[j + 1])
                     kind = "counter_repeated" if d[j] == 0 else "counter_jump"
                     self.e2e_events.append({"t_s": int(fa.ts_ns[r]), "line": int(fa.line[r]), "message": md.name,
                                             "kind": kind, "detail": f"counter {int(cc[j])} -> {int(cc[j + 1])}"})
-        return rows
+        return ok_rows
 
     # -- rollover view ------------------------------------------------------------------------------
     def _sig(self, fa, rows_ok, msg, names):

@@ -505,7 +505,8 @@ class MessageDecoder:
             r = (src >> np.uint64(sig.shift)) & np.uint64((1 << sig.length) - 1)
         if sig.is_float:
             if sig.length == 32:
-                return r.astype(np.uint32).view(np.float32).astype(np.float64)
+                with np.errstate(invalid="ignore"):   # NaN payloads stay NaN
+                    return r.astype(np.uint32).view(np.float32).astype(np.float64)
             if sig.length == 64:
                 return r.view(np.float64)
             raise ValueError(f"{self.name}.{sig.name}: float signal of {sig.length} bits")
