@@ -111,3 +111,41 @@ def write_synth_candump(path: str | os.PathLike, n_frames: int, t0: float = 1_70
             written += take
             tile_no += 1
     return written
+
+
+SENSOR_ORDER = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", "PlantTruthB", "PlantTruthC")
+
+
+def record_open_loop(duration_s: float = 6.0, law: str = "paper", calibration=None, seed: int = 0,
+                     rate_hz: float = 100.0) -> list[can.Message]:
+    """An open-loop lock-step recording: the synthetic sensor frames of each tick, then
+    ``Sync(k)``, then what the real firmware (:class:`firmware_py.rcu.Rcu`) sends in
+    answer, in the closed-loop runner's order (for replay tests until a plant is at hand:
+    the brake pressures do not react to the commands). Log time = SimTime."""
+    from firmware_py.calibration import load_calibration
+    from firmware_py.rcu import Rcu
+    from tools.replay import ReplayBus
+
+    contract = load_contract()
+    enc = FrameEncoder(contract)
+    cal = calibration if calibration is not None and not isinstance(calibration, (str, os.PathLike)) \
+        else load_calibration(calibration)
+    bus = ReplayBus()
+    rcu = Rcu(bus, cal, law=law, rate_hz=rate_hz, contract=contract)
+    n = int(round(duration_s / TICK))
+    out: list[can.Message] = []
+    for k, vals in enumerate(synth_ticks(n, seed)):
+        t = round(k * TICK, 6)
+        for name in SENSOR_ORDER:
+            m = enc.encode(name, vals[name], timestamp=t)
+            out.append(m)
+            if name not in ("PlantTruthA", "PlantTruthB", "PlantTruthC"):
+                bus.rx.append(m)
+        s = enc.encode("Sync", vals["Sync"], timestamp=t)
+        out.append(s)
+        bus.rx.append(s)
+        rcu.service_sync()
+        out.extend(bus.tx)
+        bus.tx = []
+    bus.shutdown()
+    return out

@@ -1,0 +1,422 @@
+"""``trike replay LOG``: run the firmware on a log's sensor frames and diff its commands.
+
+Like openpilot's process replay: the real :class:`firmware_py.rcu.Rcu` is fed the input
+frames of a recorded log (``Sync``, ``Steering``, ``Imu``, ``WheelSpeeds``,
+``BrakeStatus``: every frame with those IDs, corrupted ones included, in file order — what
+the RCU's receive filter let through when the log was made), in simulated time, and the
+``BrakeCmd`` / ``RcuStatus`` / ``RcuEstimate`` frames it sends are compared with the ones
+in the log, frame by frame (k-th sent against k-th logged).
+
+The Rcu gets an in-process bus (:class:`ReplayBus`: a queue, no thread, no wall clock),
+so a replay is deterministic and runs as fast as the controller computes.
+
+Clock (``--clock``):
+- ``sync`` (default, for lock-step logs from ``trike sim`` / ``trike hil --clock lockstep``):
+  the frames are queued in log order and each ``Sync`` runs one cycle at its SimTime
+  (:meth:`Rcu.service_sync`), exactly as the closed-loop runner does.
+- ``log`` (free-running logs): one :meth:`Rcu.cycle` at the log time of each logged
+  ``BrakeCmd``, with the input frames logged before it.
+
+Compared: every signal of the three output messages except the E2E ``CRC``/``Counter`` and
+``RcuStatus.DeadlineMisses`` (wall-clock dependent; ``--compare-all`` includes them).
+``--tolerance`` is an absolute tolerance in physical units: ``0`` (default) means
+bit-exact; ``--tolerance RiControl=0.002`` or ``--tolerance RcuStatus.RiControl=0.002`` sets
+one signal. The exit status is 0 when everything is within tolerance and the frame counts
+agree, 1 otherwise.
+
+JSON keys (``--json``): ``log``, ``law``, ``calibration``, ``rate_hz``, ``clock``,
+``inputs_fed``, ``cycles``, ``frames`` (``{message: {log, replay, compared}}``),
+``signals`` (``{"Msg.Signal": {max_abs_dev, n_diff, tolerance, first_diff:
+{index, t_s, line, log, replay} | null}}``), ``first_difference`` (the earliest over all
+signals, or null), ``identical_payloads`` (every compared frame byte-identical),
+``passed``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections import deque
+from pathlib import Path
+
+import can
+import numpy as np
+
+from tools.fast_decode import SignalDecoder
+from tools.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
+
+INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")
+IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
+
+
+class ReplayBus(can.BusABC):
+    """In-process bus for one node: frames queued by the replay, frames sent collected."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="replay")
+        self.rx: deque[can.Message] = deque()
+        self.tx: list[can.Message] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:  # type: ignore[override]
+        return self.rx.popleft() if self.rx else None
+
+    def _recv_internal(self, timeout):  # pragma: no cover - recv is overridden
+        return (self.rx.popleft() if self.rx else None), True
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.tx.append(msg)
+
+    def shutdown(self) -> None:
+        super().shutdown()
+
+
+def _detect(frames: FrameArrays, dec: SignalDecoder) -> tuple[str | None, float | None]:
+    """Law (from RcuStatus.ControlLaw) and control rate (from the Sync period) of a log."""
+    law = None
+    rows = dec.split(frames)
+    r = rows.get("RcuStatus")
+    if r is not None and r.size:
+        md = dec.messages["RcuStatus"]
+        if "ControlLaw" in {s.name for s in md.signals}:
+            code = int(md.decode_data(frames.data[r[:1]], {"ControlLaw"})["ControlLaw"][0])
+            choices = dec.db.get_message_by_name("RcuStatus").get_signal_by_name("ControlLaw").choices or {}
+            name = choices.get(code)
+            law = str(name).lower() if name is not None else None
+    rate = None
+    r = rows.get("Sync")
+    if r is not None and r.size > 2:
+        p = float(np.median(np.diff(frames.ts_ns[r]))) / 1e9
+        if p > 0:
+            rate = round(1.0 / p, 3)
+    return law, rate
+
+
+class ReplayEngine:
+    """The firmware on a :class:`ReplayBus`; :meth:`feed` takes FrameArrays in log order."""
+
+    def __init__(self, calibration=None, law: str = "paper", rate_hz: float = 100.0,
+                 clock: str = "sync", contract=None) -> None:
+        from dbc.codec import load_contract
+        from firmware_py.calibration import load_calibration
+        from firmware_py.rcu import Rcu
+
+        if clock not in ("sync", "log"):
+            raise ValueError(f"--clock {clock!r}: choose sync or log")
+        if calibration is None or isinstance(calibration, (str, os.PathLike)):
+            calibration = load_calibration(calibration)
+        self.calibration = calibration
+        self.contract = contract or load_contract()
+        self.bus = ReplayBus()
+        self.rcu = Rcu(self.bus, calibration, law=law, rate_hz=rate_hz, contract=self.contract)
+        self.law = law
+        self.rate_hz = rate_hz
+        self.clock = clock
+        self.input_ids = {self.contract[n].frame_id for n in INPUTS}
+        self.sync_id = self.contract["Sync"].frame_id
+        self.cmd_id = self.contract["BrakeCmd"].frame_id
+        self.inputs_fed = 0
+        self.cycles = 0
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+    def feed(self, fa: FrameArrays) -> list[can.Message]:
+        """Queue the input frames of ``fa``; run the cycles; return the frames sent."""
+        std = (fa.flags & (FLAG_EXT | FLAG_ERR | FLAG_RTR)) == 0
+        ids = np.array(sorted(self.input_ids | ({self.cmd_id} if self.clock == "log" else set())), np.uint32)
+        sel = np.flatnonzero(std & np.isin(fa.can_id, ids))
+        rx = self.bus.rx
+        cid = fa.can_id
+        for i in sel.tolist():
+            f = int(cid[i])
+            if f == self.cmd_id and self.clock == "log":
+                if f not in self.input_ids:
+                    self.rcu.cycle(int(fa.ts_ns[i]) / 1e9)
+                    self.cycles += 1
+                    continue
+            n = int(fa.dlc[i])
+            rx.append(can.Message(timestamp=int(fa.ts_ns[i]) / 1e9, arbitration_id=f, is_extended_id=False,
+                                  dlc=n, data=fa.data[i, :min(n, 8)].tobytes()))
+            self.inputs_fed += 1
+            if f == self.sync_id and self.clock == "sync":
+                self.cycles += self.rcu.service_sync()
+        out = self.bus.tx
+        self.bus.tx = []
+        return out
+
+
+class _Comparator:
+    """Pairs the k-th sent frame of each output message with the k-th logged one."""
+
+    def __init__(self, dec: SignalDecoder, tolerances: dict[str, float], default_tol: float,
+                 ignored: tuple[str, ...]) -> None:
+        self.dec = dec
+        self.pending_log = {n: [] for n in OUTPUTS}     # list of (ts, line, data[m,8]) blocks
+        self.pending_rep = {n: [] for n in OUTPUTS}     # list of data[m,8] blocks
+        self.n_log = {n: 0 for n in OUTPUTS}
+        self.n_rep = {n: 0 for n in OUTPUTS}
+        self.n_cmp = {n: 0 for n in OUTPUTS}
+        self.identical = True
+        self.sig = {}
+        for n in OUTPUTS:
+            md = dec.messages[n]
+            for s in md.signals:
+                full = f"{n}.{s.name}"
+                if s.name in ignored or full in ignored:
+                    continue
+                tol = tolerances.get(full, tolerances.get(s.name, default_tol))
+                self.sig[full] = {"max_abs_dev": 0.0, "n_diff": 0, "tolerance": tol, "first_diff": None}
+        self.t0: int | None = None
+
+    def add_log(self, fa: FrameArrays) -> None:
+        if self.t0 is None and len(fa):
+            self.t0 = int(fa.ts_ns.min())
+        rows = self.dec.split(fa)
+        for n in OUTPUTS:
+            r = rows[n]
+            if r.size:
+                self.pending_log[n].append((fa.ts_ns[r], fa.line[r], fa.data[r]))
+                self.n_log[n] += r.size
+
+    def add_replay(self, msgs: list[can.Message], contract) -> None:
+        by = {contract[n].frame_id: n for n in OUTPUTS}
+        buf = {n: [] for n in OUTPUTS}
+        for m in msgs:
+            n = by.get(m.arbitration_id)
+            if n is not None:
+                buf[n].append(bytes(m.data).ljust(8, b"\0"))
+        for n, lst in buf.items():
+            if lst:
+                self.pending_rep[n].append(np.frombuffer(b"".join(lst), np.uint8).reshape(-1, 8))
+                self.n_rep[n] += len(lst)
+
+    def compare(self) -> None:
+        for n in OUTPUTS:
+            if not self.pending_log[n] or not self.pending_rep[n]:
+                continue
+            ts = np.concatenate([b[0] for b in self.pending_log[n]])
+            ln = np.concatenate([b[1] for b in self.pending_log[n]])
+            dl = np.concatenate([b[2] for b in self.pending_log[n]])
+            dr = np.concatenate(self.pending_rep[n])
+            k = min(dl.shape[0], dr.shape[0])
+            a, b = dl[:k], dr[:k]
+            if not np.array_equal(a, b):
+                self.identical = False
+            md = self.dec.messages[n]
+            va, vb = md.decode_data(a), md.decode_data(b)
+            base = self.n_cmp[n]
+            for sname in va:
+                key = f"{n}.{sname}"
+                st = self.sig.get(key)
+                if st is None:
+                    continue
+                x, y = va[sname].astype(np.float64), vb[sname].astype(np.float64)
+                dev = np.abs(x - y)
+                dev[np.isnan(x) & np.isnan(y)] = 0.0
+                dev[np.isnan(dev)] = math.inf
+                if dev.size:
+                    st["max_abs_dev"] = max(st["max_abs_dev"], float(dev.max()))
+                bad = np.flatnonzero(dev > st["tolerance"])
+                if bad.size:
+                    st["n_diff"] += int(bad.size)
+                    if st["first_diff"] is None:
+                        j = int(bad[0])
+                        st["first_diff"] = {"index": base + j, "t_s": round((int(ts[j]) - (self.t0 or 0)) / 1e9, 6),
+                                            "line": int(ln[j]), "log": float(x[j]), "replay": float(y[j])}
+            self.n_cmp[n] += k
+            self.pending_log[n] = [(ts[k:], ln[k:], dl[k:])] if dl.shape[0] > k else []
+            self.pending_rep[n] = [dr[k:]] if dr.shape[0] > k else []
+
+
+def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None, rate_hz: float | None = None,
+               clock: str = "sync", tolerances: dict[str, float] | None = None, default_tolerance: float = 0.0,
+               compare_all: bool = False, dbc=None) -> dict:
+    """Replay ``path`` through the firmware and compare; returns the report dict."""
+    import cantools
+    from dbc import DBC_PATH
+    from dbc.codec import load_contract
+
+    contract = load_contract(dbc)
+    dec = SignalDecoder(cantools.database.load_file(str(dbc or DBC_PATH)))
+    chunks = iter_log_chunks(path)
+    first = next(chunks, None)
+    det_law, det_rate = _detect(first.frames, dec) if first is not None else (None, None)
+    law = law or det_law or "paper"
+    rate = rate_hz or det_rate or 100.0
+    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract)
+    cmp = _Comparator(dec, tolerances or {}, default_tolerance, () if compare_all else IGNORED)
+
+    def step(ch):
+        cmp.add_log(ch.frames)
+        cmp.add_replay(eng.feed(ch.frames), contract)
+        cmp.compare()
+
+    try:
+        if first is not None:
+            step(first)
+            for ch in chunks:
+                step(ch)
+    finally:
+        eng.close()
+    frames = {n: {"log": cmp.n_log[n], "replay": cmp.n_rep[n], "compared": cmp.n_cmp[n]} for n in OUTPUTS}
+    firsts = [dict(v["first_diff"], signal=k) for k, v in cmp.sig.items() if v["first_diff"] is not None]
+    firsts.sort(key=lambda d: (d["line"], d["signal"]))
+    for v in cmp.sig.values():
+        if not math.isfinite(v["max_abs_dev"]):
+            v["max_abs_dev"] = None if math.isnan(v["max_abs_dev"]) else 1e300
+    counts_ok = all(v["log"] == v["replay"] for v in frames.values())
+    within = all(v["n_diff"] == 0 for v in cmp.sig.values())
+    return {
+        "log": str(path), "law": law, "calibration": str(getattr(eng.calibration, "source", "") or calibration),
+        "rate_hz": rate, "clock": clock, "inputs_fed": eng.inputs_fed, "cycles": eng.cycles,
+        "frames": frames,
+        "signals": {k: {"max_abs_dev": v["max_abs_dev"], "n_diff": v["n_diff"], "tolerance": v["tolerance"],
+                        "first_diff": v["first_diff"]} for k, v in cmp.sig.items()},
+        "first_difference": firsts[0] if firsts else None,
+        "identical_payloads": bool(cmp.identical and counts_ok),
+        "passed": bool(counts_ok and within),
+    }
+
+
+class OfflineReestimator:
+    """RI recomputed offline for ``trike analyze --reestimate``: the firmware run on the
+    log's sensor frames (a replay), its RcuStatus.RiControl against the logged one."""
+
+    def __init__(self, calibration=None, law: str | None = None) -> None:
+        self.calibration = calibration
+        self.law = law
+        self.engine: ReplayEngine | None = None
+        self.reason = ""
+        self.t: list[np.ndarray] = []
+        self.ri: list[np.ndarray] = []
+        self.logged: list[np.ndarray] = []
+        self.peak = 0.0
+        self.max_diff = 0.0
+        self._pend_log = np.zeros(0)
+        self._pend_rep = np.zeros(0)
+        self._pend_t = np.zeros(0, np.int64)
+
+    @classmethod
+    def create(cls, calibration=None, law: str | None = None) -> "OfflineReestimator":
+        return cls(calibration, law)
+
+    def feed(self, fa: FrameArrays, rows_ok: dict) -> None:
+        if self.reason:
+            return
+        dec = None
+        if self.engine is None:
+            try:
+                import cantools
+                from dbc import DBC_PATH
+                dec = SignalDecoder(cantools.database.load_file(str(DBC_PATH)))
+                law, rate = _detect(fa, dec)
+                self.engine = ReplayEngine(self.calibration, law=self.law or law or "paper", rate_hz=rate or 100.0)
+                self._dec = dec
+            except ImportError as exc:
+                self.reason = f"firmware not available: {exc}"
+                return
+        out = self.engine.feed(fa)
+        sid = self.engine.contract["RcuStatus"].frame_id
+        md = self._dec.messages["RcuStatus"]
+        rs = [m for m in out if m.arbitration_id == sid]
+        if rs:
+            data = np.frombuffer(b"".join(bytes(m.data) for m in rs), np.uint8).reshape(-1, 8)
+            ri = md.decode_data(data, {"RiControl"})["RiControl"]
+            t = np.array([int(round(m.timestamp * 1e9)) for m in rs], np.int64)
+            self.t.append(t)
+            self.ri.append(ri)
+            self.peak = max(self.peak, float(np.abs(ri).max()))
+            self._pend_rep = np.concatenate((self._pend_rep, ri))
+        r = rows_ok.get("RcuStatus")
+        if r is not None and r.size:
+            self._pend_log = np.concatenate((self._pend_log, md.decode_data(fa.data[r], {"RiControl"})["RiControl"]))
+        k = min(self._pend_log.size, self._pend_rep.size)
+        if k:
+            self.max_diff = max(self.max_diff, float(np.abs(self._pend_log[:k] - self._pend_rep[:k]).max()))
+            self._pend_log, self._pend_rep = self._pend_log[k:], self._pend_rep[k:]
+
+    def summary(self, analyzer=None) -> dict:
+        if self.reason or self.engine is None:
+            return {"available": False, "reason": self.reason or "no frames"}
+        self.engine.close()
+        return {"available": True, "peak_abs": round(self.peak, 4), "max_abs_diff_vs_log": round(self.max_diff, 6),
+                "cycles": self.engine.cycles, "law": self.engine.law, "reason": ""}
+
+    def series(self):
+        if not self.t:
+            return None
+        t = np.concatenate(self.t)
+        # RCU output timestamps are SimTime: shift them onto the log's clock when it differs
+        return t, np.concatenate(self.ri)
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI
+
+def _parse_tolerances(items: list[str]) -> tuple[float, dict[str, float]]:
+    default = 0.0
+    per: dict[str, float] = {}
+    for it in items or []:
+        for part in it.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if "=" in part:
+                k, v = part.split("=", 1)
+                per[k.strip()] = float(v)
+            else:
+                default = float(part)
+    return default, per
+
+
+def format_report(rep: dict) -> str:
+    L = [f"replay {rep['log']}: law {rep['law']}, {rep['rate_hz']:g} Hz, clock {rep['clock']}, "
+         f"{rep['inputs_fed']} input frames, {rep['cycles']} cycles"]
+    for n, d in rep["frames"].items():
+        mark = "" if d["log"] == d["replay"] else "   <-- count differs"
+        L.append(f"  {n:<12} log {d['log']:>7}  replay {d['replay']:>7}  compared {d['compared']:>7}{mark}")
+    L.append(f"  {'signal':<34}{'max |dev|':>12}{'tolerance':>11}{'frames off':>11}  first difference")
+    for k, v in rep["signals"].items():
+        fdiff = v["first_diff"]
+        fd = "" if fdiff is None else f"frame {fdiff['index']} (line {fdiff['line']}, t={fdiff['t_s']:.3f} s): log {fdiff['log']:g}, replay {fdiff['replay']:g}"
+        L.append(f"  {k:<34}{(v['max_abs_dev'] if v['max_abs_dev'] is not None else math.nan):>12.6g}{v['tolerance']:>11g}{v['n_diff']:>11}  {fd}")
+    L.append("PASS: the firmware reproduces the log" + (" bit for bit" if rep["identical_payloads"] else " within tolerance")
+             if rep["passed"] else "FAIL: the firmware's outputs differ from the log beyond tolerance")
+    return "\n".join(L)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = """examples:
+  trike replay tests/data/ref_dlc_paper.log                 # exact: any change of a decision fails
+  trike replay run.log --law threshold --json                # override the law recorded in RcuStatus
+  trike replay run.log --calibration my_cal.toml --tolerance 0.01
+  trike replay run.log --tolerance RiControl=0.002 --tolerance PressureDemandLeft=0.5
+  trike replay hil.log --clock log                           # free-running (not lock-step) logs
+
+Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they differ."""
+    parser.add_argument("log", type=Path, help="recorded log (candump -L or any python-can format)")
+    parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
+    parser.add_argument("--law", choices=("paper", "threshold", "off"), default=None,
+                        help="control law (default: the one recorded in RcuStatus.ControlLaw)")
+    parser.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: from the Sync period)")
+    parser.add_argument("--clock", choices=("sync", "log"), default="sync",
+                        help="sync: one cycle per Sync at its SimTime (lock-step logs); log: one cycle per logged BrakeCmd")
+    parser.add_argument("--tolerance", action="append", default=[],
+                        help="absolute tolerance: a number for all signals, or SIGNAL=TOL / MSG.SIGNAL=TOL (repeatable); default 0 = exact")
+    parser.add_argument("--compare-all", action="store_true", help="also compare CRC, Counter and DeadlineMisses")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    default, per = _parse_tolerances(args.tolerance)
+    rep = replay_log(args.log, calibration=args.calibration, law=args.law, rate_hz=args.rate, clock=args.clock,
+                     tolerances=per, default_tolerance=default, compare_all=args.compare_all)
+    if args.json:
+        json.dump(rep, sys.stdout, allow_nan=False, default=str)
+        print()
+    else:
+        print(format_report(rep))
+    return 0 if rep["passed"] else 1
