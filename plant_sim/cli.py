@@ -1,0 +1,87 @@
+"""``trike plant``: the plant (vehicle, sensors, brake unit) as a CAN node."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+EPILOG = """\
+examples:
+  # plant on SocketCAN, real time, the paper's double lane change at 13.9 m/s
+  trike plant --interface socketcan --channel vcan0 --maneuver dlc
+
+  # lock-step with an RCU in another process (advances only when its BrakeCmd is in)
+  trike plant -i socketcan -c vcan0 --clock lockstep --maneuver fishhook --amplitude 6
+
+  # the loaded vehicle with the CoG off-centre, ISO 3888-1 driver, summary as JSON
+  trike plant -i socketcan -c vcan0 --vehicle loaded_offset_cog --maneuver iso3888-1 --json
+
+  # a steering profile from a file (time s, delta deg)
+  trike plant -i socketcan -c vcan0 --maneuver csv:steer.csv --duration 8
+
+manoeuvres: dlc, iso3888-1, fishhook, step-steer, sine-dwell, ramp-steer, constant, csv:FILE
+(amplitude in degrees at the road wheel, + = left). Vehicles: a TOML path or a bundled
+name (paper_table1, loaded_offset_cog). Frames: Steering, Imu, WheelSpeeds, BrakeStatus,
+PlantTruthA/B/C and Sync every 10 ms; consumes BrakeCmd.
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from dbc.bus import add_bus_arguments
+
+    parser.epilog = EPILOG
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    add_bus_arguments(parser)
+    g = parser.add_argument_group("plant")
+    g.add_argument("--vehicle", default=None,
+                   help="vehicle TOML file or bundled name (default: paper_table1)")
+    g.add_argument("--maneuver", "-m", default="dlc", help="steering manoeuvre (default: dlc)")
+    g.add_argument("--speed", type=float, default=13.9, help="initial speed, m/s (default: 13.9)")
+    g.add_argument("--amplitude", type=float, default=None,
+                   help="steer amplitude, deg at the road wheel, signed (default: the manoeuvre's)")
+    g.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the manoeuvre's)")
+    g.add_argument("--seed", type=int, default=0, help="sensor noise seed (default: 0)")
+    g.add_argument("--clock", choices=("real", "lockstep"), default="real",
+                   help="real: wall-clock 100 Hz; lockstep: wait for the RCU's BrakeCmd each Sync")
+    g.add_argument("--lockstep-timeout", type=float, default=1.0,
+                   help="lock-step: seconds to wait for a BrakeCmd before advancing anyway (default: 1)")
+    g.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dbc.bus import open_bus
+    from dbc.codec import load_contract
+
+    from .maneuvers import make_maneuver
+    from .node import run_plant
+    from .params import load_vehicle
+
+    vehicle = load_vehicle(args.vehicle)
+    maneuver = make_maneuver(args.maneuver, amplitude_deg=args.amplitude, speed=args.speed,
+                             duration=args.duration)
+    contract = load_contract()
+    kw = {}
+    if (args.interface or "virtual") == "virtual":
+        kw["preserve_timestamps"] = True   # frame timestamps are simulated time
+    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(["BrakeCmd"]),
+                   bitrate=getattr(args, "bitrate", None), **kw)
+    try:
+        res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
+                        duration=maneuver.duration, lockstep_timeout=args.lockstep_timeout)
+    finally:
+        bus.shutdown()
+    if args.json:
+        json.dump(res, sys.stdout, default=str)
+        sys.stdout.write("\n")
+    else:
+        st = res["stats"]
+        print(f"trike plant: {res['maneuver']} {res['amplitude_deg']:+.2f} deg at {res['speed']:.1f} m/s, "
+              f"{res['vehicle']}, {res['clock']} clock: {res['outcome']}")
+        print(f"  simulated {res['sim_time']:.2f} s in {res['wall_time']:.2f} s "
+              f"(x{res['real_time_factor']:.2f}), overruns {res['overruns']}, "
+              f"lock-step timeouts {res['lockstep_timeouts']}")
+        print(f"  peak |RI| {st['max_abs_ri']:.3f}, lift time {st['lift_time_total']:.3f} s, "
+              f"max wheel lift {100 * st['max_lift_height']:.1f} cm; BrakeCmd accepted "
+              f"{res['brake_unit']['accepted']}, rejected {res['brake_unit']['rejected']}, "
+              f"timeouts {res['brake_unit']['timeouts']}")
+    return 0

@@ -1,0 +1,255 @@
+"""The plant as a CAN node: sensors, brake unit and simulation truth on a python-can bus.
+
+Protocol, once per control period k (the lead's closed-loop runner and HIL rely on it)::
+
+    publish()   Steering, Imu, WheelSpeeds, BrakeStatus, PlantTruthA, PlantTruthB,
+                PlantTruthC, then Sync LAST (SyncCounter = k mod 2^16, SimTime = t_k);
+                every frame is timestamped with the simulated time t_k
+    receive()   drain the bus without blocking; every frame goes to the brake unit;
+                True once a valid BrakeCmd with SyncEcho == this tick's SyncCounter
+                has been seen in this tick
+    advance()   integrate one control period: physics_dt RK4 steps, each with the
+                brake unit's demand and the hydraulics stepped; then k += 1
+
+:func:`run_plant` drives that loop on a wall clock (``real``) or in lock-step with
+the RCU (``lockstep``: advance only once the BrakeCmd for this Sync is in, or after a
+timeout that is counted and reported).
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+
+from .brake_unit import BRAKE_CMD, BrakeUnit
+from .maneuvers import Maneuver, make_maneuver
+from .params import VehicleConfig, load_vehicle
+from .simulation import Plant, Truth
+
+PUBLISH_ORDER = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", "PlantTruthB",
+                 "PlantTruthC", "Sync")
+
+
+class PlantNode:
+    """Plant + sensors + brake unit on ``bus``. See the module docstring."""
+
+    def __init__(self, bus: can.BusABC | None, vehicle: VehicleConfig | str | Path | None = None,
+                 maneuver: Maneuver | str = "dlc", seed: int = 0, control_period: float = 0.01,
+                 physics_dt: float = 0.001, duration: float | None = None, contract=None) -> None:
+        from dbc.codec import FrameDecoder, FrameEncoder, load_contract
+
+        self.bus = bus
+        self.contract = contract or load_contract()
+        cfg = vehicle if isinstance(vehicle, VehicleConfig) else load_vehicle(vehicle)
+        man = make_maneuver(maneuver) if isinstance(maneuver, str) else maneuver
+        n = int(round(control_period / physics_dt))
+        if n < 1 or abs(n * physics_dt - control_period) > 1e-9:
+            raise ValueError(f"control period {control_period} s is not a multiple of physics_dt {physics_dt} s")
+        self.control_period = control_period
+        self.n_sub = n
+        self.duration = float(duration if duration is not None else man.duration)
+        self._end_tick = int(round(self.duration / control_period))
+        self.plant = Plant(cfg, man, seed=seed, physics_dt=physics_dt)
+        self.encoder = FrameEncoder(self.contract)
+        self.brake_unit = BrakeUnit(cfg.brake, self.plant.brakes,
+                                    FrameDecoder(self.contract, consumed={BRAKE_CMD}))
+        self.tick = 0
+        self._cmd_for_tick = False
+        self.truth: Truth = self.plant.truth()
+        self.frames_sent = 0
+
+    # --------------------------------------------------------------- properties
+    @property
+    def t(self) -> float:
+        return self.tick * self.control_period
+
+    @property
+    def sync_counter(self) -> int:
+        return self.tick & 0xFFFF
+
+    @property
+    def done(self) -> bool:
+        return self.tick >= self._end_tick or self.plant.rolled_over
+
+    @property
+    def outcome(self) -> str:
+        return self.plant.outcome
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        return self.plant.stats
+
+    # ------------------------------------------------------------------ frames
+    def frames(self) -> list[can.Message]:
+        """This tick's frames, in publish order (Sync last), timestamped t."""
+        t = self.t
+        pl = self.plant
+        tr = pl.truth()
+        self.truth = tr
+        s = pl.sample_sensors(tr)
+        enc = self.encoder.encode
+        bs = self.brake_unit.status_signals(t)
+        return [
+            enc("Steering", {"SteerAngle": s["SteerAngle"], "SteerRate": s["SteerRate"], "SasStatus": 0},
+                timestamp=t),
+            enc("Imu", {"YawRate": s["YawRate"], "AccelLat": s["AccelLat"], "AccelLong": s["AccelLong"],
+                        "ImuStatus": 0}, timestamp=t),
+            enc("WheelSpeeds", {"WheelSpeedFront": s["WheelSpeedFront"],
+                                "WheelSpeedRearLeft": s["WheelSpeedRearLeft"],
+                                "WheelSpeedRearRight": s["WheelSpeedRearRight"], "WssStatus": 0}, timestamp=t),
+            enc("BrakeStatus", bs, timestamp=t),
+            enc("PlantTruthA", {"RiTrue": tr.ri, "BetaTrue": tr.beta, "FzRearLeftNorm": tr.fz_rl_norm,
+                                "FzRearRightNorm": tr.fz_rr_norm}, timestamp=t),
+            enc("PlantTruthB", {"WheelLiftLeft": int(tr.lift_left), "WheelLiftRight": int(tr.lift_right),
+                                "RolledOver": int(tr.rolled_over), "RollAngle": tr.roll,
+                                "SpeedTrue": tr.speed, "YawRateTrue": tr.yaw_rate,
+                                "FzFrontNorm": tr.fz_f_norm}, timestamp=t),
+            enc("PlantTruthC", {"PosX": tr.x, "PosY": tr.y, "AccelLatTrue": tr.ay}, timestamp=t),
+            enc("Sync", {"SyncCounter": self.sync_counter, "SimTime": t}, timestamp=t),
+        ]
+
+    def publish(self) -> list[can.Message]:
+        """Send this tick's frames (Sync last); returns them."""
+        msgs = self.frames()
+        if self.bus is not None:
+            for m in msgs:
+                self.bus.send(m)
+        self.frames_sent += len(msgs)
+        return msgs
+
+    def handle(self, msg: can.Message) -> bool:
+        """Give one received frame to the brake unit; True if it is the valid BrakeCmd
+        answering this tick's Sync."""
+        res = self.brake_unit.handle_frame(msg, self.t)
+        if res.ok and res.name == BRAKE_CMD and int(res.signals["SyncEcho"]) == self.sync_counter:
+            self._cmd_for_tick = True
+        return self._cmd_for_tick
+
+    def receive(self, timeout: float = 0.0) -> bool:
+        """Drain the bus (non-blocking by default; ``timeout`` > 0 waits that long for the
+        first frame). True once this tick's BrakeCmd has been seen."""
+        if self.bus is None:
+            return self._cmd_for_tick
+        msg = self.bus.recv(timeout=timeout) if timeout > 0 else self.bus.recv(timeout=0)
+        while msg is not None:
+            self.handle(msg)
+            msg = self.bus.recv(timeout=0)
+        return self._cmd_for_tick
+
+    def advance(self) -> None:
+        """Integrate one control period (brake unit + hydraulics every physics step)."""
+        pl = self.plant
+        bu = self.brake_unit
+        dt = pl.dt
+        t0 = self.t
+        for j in range(self.n_sub):
+            bu.update(t0 + j * dt)
+            pl._substep()
+        self.tick += 1
+        self._cmd_for_tick = False
+
+    def summary(self) -> dict[str, Any]:
+        st = dict(self.plant.stats)
+        bu = self.brake_unit.counters
+        return {
+            "outcome": self.outcome,
+            "sim_time": self.t,
+            "ticks": self.tick,
+            "vehicle": self.plant.config.name,
+            "maneuver": self.plant.maneuver.name,
+            "amplitude_deg": self.plant.maneuver.amplitude_deg,
+            "speed": self.plant.speed0,
+            "seed": self.plant.seed,
+            "stats": st,
+            "brake_unit": {"accepted": bu.accepted, "rejected": bu.rejected,
+                           "rejected_by_status": dict(bu.rejected_by_status), "timeouts": bu.timeouts},
+            "frames_sent": self.frames_sent,
+        }
+
+
+def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None,
+              maneuver: Maneuver | str = "dlc", seed: int = 0, clock: str = "real",
+              duration: float | None = None, lockstep_timeout: float = 1.0,
+              stop: Callable[[], bool] | Any | None = None, control_period: float = 0.01,
+              physics_dt: float = 0.001) -> dict[str, Any]:
+    """Run a :class:`PlantNode` on ``bus`` to the end (duration or rollover).
+
+    ``clock="real"``: publish / receive / advance on the wall clock every control
+    period. Simulated time always advances by exactly one period per tick; if a tick
+    overruns its deadline it is counted (``overruns``) and the schedule is re-based
+    rather than bursting to catch up, so the achieved ``real_time_factor`` (simulated
+    / wall time) is reported honestly - never silently stretched.
+
+    ``clock="lockstep"``: after publish(), wait (blocking recv in small slices) until the
+    RCU's BrakeCmd for this Sync arrives or ``lockstep_timeout`` s pass; a timeout is
+    counted (``lockstep_timeouts``) and the plant advances anyway.
+
+    ``stop``: a callable returning True, or an object with ``is_set()`` (threading.Event),
+    ends the run early. Returns :meth:`PlantNode.summary` plus timing figures.
+    """
+    if clock not in ("real", "lockstep"):
+        raise ValueError(f"clock must be 'real' or 'lockstep', got {clock!r}")
+    node = PlantNode(bus, vehicle, maneuver, seed=seed, control_period=control_period,
+                     physics_dt=physics_dt, duration=duration)
+
+    def stopped() -> bool:
+        if stop is None:
+            return False
+        if hasattr(stop, "is_set"):
+            return bool(stop.is_set())
+        return bool(stop())
+
+    period = control_period
+    overruns = 0
+    lock_timeouts = 0
+    waits: list[float] = []
+    wall0 = time.monotonic()
+    if clock == "real":
+        from dbc.clock import WallClock
+
+        wc = WallClock()
+        base = wc.now()
+        k0 = 0
+        while not node.done and not stopped():
+            node.publish()
+            deadline = base + (node.tick - k0 + 1) * period
+            # let the RCU answer this Sync, then integrate, then start the next tick
+            wc.sleep_until(deadline - 0.2 * period)
+            node.receive()
+            node.advance()
+            now = wc.now()
+            if now > deadline:
+                overruns += 1
+                base, k0 = now, node.tick        # re-base: no catch-up burst
+            else:
+                wc.sleep_until(deadline)
+    else:
+        while not node.done and not stopped():
+            node.publish()
+            t_wait = time.monotonic()
+            got = node.receive()
+            while not got:
+                left = lockstep_timeout - (time.monotonic() - t_wait)
+                if left <= 0:
+                    lock_timeouts += 1
+                    break
+                got = node.receive(timeout=min(0.005, left))
+            waits.append(time.monotonic() - t_wait)
+            node.advance()
+    node.publish()  # final state, so a log ends with the truth at the end time
+    wall = time.monotonic() - wall0
+    out = node.summary()
+    out.update({
+        "clock": clock,
+        "wall_time": wall,
+        "real_time_factor": node.t / wall if wall > 0 else math.inf,
+        "overruns": overruns,
+        "lockstep_timeouts": lock_timeouts,
+        "lockstep_wait_mean_ms": 1e3 * sum(waits) / len(waits) if waits else 0.0,
+        "lockstep_wait_max_ms": 1e3 * max(waits) if waits else 0.0,
+        "stopped_early": not node.done,
+    })
+    return out
