@@ -427,61 +427,19 @@ def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper"
 
     Returns the RCU summary plus the loop's timing figures.
     """
-    from dbc.clock import FixedRateScheduler, WallClock
-
     if clock not in ("real", "sync"):
         raise ValueError(f"clock = {clock!r}: choose real or sync")
     rcu = Rcu(bus, calibration, law=law, rate_hz=rate_hz, contract=contract)
     stop = stop_event or threading.Event()
     cycle_cpu: list[float] = []
     extra: dict[str, Any] = {"clock": clock}
-    if clock == "real":
-        wall = WallClock()
-        sched = FixedRateScheduler(wall, 1.0 / rate_hz)
-        t_end = None if duration is None else wall.now() + duration
-        gc_was = gc.isenabled()
-        gc.disable()
-        try:
-            while not stop.is_set():
-                t = sched.wait_next()
-                if t_end is not None and t >= t_end:
-                    break
-                rcu.report_deadline_misses(sched.deadline_misses)
-                c0 = time.perf_counter()
-                rcu.cycle(t)
-                cycle_cpu.append(time.perf_counter() - c0)
-                if len(cycle_cpu) > 200_000:
-                    del cycle_cpu[:100_000]
-        finally:
-            if gc_was:
-                gc.enable()
-        lat = sorted(sched.lateness)
-        extra.update(deadline_misses=sched.deadline_misses, skipped=sched.skipped, ticks=sched.ticks,
-                     lateness_us=_percentiles(lat))
-    else:
-        first_sim: float | None = None
-        last_sync_wall: float | None = None
-        last_status_wall = 0.0
-        while not stop.is_set():
-            msg = bus.recv(timeout=0.05)
-            wall_now = time.monotonic()
-            if msg is None:
-                if (last_sync_wall is not None and wall_now - last_sync_wall > sync_timeout
-                        and wall_now - last_status_wall >= 0.1):
-                    rcu.note_sync_lost()
-                    rcu.cycle((rcu.sim_time or 0.0) + (wall_now - last_sync_wall))
-                    last_status_wall = wall_now
-                continue
-            c0 = time.perf_counter()
-            n = rcu.service_sync(first=msg)
-            if n:
-                cycle_cpu.append((time.perf_counter() - c0) / n)
-                last_sync_wall = wall_now
-                if first_sim is None:
-                    first_sim = rcu.sim_time
-                if (duration is not None and first_sim is not None and rcu.sim_time is not None
-                        and rcu.sim_time - first_sim >= duration - 1e-9):
-                    break
+    try:
+        if clock == "real":
+            extra.update(_run_real(rcu, rate_hz, duration, stop, cycle_cpu))
+        else:
+            _run_sync(rcu, bus, duration, stop, cycle_cpu, sync_timeout)
+    except KeyboardInterrupt:
+        extra["interrupted"] = True
     out = rcu.summary()
     out.update(extra)
     out["cycle_cpu_us"] = _percentiles(sorted(cycle_cpu))
@@ -494,3 +452,59 @@ def _percentiles(xs: list[float]) -> dict[str, float | None]:
     def q(p: float) -> float:
         return xs[min(len(xs) - 1, int(p * (len(xs) - 1) + 0.5))] * 1e6
     return {"p50": q(0.5), "p99": q(0.99), "max": xs[-1] * 1e6, "n": len(xs)}
+
+
+def _run_real(rcu: Rcu, rate_hz: float, duration: float | None, stop: threading.Event,
+              cycle_cpu: list[float]) -> dict[str, Any]:
+    from dbc.clock import FixedRateScheduler, WallClock
+
+    wall = WallClock()
+    sched = FixedRateScheduler(wall, 1.0 / rate_hz)
+    t_end = None if duration is None else wall.now() + duration
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        while not stop.is_set():
+            t = sched.wait_next()
+            if t_end is not None and t >= t_end:
+                break
+            rcu.report_deadline_misses(sched.deadline_misses)
+            c0 = time.perf_counter()
+            rcu.cycle(t)
+            cycle_cpu.append(time.perf_counter() - c0)
+            if len(cycle_cpu) > 200_000:
+                del cycle_cpu[:100_000]
+    finally:
+        if gc_was:
+            gc.enable()
+    lat = sorted(sched.lateness)
+    return {"deadline_misses": sched.deadline_misses, "skipped": sched.skipped, "ticks": sched.ticks,
+            "lateness_us": _percentiles(lat)}
+
+
+def _run_sync(rcu: Rcu, bus: can.BusABC, duration: float | None, stop: threading.Event,
+              cycle_cpu: list[float], sync_timeout: float) -> None:
+    first_sim: float | None = None
+    last_sync_wall: float | None = None
+    last_status_wall = 0.0
+    while not stop.is_set():
+        msg = bus.recv(timeout=0.05)
+        wall_now = time.monotonic()
+        if msg is None:
+            # no Sync: keep the status flowing (inputs will time out -> FAILSAFE)
+            if (last_sync_wall is not None and wall_now - last_sync_wall > sync_timeout
+                    and wall_now - last_status_wall >= 0.1):
+                rcu.note_sync_lost()
+                rcu.cycle((rcu.sim_time or 0.0) + (wall_now - last_sync_wall))
+                last_status_wall = wall_now
+            continue
+        c0 = time.perf_counter()
+        n = rcu.service_sync(first=msg)
+        if n:
+            cycle_cpu.append((time.perf_counter() - c0) / n)
+            last_sync_wall = wall_now
+            if first_sim is None:
+                first_sim = rcu.sim_time
+            if (duration is not None and first_sim is not None and rcu.sim_time is not None
+                    and rcu.sim_time - first_sim >= duration - 1e-9):
+                return

@@ -1,0 +1,95 @@
+"""``trike controller``: run the RCU firmware as a CAN node (dispatched by tools/cli.py)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+EPILOG = """\
+examples:
+  trike controller --interface socketcan --channel vcan0
+        100 Hz on the wall clock, paper law (k = -80), Table I calibration
+  trike controller -i socketcan -c vcan0 --law threshold --rate 200 --duration 30 --json
+        threshold law at 200 Hz for 30 s, one JSON summary on stdout at the end
+  trike controller -i virtual -c trike --clock sync --calibration my_trike.toml
+        lock-step: one cycle per Sync frame from the plant (SimTime is the clock)
+
+--duration is wall-clock seconds with --clock real and simulated seconds (Sync SimTime)
+with --clock sync. Without it the node runs until Ctrl-C. Calibration files are checked
+at start-up; a wrong value is an error naming the key and its allowed range.
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from dbc.bus import add_bus_arguments
+
+    parser.epilog = EPILOG
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    add_bus_arguments(parser)
+    parser.add_argument("--calibration", default=None, metavar="FILE",
+                        help="calibration TOML (default: firmware_py/calibration/paper_table1.toml)")
+    parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
+                        help="control law (default: paper)")
+    parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                        help="loop rate, 50..1000 Hz (default: 100)")
+    parser.add_argument("--clock", choices=("real", "sync"), default="real",
+                        help="real: own fixed-rate timer; sync: one cycle per Sync frame (default: real)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (wall with real, simulated with sync)")
+    parser.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dbc.bus import open_bus
+    from dbc.codec import load_contract
+
+    from .calibration import load_calibration
+    from .input_validation import CONSUMED
+    from .rcu import RATE_MAX_HZ, RATE_MIN_HZ, run_controller
+
+    if not (RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ):
+        raise ValueError(f"--rate {args.rate:g}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
+    if args.duration is not None and args.duration <= 0:
+        raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    cal = load_calibration(args.calibration)
+    contract = load_contract()
+    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED),
+                   bitrate=getattr(args, "bitrate", None))
+    try:
+        if not args.json:
+            print(f"trike controller: law={args.law} rate={args.rate:g} Hz clock={args.clock} "
+                  f"calibration={cal.source} bus={bus.channel_info}", file=sys.stderr)
+        result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
+                                duration=args.duration, contract=contract)
+    finally:
+        bus.shutdown()
+    if args.json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        _print_summary(result)
+    return 0
+
+
+def _print_summary(r: dict) -> None:
+    cpu = r.get("cycle_cpu_us", {})
+    print(f"cycles {r['cycles']}  mode {r['mode']}  faults {r['faults'] or '-'}  filter {r['filter_state']}")
+    print(f"deadline misses {r['deadline_misses']}  frames rejected {r['frames_rejected']}  "
+          f"cycle CPU p50/p99/max {_us(cpu.get('p50'))}/{_us(cpu.get('p99'))}/{_us(cpu.get('max'))} us")
+    for name, per in sorted(r["counters"].items()):
+        print(f"  {name:<12} " + "  ".join(f"{k}={v}" for k, v in sorted(per.items())))
+    if r.get("interrupted"):
+        print("(interrupted)")
+
+
+def _us(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="trike controller", description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Calibration loading: Table I values, g = 9.81, and clear errors for bad files."""
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from firmware_py.calibration import (DEFAULT_CALIBRATION, CalibrationError, describe, load_calibration)
+
+
+def test_table_one_values():
+    cal = load_calibration()
+    v = cal.vehicle
+    assert (v.m, v.J, v.l_f, v.l_r, v.b_l, v.b_r, v.h) == (747, 1111, 1.103, 0.922, 0.525, 0.525, 0.54)
+    assert (v.C_alpha_f, v.C_alpha_r) == (120000, 155000)
+    assert v.g == 9.81  # project-wide constant; Table I's 9.8 is noted in the TOML
+    assert v.l == pytest.approx(2.025) and v.b == pytest.approx(1.05)
+    assert cal.control.paper.k == -80
+    assert (cal.control.threshold.ri_on, cal.control.threshold.ri_off) == (0.6, 0.4)
+    assert cal.actuator.brake_gain == 380
+    assert cal.control.min_speed == 3.0
+    assert cal.validation.timeout_cycles == 3
+    assert cal.sensors.yaw_rate == 0.005 and cal.sensors.accel_lat == 0.05
+
+
+def test_bare_name_resolves_in_package():
+    assert load_calibration("paper_table1").vehicle.m == 747
+
+
+def _write(tmp_path: Path, text: str, name: str = "cal.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_out_of_range_names_file_key_and_range(tmp_path):
+    p = _write(tmp_path, 'base = "paper_table1.toml"\n[vehicle]\nm = -5.0\n')
+    with pytest.raises(CalibrationError) as ei:
+        load_calibration(p)
+    msg = str(ei.value)
+    assert str(p) in msg and "vehicle.m" in msg and "-5" in msg and "(50, 5000]" in msg
+
+
+def test_wrong_type_is_an_error(tmp_path):
+    p = _write(tmp_path, 'base = "paper_table1.toml"\n[control.paper]\nk = "-80"\n')
+    with pytest.raises(CalibrationError, match="control.paper.k"):
+        load_calibration(p)
+
+
+def test_unknown_key_is_an_error_not_ignored(tmp_path):
+    p = _write(tmp_path, 'base = "paper_table1.toml"\n[vehicle]\nmass = 700.0\n')
+    with pytest.raises(CalibrationError, match="unknown key.*mass"):
+        load_calibration(p)
+
+
+def test_missing_key_is_an_error_not_defaulted(tmp_path):
+    text = DEFAULT_CALIBRATION.read_text().replace("h = 0.54", "")
+    with pytest.raises(CalibrationError, match=r"missing key\(s\) in \[vehicle\]: h"):
+        load_calibration(_write(tmp_path, text))
+
+
+def test_base_inherits_and_overrides(tmp_path):
+    p = _write(tmp_path, 'base = "paper_table1.toml"\n[vehicle]\nb_l = 0.5\nb_r = 0.55\n')
+    cal = load_calibration(p)
+    assert (cal.vehicle.b_l, cal.vehicle.b_r, cal.vehicle.m) == (0.5, 0.55, 747)
+
+
+def test_hysteresis_order_checked(tmp_path):
+    p = _write(tmp_path, 'base = "paper_table1.toml"\n[control.threshold]\nri_off = 0.7\n')
+    with pytest.raises(CalibrationError, match="ri_off"):
+        load_calibration(p)
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    with pytest.raises(CalibrationError, match="not valid TOML"):
+        load_calibration(_write(tmp_path, "[vehicle\n"))
+    with pytest.raises(CalibrationError, match="not found"):
+        load_calibration(tmp_path / "nope.toml")
+
+
+def test_calibration_error_is_a_value_error():
+    # tools/cli.py turns ValueError into a one-line message without a traceback
+    assert issubclass(CalibrationError, ValueError)
+
+
+def test_replace_is_checked():
+    cal = load_calibration()
+    with pytest.raises(CalibrationError, match="vehicle.h"):
+        cal.replace(vehicle=dataclasses.replace(cal.vehicle, h=-1.0))
+
+
+def test_every_key_is_documented():
+    keys = {k for k, *_ in describe()}
+    assert "vehicle.C_alpha_f" in keys and "control.threshold.ri_on" in keys and "validation.stuck_time" in keys
