@@ -7,8 +7,15 @@ the RCU's receive filter let through when the log was made), in simulated time, 
 ``BrakeCmd`` / ``RcuStatus`` / ``RcuEstimate`` frames it sends are compared with the ones
 in the log, frame by frame (k-th sent against k-th logged).
 
-The Rcu gets an in-process bus (:class:`ReplayBus`: a queue, no thread, no wall clock),
-so a replay is deterministic and runs as fast as the controller computes.
+No thread and no wall clock are involved, so a replay is deterministic and runs as
+fast as the controller computes.
+
+Bus (``--bus``):
+- ``virtual`` (default): every logged frame except the RCU's own goes out on a python-can
+  ``virtual`` bus with a unique channel, and the Rcu reads it through the same receive
+  filters as in ``trike sim`` (:func:`dbc.bus.open_bus` with the RCU's input IDs), so the
+  replay sees the bus exactly as the recorded run did.
+- ``direct``: only the input frames, queued on an in-process :class:`ReplayBus`.
 
 Clock (``--clock``):
 - ``sync`` (default, for lock-step logs from ``trike sim`` / ``trike hil --clock lockstep``):
@@ -24,7 +31,7 @@ bit-exact; ``--tolerance RiControl=0.002`` or ``--tolerance RcuStatus.RiControl=
 one signal. The exit status is 0 when everything is within tolerance and the frame counts
 agree, 1 otherwise.
 
-JSON keys (``--json``): ``log``, ``law``, ``calibration``, ``rate_hz``, ``clock``,
+JSON keys (``--json``): ``log``, ``law``, ``calibration``, ``rate_hz``, ``clock``, ``bus``,
 ``inputs_fed``, ``cycles``, ``frames`` (``{message: {log, replay, compared}}``),
 ``signals`` (``{"Msg.Signal": {max_abs_dev, n_diff, tolerance, first_diff:
 {index, t_s, line, log, replay} | null}}``), ``first_difference`` (the earliest over all
@@ -50,6 +57,7 @@ from tools.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chun
 INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
 OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")
 IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
+_channels = __import__("itertools").count()
 
 
 class ReplayBus(can.BusABC):
@@ -98,18 +106,30 @@ class ReplayEngine:
     """The firmware on a :class:`ReplayBus`; :meth:`feed` takes FrameArrays in log order."""
 
     def __init__(self, calibration=None, law: str = "paper", rate_hz: float = 100.0,
-                 clock: str = "sync", contract=None) -> None:
+                 clock: str = "sync", contract=None, bus: str = "virtual") -> None:
         from dbc.codec import load_contract
         from firmware_py.calibration import load_calibration
         from firmware_py.rcu import Rcu
 
         if clock not in ("sync", "log"):
             raise ValueError(f"--clock {clock!r}: choose sync or log")
+        if bus not in ("virtual", "direct"):
+            raise ValueError(f"--bus {bus!r}: choose virtual or direct")
         if calibration is None or isinstance(calibration, (str, os.PathLike)):
             calibration = load_calibration(calibration)
         self.calibration = calibration
         self.contract = contract or load_contract()
-        self.bus = ReplayBus()
+        self.bus_kind = bus
+        self.output_ids = {self.contract[n].frame_id for n in OUTPUTS}
+        if bus == "virtual":
+            from dbc.bus import open_bus
+            channel = f"trike-replay-{os.getpid()}-{next(_channels)}"
+            kw = dict(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
+            self.feeder = can.Bus(**kw)
+            self.bus = open_bus(consumed_ids=self.contract.ids(INPUTS), **kw)
+        else:
+            self.feeder = None
+            self.bus = ReplayBus()
         self.rcu = Rcu(self.bus, calibration, law=law, rate_hz=rate_hz, contract=self.contract)
         self.law = law
         self.rate_hz = rate_hz
@@ -122,9 +142,40 @@ class ReplayEngine:
 
     def close(self) -> None:
         self.bus.shutdown()
+        if self.feeder is not None:
+            self.feeder.shutdown()
+
+    def _feed_virtual(self, fa: FrameArrays) -> list[can.Message]:
+        """Every logged frame but the RCU's own, sent on a virtual bus that the Rcu
+        reads through the same receive filters as in ``trike sim``."""
+        out: list[can.Message] = []
+        std = (fa.flags & (FLAG_EXT | FLAG_ERR | FLAG_RTR)) == 0
+        own = std & np.isin(fa.can_id, np.array(sorted(self.output_ids), np.uint32))
+        send = self.feeder.send
+        recv = self.feeder.recv
+        log_clock = self.clock == "log"
+        for i in range(len(fa)):
+            f = int(fa.can_id[i])
+            if own[i]:
+                if log_clock and f == self.cmd_id:
+                    self.rcu.cycle(int(fa.ts_ns[i]) / 1e9)
+                    self.cycles += 1
+                    while (m := recv(timeout=0)) is not None:
+                        out.append(m)
+                continue
+            send(fa.message(i))
+            if std[i] and f in self.input_ids:
+                self.inputs_fed += 1
+            if not log_clock and std[i] and f == self.sync_id:
+                self.cycles += self.rcu.service_sync()
+                while (m := recv(timeout=0)) is not None:
+                    out.append(m)
+        return out
 
     def feed(self, fa: FrameArrays) -> list[can.Message]:
         """Queue the input frames of ``fa``; run the cycles; return the frames sent."""
+        if self.feeder is not None:
+            return self._feed_virtual(fa)
         std = (fa.flags & (FLAG_EXT | FLAG_ERR | FLAG_RTR)) == 0
         ids = np.array(sorted(self.input_ids | ({self.cmd_id} if self.clock == "log" else set())), np.uint32)
         sel = np.flatnonzero(std & np.isin(fa.can_id, ids))
@@ -233,7 +284,7 @@ class _Comparator:
 
 def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None, rate_hz: float | None = None,
                clock: str = "sync", tolerances: dict[str, float] | None = None, default_tolerance: float = 0.0,
-               compare_all: bool = False, dbc=None) -> dict:
+               compare_all: bool = False, dbc=None, bus: str = "virtual") -> dict:
     """Replay ``path`` through the firmware and compare; returns the report dict."""
     import cantools
     from dbc import DBC_PATH
@@ -246,7 +297,7 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
     det_law, det_rate = _detect(first.frames, dec) if first is not None else (None, None)
     law = law or det_law or "paper"
     rate = rate_hz or det_rate or 100.0
-    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract)
+    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract, bus=bus)
     cmp = _Comparator(dec, tolerances or {}, default_tolerance, () if compare_all else IGNORED)
 
     def step(ch):
@@ -271,7 +322,7 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
     within = all(v["n_diff"] == 0 for v in cmp.sig.values())
     return {
         "log": str(path), "law": law, "calibration": str(getattr(eng.calibration, "source", "") or calibration),
-        "rate_hz": rate, "clock": clock, "inputs_fed": eng.inputs_fed, "cycles": eng.cycles,
+        "rate_hz": rate, "clock": clock, "bus": bus, "inputs_fed": eng.inputs_fed, "cycles": eng.cycles,
         "frames": frames,
         "signals": {k: {"max_abs_dev": v["max_abs_dev"], "n_diff": v["n_diff"], "tolerance": v["tolerance"],
                         "first_diff": v["first_diff"]} for k, v in cmp.sig.items()},
@@ -297,7 +348,7 @@ class OfflineReestimator:
         self.max_diff = 0.0
         self._pend_log = np.zeros(0)
         self._pend_rep = np.zeros(0)
-        self._pend_t = np.zeros(0, np.int64)
+        self.t_log: list[np.ndarray] = []
 
     @classmethod
     def create(cls, calibration=None, law: str | None = None) -> "OfflineReestimator":
@@ -333,6 +384,7 @@ class OfflineReestimator:
         r = rows_ok.get("RcuStatus")
         if r is not None and r.size:
             self._pend_log = np.concatenate((self._pend_log, md.decode_data(fa.data[r], {"RiControl"})["RiControl"]))
+            self.t_log.append(fa.ts_ns[r])
         k = min(self._pend_log.size, self._pend_rep.size)
         if k:
             self.max_diff = max(self.max_diff, float(np.abs(self._pend_log[:k] - self._pend_rep[:k]).max()))
@@ -348,9 +400,13 @@ class OfflineReestimator:
     def series(self):
         if not self.t:
             return None
-        t = np.concatenate(self.t)
-        # RCU output timestamps are SimTime: shift them onto the log's clock when it differs
-        return t, np.concatenate(self.ri)
+        ri = np.concatenate(self.ri)
+        # the k-th recomputed value is drawn at the log time of the k-th logged RcuStatus
+        # (the firmware stamps its frames with SimTime, which need not be the log's clock)
+        tl = np.concatenate(self.t_log) if self.t_log else np.zeros(0, np.int64)
+        if tl.size >= ri.size:
+            return tl[:ri.size], ri
+        return np.concatenate(self.t), ri
 
 
 # ---------------------------------------------------------------------------------------------
@@ -404,6 +460,9 @@ Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they diffe
     parser.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: from the Sync period)")
     parser.add_argument("--clock", choices=("sync", "log"), default="sync",
                         help="sync: one cycle per Sync at its SimTime (lock-step logs); log: one cycle per logged BrakeCmd")
+    parser.add_argument("--bus", choices=("virtual", "direct"), default="virtual",
+                        help="virtual: every logged frame on a python-can virtual bus read through the RCU's receive "
+                             "filters, as trike sim runs it (default); direct: only the RCU's input frames, queued in-process")
     parser.add_argument("--tolerance", action="append", default=[],
                         help="absolute tolerance: a number for all signals, or SIGNAL=TOL / MSG.SIGNAL=TOL (repeatable); default 0 = exact")
     parser.add_argument("--compare-all", action="store_true", help="also compare CRC, Counter and DeadlineMisses")
@@ -413,7 +472,7 @@ Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they diffe
 def run(args: argparse.Namespace) -> int:
     default, per = _parse_tolerances(args.tolerance)
     rep = replay_log(args.log, calibration=args.calibration, law=args.law, rate_hz=args.rate, clock=args.clock,
-                     tolerances=per, default_tolerance=default, compare_all=args.compare_all)
+                     tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus)
     if args.json:
         json.dump(rep, sys.stdout, allow_nan=False, default=str)
         print()
