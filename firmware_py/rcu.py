@@ -185,27 +185,31 @@ class Rcu:
             self.last_error = f"rx: {type(exc).__name__}: {exc}"
         self._run(now)
 
-    def service_sync(self, first: can.Message | None = None) -> int:
+    def service_sync(self, first: can.Message | None = None, max_cycles: int | None = None) -> int:
         """Lock-step: drain the bus; each valid ``Sync`` runs one cycle at its SimTime
         with the frames that arrived before it. ``first`` is a frame already taken off
-        the bus by the caller. Returns the number of cycles run."""
+        the bus by the caller; ``max_cycles`` stops draining after that many cycles (the
+        rest stays queued). Returns the number of cycles run."""
         self._ran = 0
         try:
             if first is not None:
                 self._ingest(first, sync=True)
-            self._drain(sync=True)
+            if max_cycles is None or self._ran < max_cycles:
+                self._drain(sync=True, max_cycles=max_cycles)
         except Exception as exc:
             self._count("rcu", "exception")
             self.last_error = f"rx: {type(exc).__name__}: {exc}"
         return self._ran
 
-    def _drain(self, sync: bool) -> None:
+    def _drain(self, sync: bool, max_cycles: int | None = None) -> None:
         recv = self._bus.recv
         for _ in range(MAX_FRAMES_PER_DRAIN):
             msg = recv(timeout=0)
             if msg is None:
                 return
             self._ingest(msg, sync)
+            if max_cycles is not None and self._ran >= max_cycles:
+                return
 
     def _ingest(self, msg: can.Message, sync: bool) -> None:
         res = self._dec.decode(msg)
@@ -499,7 +503,7 @@ def _run_sync(rcu: Rcu, bus: can.BusABC, duration: float | None, stop: threading
                 last_status_wall = wall_now
             continue
         c0 = time.perf_counter()
-        n = rcu.service_sync(first=msg)
+        n = rcu.service_sync(first=msg, max_cycles=1)   # one Sync at a time: exact duration
         if n:
             cycle_cpu.append((time.perf_counter() - c0) / n)
             last_sync_wall = wall_now

@@ -1,0 +1,93 @@
+"""run_controller in both clock modes and the ``trike controller`` entry point."""
+import argparse
+import json
+import threading
+import time
+
+import pytest
+
+from dbc.codec import FrameDecoder, FrameEncoder
+from firmware_py import cli
+from firmware_py.calibration import load_calibration
+from firmware_py.rcu import run_controller
+from fw_helpers import CONTRACT, unique_channel, virtual_pair
+
+CAL = load_calibration()
+
+
+def _count_status(bus):
+    dec = FrameDecoder(CONTRACT, consumed={"RcuStatus", "BrakeCmd", "RcuEstimate"})
+    n = 0
+    while (m := bus.recv(timeout=0)) is not None:
+        n += dec.decode(m).name == "RcuStatus"
+    return n
+
+
+def test_real_clock_sends_status_every_cycle_without_inputs():
+    rcu_bus, node = virtual_pair()
+    try:
+        out = run_controller(rcu_bus, CAL, law="paper", rate_hz=100.0, clock="real", duration=0.3)
+        n = _count_status(node)
+        assert out["mode"] == "INIT" and out["cycles"] == n
+        assert 25 <= n <= 31
+        assert out["cycle_cpu_us"]["p50"] is not None and "lateness_us" in out
+        json.dumps(out)
+    finally:
+        rcu_bus.shutdown()
+        node.shutdown()
+
+
+def test_sync_clock_runs_one_cycle_per_sync_and_stops_at_sim_duration():
+    rcu_bus, node = virtual_pair()
+    enc = FrameEncoder(CONTRACT)
+    stop = threading.Event()
+
+    def plant():
+        for k in range(200):
+            if stop.is_set():
+                return
+            t = 5.0 + k * 0.01
+            for name, vals in (("Steering", {}), ("Imu", {}), ("WheelSpeeds", {"WheelSpeedFront": 10.0,
+                               "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}), ("BrakeStatus", {})):
+                node.send(enc.encode(name, vals))
+            node.send(enc.encode("Sync", {"SyncCounter": k, "SimTime": t}))
+            time.sleep(0.001)
+
+    th = threading.Thread(target=plant, daemon=True)
+    th.start()
+    try:
+        out = run_controller(rcu_bus, CAL, law="threshold", clock="sync", duration=0.3, stop_event=None)
+        assert out["cycles"] == 31 and out["mode"] == "ACTIVE", out["transitions"]
+        assert out["fault_bits"] == 0
+    finally:
+        stop.set()
+        th.join(2)
+        rcu_bus.shutdown()
+        node.shutdown()
+
+
+def test_cli_controller_json(capsys):
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    args = p.parse_args(["--interface", "virtual", "--channel", unique_channel(), "--duration", "0.1",
+                         "--law", "off", "--rate", "200", "--json"])
+    assert cli.run(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["law"] == "off" and out["rate_hz"] == 200 and 15 <= out["cycles"] <= 21
+
+
+def test_cli_rejects_bad_rate_and_calibration(tmp_path):
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    with pytest.raises(ValueError, match="--rate"):
+        cli.run(p.parse_args(["-i", "virtual", "-c", unique_channel(), "--rate", "5000"]))
+    bad = tmp_path / "bad.toml"
+    bad.write_text('base = "paper_table1.toml"\n[actuator]\npressure_max_bar = 500.0\n')
+    with pytest.raises(ValueError, match="actuator.pressure_max_bar"):
+        cli.run(p.parse_args(["-i", "virtual", "-c", unique_channel(), "--calibration", str(bad)]))
+
+
+def test_help_has_examples():
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    assert "examples:" in p.format_help() and "--clock sync" in p.format_help()

@@ -1,0 +1,235 @@
+"""The RCU loop on a real python-can virtual bus: lock-step cycles, timeouts ->
+FAILSAFE within 3 cycles, ramp to zero, status always sent, recovery after a valid run."""
+import ast
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from dbc.codec import FrameEncoder
+from firmware_py.input_validation import REQUIRED, TIMEOUT_BIT, Fault
+from firmware_py.rcu import Rcu
+from firmware_py.state_estimator import FilterState
+from firmware_py.supervisor import Mode
+from fw_helpers import CONTRACT, Bench, pressure_for_yaw_rate, virtual_pair
+
+N_VALID = 3
+
+
+def warm(b: Bench, n: int = 30) -> None:
+    b.run(n)
+    assert b.rcu.mode is Mode.ACTIVE, (b.rcu.mode, b.rcu.reasons)
+
+
+def test_active_paper_law_brakes_right_in_left_turn():
+    with Bench("paper") as b:
+        warm(b, 60)
+        out = b.outputs[-1]
+        assert set(out) == {"BrakeCmd", "RcuStatus", "RcuEstimate"}
+        cmd = out["BrakeCmd"]
+        expect = pressure_for_yaw_rate(b.cal, b.scene.yaw_rate)
+        assert cmd["PressureDemandLeft"] == 0
+        assert cmd["PressureDemandRight"] == pytest.approx(expect, abs=1.0)
+        assert cmd["SyncEcho"] == b.k - 1 and cmd["RcuMode"] == Mode.ACTIVE
+        st = out["RcuStatus"]
+        assert st["FilterState"] == FilterState.RUNNING and st["ControlLaw"] == 1 and st["RcuFaults"] == 0
+        ri = -b.rcu.estimate.ri_measured
+        assert out["RcuStatus"]["RiControl"] == pytest.approx(-ri, abs=2e-3)
+        assert b.rcu.estimate.ri_measured == pytest.approx(-0.1925 * 13.9 * 0.2, abs=1e-3)
+        assert b.rcu.counters["Imu"]["accepted"] == b.k and b.rcu.frames_rejected == 0
+
+
+def test_startup_sequence_init_then_active():
+    with Bench("paper") as b:
+        modes = [b.step()["RcuStatus"]["RcuMode"] for _ in range(6)]
+        assert modes[0] == Mode.INIT and modes[-1] == Mode.ACTIVE
+        assert all(o["BrakeCmd"]["PressureDemandRight"] == 0 for o in b.outputs[:N_VALID - 1])
+
+
+def test_low_speed_is_standby():
+    with Bench("paper") as b:
+        b.scene.v = 2.0
+        b.run(20)
+        assert b.rcu.mode is Mode.STANDBY and b.rcu.last_demand == (0.0, 0.0)
+        assert b.rcu.fault_bits & Fault.LOW_SPEED
+        assert b.rcu.filter_state is FilterState.HOLD_LOW_SPEED
+
+
+@pytest.mark.parametrize("name", REQUIRED)
+def test_timeout_each_input_failsafe_ramp_and_recovery(name):
+    with Bench("paper") as b:
+        warm(b, 60)
+        p0 = b.rcu.last_demand[1]
+        assert p0 > 50
+        b.drop = {name}
+        modes, demands = [], []
+        for _ in range(20):
+            out = b.step()
+            assert set(out) == {"BrakeCmd", "RcuStatus", "RcuEstimate"}   # status keeps flowing
+            modes.append(out["RcuStatus"]["RcuMode"])
+            demands.append(out["BrakeCmd"]["PressureDemandRight"])
+        first_fs = modes.index(Mode.FAILSAFE)
+        assert first_fs <= 2, modes                      # within 3 cycles of the loss
+        assert int(b.outputs[-1]["RcuStatus"]["RcuFaults"]) & TIMEOUT_BIT[name]
+        # from the fault on, the demand only goes down, at the fail-safe ramp, to zero
+        ramp = b.cal.actuator.failsafe_ramp_bar_per_s * b.period
+        seq = [p0] + demands
+        for a, c in zip(seq[first_fs:], seq[first_fs + 1:]):
+            assert c <= a + 0.01 and a - c <= ramp + 0.02
+        assert demands[-1] == 0
+        assert b.rcu.counters[name]["timeout"] == 1
+        # recovery: only after the valid run
+        b.drop = set()
+        n_rec = round(b.cal.supervisor.recovery_time / b.period)
+        back = []
+        for _ in range(n_rec + N_VALID + 5):
+            back.append(b.step()["RcuStatus"]["RcuMode"])
+        first_ok = next(i for i, m in enumerate(back) if m != Mode.FAILSAFE)
+        assert n_rec - 1 <= first_ok <= n_rec + N_VALID + 1, back
+        assert back[-1] == Mode.ACTIVE and b.rcu.last_demand[1] > 0
+
+
+def test_sync_mode_counts_frames_before_sync_only():
+    with Bench("paper") as b:
+        warm(b)
+        # sensors after the Sync belong to the next cycle; a lone Sync cycle sees no IMU frame
+        b.node.send(b.enc.encode("Sync", {"SyncCounter": b.k, "SimTime": b.k * b.period}))
+        b.k += 1
+        for name, vals in b.frames():
+            b.node.send(b.enc.encode(name, vals))
+        assert b.rcu.service_sync() == 1
+        assert not b.rcu._val.monitors["Imu"].fresh
+        assert b.step() and b.cycles_run == 1 and b.rcu.mode is Mode.ACTIVE
+
+
+def test_no_sync_no_cycle_and_invalid_sync_ignored():
+    with Bench("paper") as b:
+        warm(b)
+        b.drop = {"Sync"}
+        n = b.rcu.cycles
+        b.step()
+        assert b.cycles_run == 0 and b.rcu.cycles == n
+        bad = b.enc.encode("Sync", {"SyncCounter": b.k, "SimTime": 1.0})
+        bad.data[2] ^= 0xFF
+        b.node.send(bad)
+        assert b.rcu.service_sync() == 0
+        b.drop = set()
+        b.step()    # frames are accounted in the cycle that the next valid Sync runs
+        assert b.rcu.counters["Sync"]["crc_error"] == 1
+
+
+def test_sync_counter_jump_flags_sync_lost():
+    with Bench("paper") as b:
+        warm(b)
+        b.k += 5                          # five Sync ticks never arrive
+        b.step()
+        assert b.rcu.fault_bits & Fault.SYNC_LOST and b.rcu.mode is Mode.DEGRADED
+
+
+def test_real_mode_cycle_and_frames_ages_by_cycle_time():
+    rcu_bus, node = virtual_pair()
+    try:
+        from firmware_py.calibration import load_calibration
+        rcu = Rcu(rcu_bus, load_calibration(), law="threshold", rate_hz=100.0, contract=CONTRACT)
+        enc = FrameEncoder(CONTRACT)
+        for k in range(10):
+            for name, vals in Bench.frames(_FakeBench(rcu)):
+                # hardware timestamps are nonsense: ages use the cycle's now
+                node.send(enc.encode(name, vals, timestamp=1e9 - k))
+            rcu.cycle(100.0 + k * 0.01)
+        assert rcu.mode is Mode.ACTIVE and rcu.last_demand == (0.0, 0.0)   # |RI| low: threshold idle
+        rcu.cycle(100.1)
+        rcu.cycle(100.11)
+        assert rcu.mode is Mode.ACTIVE
+        rcu.cycle(100.12)   # third missing cycle of every input
+        assert rcu.mode is Mode.FAILSAFE
+    finally:
+        rcu_bus.shutdown()
+        node.shutdown()
+
+
+class _FakeBench:
+    """Bench.frames() without a bus, for the real-mode test."""
+
+    def __init__(self, rcu):
+        from fw_helpers import Scene
+        from firmware_py.bicycle_model import BicycleModel
+        self.rcu, self.scene, self.model = rcu, Scene(yaw_rate=0.05), BicycleModel(rcu.cal.vehicle)
+
+
+def test_internal_error_fails_safe_and_keeps_sending(monkeypatch):
+    with Bench("paper") as b:
+        warm(b, 60)
+        def boom(*a, **k):
+            raise RuntimeError("injected")
+        monkeypatch.setattr(b.rcu._est, "step", boom)
+        out = b.step()
+        assert set(out) == {"BrakeCmd", "RcuStatus", "RcuEstimate"}
+        assert out["RcuStatus"]["RcuMode"] == Mode.FAILSAFE and b.rcu.counters["rcu"]["exception"] == 1
+        assert b.rcu.last_error.startswith("RuntimeError")
+
+
+def test_bus_send_error_counted_not_raised():
+    class Broken(can.BusABC):
+        def __init__(self):
+            super().__init__(channel="x")
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("tx full")
+        def _recv_internal(self, timeout):
+            return None, False
+    from firmware_py.calibration import load_calibration
+    rcu = Rcu(Broken(), load_calibration())
+    rcu.cycle(0.0)
+    assert rcu.counters["tx"]["send_error"] == 3
+
+
+def test_actuator_fault_failsafe_and_cmd_problem_degraded():
+    with Bench("paper") as b:
+        warm(b)
+        b.scene.brake_faults = 0b0100
+        b.step()
+        assert b.rcu.mode is Mode.FAILSAFE and b.rcu.fault_bits & Fault.ACTUATOR_FAULT
+    with Bench("paper") as b:
+        warm(b)
+        b.scene.brake_faults = 0b0001
+        b.step()
+        assert b.rcu.mode is Mode.DEGRADED
+
+
+def test_threshold_law_brakes_outer_wheel_at_high_ri():
+    with Bench("threshold") as b:
+        b.scene.yaw_rate = 0.3          # a_y = 4.17 m/s^2 -> RI = -0.80
+        b.run(40)
+        l, r = b.rcu.last_demand
+        assert b.rcu.mode is Mode.ACTIVE and l > 0 and r > 0 and r > l   # outer + speed reduction
+        assert b.rcu.estimate.ri_control == pytest.approx(-0.803, abs=0.01)
+
+
+def test_steering_model_disagreement_degrades_and_uses_measured():
+    with Bench("off") as b:
+        warm(b, 20)
+        b.scene.delta = 0.0            # yaw rate 0.2 with straight wheels (e.g. ice)
+        b.scene.yaw_rate = 0.2
+        for _ in range(80):
+            b.step()
+        assert b.rcu.mode is Mode.DEGRADED and b.rcu.fault_bits & Fault.YAW_PLAUSIBILITY
+
+
+def test_firmware_never_imports_plant_sim():
+    root = Path(__file__).resolve().parents[2] / "firmware_py"
+    for py in root.rglob("*.py"):
+        tree = ast.parse(py.read_text())
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            assert not any(n.split(".")[0] == "plant_sim" for n in names), f"{py} imports plant_sim"
+    code = ("import sys, firmware_py.rcu, firmware_py.cli, firmware_py.stability_cli, firmware_py.stability;"
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('plant_sim', 'tools')];"
+            "sys.exit(1 if bad else 0)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=root.parent).returncode == 0
