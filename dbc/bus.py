@@ -52,8 +52,7 @@ def open_bus(interface: str | None = None, channel: str | None = None,
     """Open a bus for a node that consumes ``consumed_ids`` (None = everything).
 
     On ``socketcan`` the IDs become kernel receive filters and error frames are
-    received (a node must see bus errors); elsewhere python-can filters in software
-    where the backend supports it. ``kwargs`` go to ``can.Bus`` (e.g.
+    received (a node must see bus errors); other interfaces get no filter (see below). ``kwargs`` go to ``can.Bus`` (e.g.
     ``preserve_timestamps=True`` for the virtual bus in simulated time).
     """
     cfg = resolve_bus_config(interface, channel)
@@ -72,10 +71,11 @@ def open_bus(interface: str | None = None, channel: str | None = None,
             except OSError as exc:  # filters are an optimisation; the codec still rejects
                 log.warning("could not set kernel filters on %s: %s", cfg["channel"], exc)
         return bus
-    bus = can.Bus(**cfg)
-    if filters is not None:
-        bus.set_filters(filters)
-    return bus
+    # No software filters elsewhere: python-can's BusABC.recv(timeout=0) returns None at
+    # the first frame a software filter rejects, even with wanted frames still queued,
+    # which silently starves a node that drains without blocking. The node's
+    # FrameDecoder classifies unwanted frames (NOT_CONSUMED / UNKNOWN_ID) instead.
+    return can.Bus(**cfg)
 
 
 def _set_socketcan_filters(bus: can.BusABC, filters: list[dict]) -> None:

@@ -84,7 +84,8 @@ def rejected_frames(counters: dict) -> int:
     total = 0
     for per_kind in counters.values():
         if isinstance(per_kind, dict):
-            total += sum(v for k, v in per_kind.items() if k not in ("ok", "accepted", "received"))
+            total += sum(v for k, v in per_kind.items()
+                         if k not in ("ok", "accepted", "received", "not_consumed"))
     return total
 
 
