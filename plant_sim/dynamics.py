@@ -10,8 +10,8 @@ role CarSim played in the paper:
   (:mod:`.tire`), at their own positions: front at (l_f, y_f) steered by delta,
   rear-left at (-l_r, b_l), rear-right at (-l_r, -b_r) (yaw moment of eq. 10 from the
   actual forces, including the lateral force of each rear tyre);
-- vertical loads from the CoG accelerations (:mod:`.vertical_loads`), lagging them by
-  tau_lt; when a rear load reaches zero, the body rolls about the tipping axis (roll DOF);
+- vertical loads from the CoG accelerations (:mod:`.vertical_loads`),
+  through a second-order compliance mode; when a rear load reaches zero, the body rolls about the tipping axis (roll DOF);
 - brakes as wheel torques (:mod:`.brakes`), rear drive torque (:mod:`.driver`),
   rolling resistance, aerodynamic drag.
 
@@ -21,6 +21,14 @@ State (:data:`STATE_NAMES`)::
     6 w_f  7 w_rl 8 w_rr          (wheel spins, rad/s)
     9 phi  10 phi_dot             (signed roll about the active tipping axis; 0 when all wheels are down)
     11 ax_lt 12 ay_lt             (CoG accelerations as the load transfer sees them)
+    13 ax_lt_dot 14 ay_lt_dot     (their rates)
+
+The load transfer does not follow the CoG acceleration instantly: a second-order
+compliance mode (tyre vertical and frame roll/pitch compliance, lt_freq, lt_damping),
+    a_lt'' = w^2 (a - a_lt) - 2 zeta w a_lt',
+so a fast steer makes the load transfer overshoot, as it does on a real vehicle (the
+paper's CarSim vehicle had stiff springs, but compliant tyres). Quasi-static results
+(steady cornering, slow ramps) do not depend on it.
 
 Inputs (:class:`Inputs`): delta, drive torque per rear wheel, brake pressure per rear
 wheel, and the contact mode (0 all down, +1 left wheel up, -1 right wheel up), which is
@@ -42,8 +50,9 @@ from .tire import TireConst, tire_constants, wheel_forces
 from .vertical_loads import (RollGeometry, critical_angle, ground_loads, lifted_loads,
                              roll_acceleration, roll_geometry)
 
-STATE_NAMES = ("vx", "vy", "r", "psi", "X", "Y", "w_f", "w_rl", "w_rr", "phi", "phi_dot", "ax_lt", "ay_lt")
-(VX, VY, R, PSI, X, Y, W_F, W_RL, W_RR, PHI, PHI_D, AX_LT, AY_LT) = range(len(STATE_NAMES))
+STATE_NAMES = ("vx", "vy", "r", "psi", "X", "Y", "w_f", "w_rl", "w_rr", "phi", "phi_dot", "ax_lt", "ay_lt",
+               "ax_lt_dot", "ay_lt_dot")
+(VX, VY, R, PSI, X, Y, W_F, W_RL, W_RR, PHI, PHI_D, AX_LT, AY_LT, AX_LT_D, AY_LT_D) = range(len(STATE_NAMES))
 N_STATES = len(STATE_NAMES)
 
 CONTACT_ALL = 0
@@ -106,7 +115,8 @@ class ModelParams(NamedTuple):
     f_r: float
     v_low: float
     brake_gain: float
-    tau_lt: float
+    w_lt2: float         # (2 pi lt_freq)^2
+    c_lt: float          # 2 zeta (2 pi lt_freq)
     tire_f: TireConst
     tire_r: TireConst
     geo: RollGeometry
@@ -122,13 +132,14 @@ class ModelParams(NamedTuple):
                             t.load_sensitivity)
         return cls(v.m, v.J, v.l_f, v.l_r, v.b_l, v.b_r, v.y_f, v.wheel_radius, v.I_wheel_front,
                    v.I_wheel_rear, 0.5 * v.air_density * v.drag_area, t.rolling_resistance, t.v_low,
-                   cfg.brake.gain, v.tau_lt, tf, tr, roll_geometry(v))
+                   cfg.brake.gain, (2 * math.pi * v.lt_freq) ** 2, 2 * v.lt_damping * 2 * math.pi * v.lt_freq,
+                   tf, tr, roll_geometry(v))
 
 
 def initial_state(speed: float, p: ModelParams) -> list[float]:
     """Straight running at ``speed``, wheels rolling, all three wheels down."""
     w = speed / p.R
-    return [float(speed), 0.0, 0.0, 0.0, 0.0, 0.0, w, w, w, 0.0, 0.0, 0.0, 0.0]
+    return [float(speed), 0.0, 0.0, 0.0, 0.0, 0.0, w, w, w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
 
 def _wheel_acc(omega: float, t_net: float, t_brake: float, inertia: float) -> float:
@@ -143,14 +154,14 @@ def _wheel_acc(omega: float, t_net: float, t_brake: float, inertia: float) -> fl
 
 
 def _core(x: Sequence[float], u: Inputs, p: ModelParams, with_aux: bool):
-    vx, vy, r, psi, _X, _Y, wf, wl, wr, phi, phid, axl, ayl = x
+    vx, vy, r, psi, _X, _Y, wf, wl, wr, phi, phid, axl, ayl, axld, ayld = x
     delta, td_l, td_r, pb_l, pb_r, contact = u
-    (m, J, l_f, l_r, b_l, b_r, y_f, R_w, I_wf, I_wr, k_drag, f_r, v_low, brake_gain, tau_lt,
+    (m, J, l_f, l_r, b_l, b_r, y_f, R_w, I_wf, I_wr, k_drag, f_r, v_low, brake_gain, w_lt2, c_lt,
      tire_f, tire_r, geo) = p  # one unpack: this function is the hot path (4 calls per step)
 
     # --- vertical loads and roll ------------------------------------------------------
     if contact == 0:
-        fzf, fzl, fzr = ground_loads(axl, ayl, geo)
+        fzf, fzl, fzr = ground_loads(axl, ayl, geo)   # eqs. (20), (24), (25)
         if fzf < 0.0:
             fzf = 0.0
         if fzl < 0.0:
@@ -185,13 +196,20 @@ def _core(x: Sequence[float], u: Inputs, p: ModelParams, with_aux: bool):
     fxr, fyr, kr, ar = wheel_forces(vx + r * b_r, vyr, wr, fzr, tire_r, R_w, v_low)
 
     # --- wheel spin: drive, brake (Coulomb), rolling resistance, tyre reaction ---------
+    # I_w w' = T_drive - T_rr - F_x R - T_brake. The brake is Coulomb friction: it opposes
+    # a turning wheel with its full torque and holds a stopped (locked) one up to it
+    # (= _wheel_acc, written out: hot path). Rolling resistance f_r F_z R, its sign
+    # smoothed near w = 0.
     frr = f_r * R_w
     gain_r = brake_gain * R_w
-    dwf = _wheel_acc(wf, -frr * fzf * wf / _sqrt(wf * wf + _W_EPS2) - fxw * R_w, 0.0, I_wf)
-    dwl = _wheel_acc(wl, td_l - frr * fzl * wl / _sqrt(wl * wl + _W_EPS2) - fxl * R_w,
-                     gain_r * (pb_l if pb_l > 0.0 else 0.0), I_wr)
-    dwr = _wheel_acc(wr, td_r - frr * fzr * wr / _sqrt(wr * wr + _W_EPS2) - fxr * R_w,
-                     gain_r * (pb_r if pb_r > 0.0 else 0.0), I_wr)
+    tn = -frr * fzf * wf / _sqrt(wf * wf + _W_EPS2) - fxw * R_w
+    dwf = tn / I_wf if (wf > 0.0 or tn > 0.0) else 0.0
+    tb = gain_r * pb_l if pb_l > 0.0 else 0.0
+    tn = td_l - frr * fzl * wl / _sqrt(wl * wl + _W_EPS2) - fxl * R_w
+    dwl = (tn - tb) / I_wr if (wl > 0.0 or tn > tb) else 0.0
+    tb = gain_r * pb_r if pb_r > 0.0 else 0.0
+    tn = td_r - frr * fzr * wr / _sqrt(wr * wr + _W_EPS2) - fxr * R_w
+    dwr = (tn - tb) / I_wr if (wr > 0.0 or tn > tb) else 0.0
 
     # --- body: eqs. (5), (10), (13)-(15) with the actual forces ------------------------
     kd = k_drag * _sqrt(vx * vx + vy * vy)
@@ -211,8 +229,10 @@ def _core(x: Sequence[float], u: Inputs, p: ModelParams, with_aux: bool):
           vx * spsi + vy * cpsi,
           dwf, dwl, dwr,
           dphi, dphid,
-          (ax - axl) / tau_lt,
-          (ay - ayl) / tau_lt]
+          axld,
+          ayld,
+          w_lt2 * (ax - axl) - c_lt * axld,
+          w_lt2 * (ay - ayl) - c_lt * ayld]
     if not with_aux:
         return dx
     return dx, Aux(fzf, fzl, fzr, ax, ay, fxf, fyf, fxl, fyl, fxr, fyr, kf, kl, kr, af, al, ar, mz)
@@ -223,9 +243,9 @@ def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[list[float]
     return _core(x, u, p, True)
 
 
-def derivatives(x: Sequence[float], u: Inputs, p: ModelParams) -> list[float]:
+def derivatives(x: Sequence[float], u: Inputs, p: ModelParams, _aux: bool = False) -> list[float]:
     """dx/dt at state ``x`` under inputs ``u`` (pure; see module docstring)."""
-    return _core(x, u, p, False)
+    return _core(x, u, p, _aux)
 
 
 def derivatives_array(x: Sequence[float], u: Inputs, p: ModelParams):

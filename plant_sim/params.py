@@ -82,8 +82,10 @@ class VehicleParams:
     drag_area: float = _p(1.1, 0, 10, "m^2", "C_d * A")
     air_density: float = _p(1.2, 0, 2, "kg/m^3", "air density")
     width: float = _p(1.3, 0.5, 3, "m", "overall width (ISO 3888-1 lane widths)")
-    tau_lt: float = _p(0.01, 0.001, 0.1, "s",
-                       "lag of the load transfer behind the CoG acceleration (tyre/chassis compliance)")
+    lt_freq: float = _p(2.0, 0.5, 20.0, "Hz",
+                        "natural frequency of the load transfer behind the CoG acceleration "
+                        "(roll/pitch compliance of tyres and frame)")
+    lt_damping: float = _p(0.3, 0.05, 2.0, "", "damping ratio of that compliance mode")
 
     # ---- derived quantities (eq. numbers of the paper) ----
     @property

@@ -136,15 +136,35 @@ def combined_forces(kappa: float, alpha: float, Fz: float, tc: TireConst) -> tup
 def wheel_forces(vx: float, vy: float, omega: float, Fz: float, tc: TireConst, R: float,
                  v_low: float) -> tuple[float, float, float, float]:
     """(F_x, F_y, kappa, alpha) in wheel axes from the contact-point velocity (v_x, v_y)
-    in wheel axes, the spin omega and the load F_z: :func:`slips` then
-    :func:`combined_forces`, in one call (the plant's hot path)."""
+    in wheel axes, the spin omega and the load F_z.
+
+    Exactly :func:`slips` followed by :func:`combined_forces` (a test holds them equal),
+    written out in one body because it runs 12 times per 1 ms physics step."""
     den = vx if vx > 0.0 else -vx
     if den < v_low:
         den = v_low
     kappa = (omega * R - vx) / den
     alpha = _atan(-vy / den)
-    fx, fy = combined_forces(kappa, alpha, Fz, tc)
-    return fx, fy, kappa, alpha
+    if Fz <= 0.0:
+        return 0.0, 0.0, kappa, alpha
+    mu, B_x, C_x, E_x, C_y, E_y, X_px, X_py, _, Fz0, q, k_by = tc
+    B_y = k_by * (1.0 + q * (1.0 - Fz / Fz0))
+    if B_y < 1e-9:
+        B_y = 1e-9
+    sx = B_x * kappa / X_px
+    sy = B_y * alpha / X_py
+    rho = _sqrt(sx * sx + sy * sy)
+    D = mu * Fz
+    if rho < 1e-9:
+        return D * C_x * X_px * sx, D * C_y * X_py * sy, kappa, alpha
+    ux = rho * X_px
+    uy = rho * X_py
+    k = D / rho
+    if E_y == 0.0:
+        fy = _sin(C_y * _atan(uy))
+    else:
+        fy = _sin(C_y * _atan(uy - E_y * (uy - _atan(uy))))
+    return k * _sin(C_x * _atan(ux - E_x * (ux - _atan(ux)))) * sx, k * fy * sy, kappa, alpha
 
 
 def pure_lateral(alpha: float, Fz: float, tc: TireConst) -> float:
