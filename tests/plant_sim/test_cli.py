@@ -1,0 +1,29 @@
+"""`trike plant` through the CLI dispatcher."""
+import json
+
+from tools.cli import main
+
+
+def test_help_has_examples(capsys):
+    try:
+        main(["plant", "--help"])
+    except SystemExit as e:
+        assert e.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and "--clock lockstep" in out and "--vehicle" in out
+
+
+def test_plant_runs_and_prints_json(capsys):
+    rc = main(["plant", "--interface", "virtual", "--channel", "cli-test", "--clock", "lockstep",
+               "--lockstep-timeout", "0.001", "--duration", "0.1", "--maneuver", "step-steer", "--json"])
+    assert rc == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["ticks"] == 10 and res["lockstep_timeouts"] == 10 and res["maneuver"] == "step-steer"
+
+
+def test_bad_vehicle_is_a_clear_error(capsys, tmp_path):
+    f = tmp_path / "v.toml"
+    f.write_text("[vehicle]\nm = 1\n")
+    rc = main(["plant", "--vehicle", str(f), "--duration", "0.1"])
+    assert rc == 2
+    assert "[vehicle] m" in capsys.readouterr().err

@@ -1,0 +1,187 @@
+"""The plant as a CAN node: publish order, lock-step protocol, determinism, the brake
+unit's E2E rejection and its 100 ms command timeout."""
+import itertools
+import threading
+
+import can
+import pytest
+
+from dbc.bus import open_bus
+from dbc.codec import FrameDecoder, FrameEncoder, load_contract
+from plant_sim.brake_unit import FAULT_CMD_REJECTED, FAULT_CMD_TIMEOUT
+from plant_sim.maneuvers import make_maneuver
+from plant_sim.node import PUBLISH_ORDER, PlantNode, run_plant
+
+C = load_contract()
+_ch = itertools.count()
+
+
+@pytest.fixture
+def buses():
+    ch = f"plant-test-{next(_ch)}"
+    kw = dict(interface="virtual", channel=ch, preserve_timestamps=True, receive_own_messages=False)
+    plant_bus = open_bus(consumed_ids=C.ids(["BrakeCmd"]), **kw)
+    rcu_bus = open_bus(**kw)
+    yield plant_bus, rcu_bus
+    plant_bus.shutdown()
+    rcu_bus.shutdown()
+
+
+class FakeRcu:
+    """Answers each Sync with a BrakeCmd echoing its counter."""
+
+    def __init__(self, bus, left=0.0, right=0.0):
+        self.bus, self.left, self.right = bus, left, right
+        self.enc = FrameEncoder(C)
+        self.dec = FrameDecoder(C)   # consumes everything: checks every frame the plant sends
+        self.seen = []
+        self.status = []
+
+    def service(self, corrupt=False, silent=False):
+        while (m := self.bus.recv(timeout=0)) is not None:
+            r = self.dec.decode(m)
+            self.seen.append(r)
+            if r.name == "BrakeStatus" and r.ok:
+                self.status.append(r.signals)
+            if r.name == "Sync" and r.ok and not silent:
+                cmd = self.enc.encode("BrakeCmd", {"PressureDemandLeft": self.left, "PressureDemandRight": self.right,
+                                                   "SyncEcho": r.signals["SyncCounter"], "RcuMode": 2},
+                                      timestamp=m.timestamp)
+                if corrupt:
+                    data = bytearray(cmd.data)
+                    data[3] ^= 0x10
+                    cmd = can.Message(arbitration_id=cmd.arbitration_id, data=data, is_extended_id=False,
+                                      timestamp=cmd.timestamp)
+                self.bus.send(cmd)
+
+
+def test_publish_order_sync_last_timestamps_are_sim_time(buses):
+    pb, rb = buses
+    node = PlantNode(pb, None, make_maneuver("dlc"), seed=0)
+    rcu = FakeRcu(rb)
+    for _ in range(3):
+        node.publish()
+        rcu.service()
+        assert node.receive() is True
+        node.advance()
+    names = [r.name for r in rcu.seen]
+    assert names[:8] == list(PUBLISH_ORDER)
+    assert all(r.ok for r in rcu.seen)
+    syncs = [r for r in rcu.seen if r.name == "Sync"]
+    assert [s.signals["SyncCounter"] for s in syncs] == [0, 1, 2]
+    assert [s.signals["SimTime"] for s in syncs] == pytest.approx([0.0, 0.01, 0.02])
+    assert [r.timestamp for r in rcu.seen[8:16]] == [0.01] * 8
+    assert node.tick == 3 and node.t == pytest.approx(0.03)
+
+
+def test_receive_false_without_matching_sync_echo(buses):
+    pb, rb = buses
+    node = PlantNode(pb, None, "dlc", seed=0)
+    enc = FrameEncoder(C)
+    node.publish()
+    rb.send(enc.encode("BrakeCmd", {"SyncEcho": 7}))          # answers some other Sync
+    assert node.receive() is False
+    rb.send(enc.encode("BrakeCmd", {"SyncEcho": 0}))
+    assert node.receive() is True
+
+
+def _frames(seed, ticks=60):
+    node = PlantNode(None, None, make_maneuver("dlc"), seed=seed)
+    out = []
+    for _ in range(ticks):
+        out += [(m.arbitration_id, bytes(m.data), m.timestamp) for m in node.publish()]
+        node.advance()
+    return out
+
+
+def test_same_seed_identical_frames_different_seed_different_noise():
+    a, b, c = _frames(1), _frames(1), _frames(2)
+    assert a == b
+    imu = C["Imu"].frame_id
+    assert [f for f in a if f[0] == imu] != [f for f in c if f[0] == imu]
+    truth = C["PlantTruthA"].frame_id
+    assert [f for f in a if f[0] == truth] == [f for f in c if f[0] == truth]   # truth has no noise
+
+
+def test_corrupted_brakecmd_rejected_and_counted(buses):
+    pb, rb = buses
+    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0)
+    rcu = FakeRcu(rb, left=30.0, right=30.0)
+    for _ in range(20):
+        node.publish()
+        rcu.service(corrupt=True)
+        assert node.receive() is False
+        node.advance()
+    bu = node.brake_unit
+    assert bu.counters.rejected == 20 and bu.counters.accepted == 0
+    assert bu.counters.rejected_by_status == {"crc_error": 20}
+    assert node.plant.brake_pressures == (0.0, 0.0)           # never applied
+    node.publish()
+    rcu.service()
+    st = rcu.status[-1]
+    assert st["CmdRejected"] == 20 and int(st["BrakeFaults"]) & FAULT_CMD_REJECTED
+
+
+def test_silence_on_brakecmd_releases_within_100ms(buses):
+    pb, rb = buses
+    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0)
+    rcu = FakeRcu(rb, left=40.0, right=20.0)
+    for _ in range(40):
+        node.publish()
+        rcu.service()
+        node.receive()
+        node.advance()
+    assert node.plant.brake_pressures[0] > 35.0
+    t_last = node.brake_unit.last_valid_t
+    released_at = None
+    for _ in range(40):                                       # the RCU goes silent
+        node.publish()
+        rcu.service(silent=True)
+        node.receive()
+        for _ in range(node.n_sub):                           # watch every physics step
+            t = node.plant.t
+            dl, dr = node.brake_unit.update(t)
+            if released_at is None and dl == 0.0 and dr == 0.0:
+                released_at = t
+            node.plant._substep()
+        node.tick += 1
+    assert released_at is not None and released_at - t_last <= 0.100 + 1e-9
+    assert node.brake_unit.counters.timeouts == 1
+    # the pressure then falls with the hydraulics (dead time + lag) to nothing
+    assert node.plant.brake_pressures[0] < 0.5
+    node.publish()
+    rcu.service(silent=True)
+    assert int(rcu.status[-1]["BrakeFaults"]) & FAULT_CMD_TIMEOUT
+
+
+def test_run_plant_lockstep_with_rcu_in_a_thread(buses):
+    pb, rb = buses
+    rcu = FakeRcu(rb, left=0.0, right=0.0)
+    stop = threading.Event()
+
+    def serve():
+        while not stop.is_set():
+            m = rb.recv(timeout=0.01)
+            if m is not None:
+                r = rcu.dec.decode(m)
+                if r.name == "Sync" and r.ok:
+                    rb.send(rcu.enc.encode("BrakeCmd", {"SyncEcho": r.signals["SyncCounter"]}))
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    try:
+        res = run_plant(pb, None, make_maneuver("dlc"), seed=0, clock="lockstep", duration=0.5)
+    finally:
+        stop.set()
+        th.join(2)
+    assert res["lockstep_timeouts"] == 0 and res["ticks"] == 50
+    assert res["brake_unit"]["accepted"] >= 50 and res["outcome"] == "no lift"
+
+
+def test_run_plant_lockstep_reports_timeouts_and_real_clock_rtf(buses):
+    pb, _ = buses
+    res = run_plant(pb, None, "dlc", clock="lockstep", duration=0.05, lockstep_timeout=0.002)
+    assert res["lockstep_timeouts"] == 5
+    res = run_plant(pb, None, "dlc", clock="real", duration=0.2)
+    assert res["ticks"] == 20 and 0.5 < res["real_time_factor"] < 1.2
+    assert "overruns" in res
