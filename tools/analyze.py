@@ -811,7 +811,7 @@ def write_figures(an: LogAnalyzer, out_dir: Path) -> list[str]:
     ax2.set_xlabel("time from first frame [s]")
     ax2.legend(loc="upper right", fontsize=8)
     ax2.grid(alpha=0.3)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.98, top=0.97, bottom=0.08, hspace=0.08)
     p = out_dir / "ri_brakes.png"
     fig.savefig(p, dpi=110)
     plt.close(fig)
@@ -824,7 +824,8 @@ def write_figures(an: LogAnalyzer, out_dir: Path) -> list[str]:
         fig, axes = plt.subplots(rows, cols, figsize=(12, 2.6 * rows), squeeze=False)
         for ax, st in zip(axes.ravel(), seen):
             pv = st.periods.values() * 1e3
-            ax.hist(pv, bins=80, color="C0")
+            cnt, edges = np.histogram(pv, bins=80)
+            ax.stairs(np.maximum(cnt, 0.8), edges, fill=True, color="C0", baseline=0.8)
             ax.set_yscale("log")
             ax.set_title(f"{st.name} (0x{st.frame_id:03X})", fontsize=9)
             ax.set_xlabel("period [ms]", fontsize=8)
@@ -832,7 +833,7 @@ def write_figures(an: LogAnalyzer, out_dir: Path) -> list[str]:
                 ax.axvline(st.cycle * 1e3, color="k", lw=0.6, ls=":")
         for ax in axes.ravel()[len(seen):]:
             ax.axis("off")
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.05, right=0.98, top=0.95, bottom=0.06, hspace=0.75, wspace=0.25)
         p = out_dir / "periods.png"
         fig.savefig(p, dpi=100)
         plt.close(fig)
