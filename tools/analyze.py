@@ -195,6 +195,7 @@ class IntervalTracker:
                 self._close(d, int(t[e]))
                 self.open = None
             else:
+                d["last"] = int(t[n - 1])    # last sample where the condition held
                 self.open = d
 
     def intervals(self, t_last: int | None) -> list[dict]:
@@ -305,7 +306,8 @@ class LogAnalyzer:
         self.brake_tracker = IntervalTracker(("pl", "pr"))
         self.lift_trackers = {"left": IntervalTracker(), "right": IntervalTracker()}
         self.rolled_over_at: int | None = None
-        self.meas_pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.meas_carry = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+        self.brake_recent: list[dict] = []
         self.mode_last: int | None = None
         self.mode_changes: list[dict] = []
         self.fault_last: int | None = None
@@ -539,28 +541,42 @@ class LogAnalyzer:
             if ro.size and self.rolled_over_at is None:
                 self.rolled_over_at = int(t[ro[0]])
         rm, sm = self._sig(fa, rows_ok, "BrakeStatus", ("PressureLeft", "PressureRight"))
+        tm, ml, mr = self.meas_carry
         if rm is not None:
             self.meas_series.add(ts[rm].astype(np.float64), sm["PressureLeft"], sm["PressureRight"])
+            tm = np.concatenate((tm, ts[rm]))
+            ml = np.concatenate((ml, sm["PressureLeft"]))
+            mr = np.concatenate((mr, sm["PressureRight"]))
         r, s = self._sig(fa, rows_ok, "BrakeCmd", ("PressureDemandLeft", "PressureDemandRight"))
+        touched = list(self.brake_recent)
         if r is not None:
             t = ts[r]
             pl, pr = s["PressureDemandLeft"], s["PressureDemandRight"]
             self.brake_series.add(t.astype(np.float64), pl, pr)
             before = len(self.brake_tracker.closed)
-            was_open = self.brake_tracker.open
+            if self.brake_tracker.open is not None:
+                touched.append(self.brake_tracker.open)
             self.brake_tracker.feed(t, (pl > BRAKE_ACTIVE_BAR) | (pr > BRAKE_ACTIVE_BAR), {"pl": pl, "pr": pr})
-            if rm is not None:
-                touched = self.brake_tracker.closed[before:]
-                if was_open is not None and was_open not in touched:
-                    touched = [was_open] + touched
-                if self.brake_tracker.open is not None and self.brake_tracker.open not in touched:
-                    touched.append(self.brake_tracker.open)
-                self._measured(touched, ts[rm], sm["PressureLeft"], sm["PressureRight"])
+            new = self.brake_tracker.closed[before:]
+            touched.extend(new)
+            self.brake_recent = list(new)
             self._latency(fa, r, rows_ok)
+        if self.brake_tracker.open is not None:
+            touched.append(self.brake_tracker.open)
+            self.brake_recent.append(self.brake_tracker.open)
+        if tm.size and touched:
+            uniq = {id(d): d for d in touched}
+            self._measured(list(uniq.values()), tm, ml, mr)
+        # BrakeStatus frames of the end of this chunk may belong to an interval whose
+        # BrakeCmd is in the next chunk (same timestamps): keep the last ones
+        keep = 256
+        self.meas_carry = (tm[-keep:], ml[-keep:], mr[-keep:])
 
     def _measured(self, intervals, tm, ml, mr) -> None:
+        order = np.argsort(tm, kind="stable")
+        tm, ml, mr = tm[order], ml[order], mr[order]
         for d in intervals:
-            end = d["end"] if d["end"] is not None else (int(tm[-1]) + 1 if tm.size else 0)
+            end = d["end"] if d["end"] is not None else d.get("last", d["start"]) + 1
             a, b = np.searchsorted(tm, [d["start"], end], side="left")
             if b > a:
                 d.setdefault("ml", -math.inf)

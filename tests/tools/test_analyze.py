@@ -15,16 +15,21 @@ from dbc.codec import load_contract
 from dbc.e2e import protect
 from tools import analyze
 from tools.analyze import analyze_log, format_report
-from tools.logio import write_candump
+from tools.logio import read_log, write_candump
 from tools.logsynth import synth_messages
 
 C = load_contract()
 T0 = 1_700_000_000.0
 
 
+REF = Path(__file__).resolve().parents[1] / "data" / "ref_dlc_paper.log"
+
+
 def _defect_frames():
-    """A 5 s log with known defects; returns (messages, description)."""
-    msgs = synth_messages(5.0, t0=T0)
+    """The ``trike sim`` reference log (4 s, clean) with known defects injected."""
+    frames, summary = read_log(REF)
+    assert summary.n_unparsed == 0
+    msgs = list(frames.to_messages())
     by = {}
     for i, m in enumerate(msgs):
         by.setdefault(C.by_id[m.arbitration_id].name, []).append(i)
@@ -48,7 +53,7 @@ def _defect_frames():
     bs.data = bs.data[:6]
     bs.dlc = 6
     # 6. five PlantTruthC frames dropped (not E2E-protected: only the timing sees it)
-    drop.update(by["PlantTruthC"][400:405])
+    drop.update(by["PlantTruthC"][300:305])
     out = []
     for i, m in enumerate(msgs):
         if i in drop:
@@ -72,10 +77,10 @@ def defect_log(tmp_path_factory):
     # 8. garbage lines and 9. error frames, at known line numbers (1-based, after insertion)
     inserts = {
         100: "this is not a frame\n",
-        1000: f"({T0 + 2:.6f}) vcan0 20000004#0004000000000000\n",      # controller problem
-        1500: "(1700000002.5) vcan0 12G#00\n",
-        3000: f"({T0 + 3:.6f}) vcan0 20000080#0000000000000000\n",      # bus error
-        4000: "(1700000003.200000) vcan0 123#ABC\n",
+        1000: "(0000000002.000000) vcan0 20000004#0004000000000000\n",      # controller problem
+        1500: "(0000000002.5) vcan0 12G#00\n",
+        3000: "(0000000003.000000) vcan0 20000080#0000000000000000\n",      # bus error
+        4000: "(0000000003.200000) vcan0 123#ABC\n",
     }
     for at in sorted(inserts):
         lines.insert(at - 1, inserts[at])
@@ -90,11 +95,11 @@ def test_every_injected_defect_is_counted_exactly(defect_log):
     assert (m["Imu"]["counter_jumps"], m["Imu"]["counter_lost"], m["Imu"]["crc_errors"]) == (1, 3, 0)
     assert (m["Steering"]["crc_errors"], m["Steering"]["counter_jumps"], m["Steering"]["counter_lost"]) == (1, 1, 4)
     assert m["Steering"]["missing"] == 0
-    assert m["WheelSpeeds"]["counter_repeated"] == 1 and m["WheelSpeeds"]["count"] == 501
+    assert m["WheelSpeeds"]["counter_repeated"] == 1 and m["WheelSpeeds"]["count"] == N_TICKS + 1
     assert m["WheelSpeeds"]["missing"] == 0
     assert m["BrakeStatus"]["dlc_errors"] == 1
     assert (m["BrakeStatus"]["crc_errors"], m["BrakeStatus"]["counter_jumps"]) == (0, 0)
-    assert m["PlantTruthC"]["missing"] == 5 and m["PlantTruthC"]["count"] == 495
+    assert m["PlantTruthC"]["missing"] == 5 and m["PlantTruthC"]["count"] == N_TICKS - 5
     for name, d in m.items():
         if name not in ("Imu", "PlantTruthC"):
             assert d["missing"] == 0, name
@@ -116,8 +121,27 @@ def test_every_injected_defect_is_counted_exactly(defect_log):
     assert rep["frames"] == sum(d["count"] for d in m.values()) + 2 + 2
 
 
-def test_rollover_view_of_the_synthetic_manoeuvre(defect_log):
-    rep = analyze_log(defect_log)
+N_TICKS = 401   # 4 s at 100 Hz, plus the final state
+
+
+def test_the_reference_log_itself_is_clean():
+    rep = analyze_log(REF)
+    assert all(d["count"] == N_TICKS for d in rep["messages"].values())
+    assert all(d["missing"] == 0 and d["dlc_errors"] == 0 for d in rep["messages"].values())
+    e = rep["e2e_errors"]
+    assert (e["crc"], e["counter_repeated"], e["counter_jumps"]) == (0, 0, 0)
+    assert rep["unknown_ids"]["count"] == rep["error_frames"]["count"] == rep["unparsed_lines"]["count"] == 0
+
+
+@pytest.fixture(scope="module")
+def synth_log(tmp_path_factory):
+    p = tmp_path_factory.mktemp("synth") / "synth.log"
+    write_candump(p, synth_messages(5.0, t0=T0))
+    return p
+
+
+def test_rollover_view_of_the_synthetic_manoeuvre(synth_log):
+    rep = analyze_log(synth_log)
     assert rep["ri_peak_abs"] == pytest.approx(1.15, abs=2e-3)
     assert rep["ri_true_peak_abs"] == pytest.approx(1.15, abs=2e-3)
     assert len(rep["ri_intervals"]["0.6"]) >= len(rep["ri_intervals"]["1.0"]) >= 2
