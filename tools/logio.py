@@ -332,7 +332,7 @@ def _iter_logreader_chunks(path: Path, chunk_frames: int, fmt: str | None) -> It
     else:
         try:
             reader = can.LogReader(str(path))
-        except ImportError as exc:  # e.g. .mf4 without asammdf
+        except (ImportError, NotImplementedError) as exc:  # e.g. .mf4 without asammdf
             raise ValueError(f"{path}: this format needs an optional package: {exc}") from None
     builder = _Builder(chunk_frames)
     rec = 0
