@@ -29,6 +29,7 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,8 +47,7 @@ class ContinuousModel:
     D: float           # a_y feed-through of delta, m/s^2 per rad
 
 
-@dataclass(frozen=True)
-class DiscreteModel:
+class DiscreteModel(NamedTuple):
     """Exact ZOH discretisation over a step T: x[k+1] = Phi x[k] + Gamma u[k].
 
     ``Gamma`` has columns [delta, M_z]; ``Psi`` = integral_0^T exp(A t) dt, so that any

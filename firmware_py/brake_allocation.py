@@ -16,13 +16,12 @@ requested side changes, the other side is released (to the symmetric level) firs
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .calibration import ActuatorParams, VehicleParams
 
 
-@dataclass(frozen=True)
-class BrakeRequest:
+class BrakeRequest(NamedTuple):
     """What a control law asks for. ``yaw_moment`` in N m (eq. 10 sign), the rest in bar."""
 
     yaw_moment: float = 0.0
@@ -88,9 +87,9 @@ class BrakeAllocator:
         tl, tr = min(tl + sym, cap), min(tr + sym, cap)
         # interlock: the side being released must be down to the symmetric level
         # before the other side takes the yaw part
-        if want == 1 and self.right > sym + 1e-9:
+        if want == 1 and self.right > sym:
             tl, tr = min(tl, max(sym, self.left if self.side == 1 else sym)), sym
-        elif want == -1 and self.left > sym + 1e-9:
+        elif want == -1 and self.left > sym:
             tl, tr = sym, min(tr, max(sym, self.right if self.side == -1 else sym))
         up, down = self.act.rate_up_bar_per_s * dt, self.act.rate_down_bar_per_s * dt
         self.left = _limit(tl, self.left, up, down, cap)

@@ -19,8 +19,7 @@ Laws run only on validated data: the supervisor decides whether they run at all.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from .brake_allocation import NO_BRAKING, BrakeRequest
 from .calibration import Calibration
@@ -29,8 +28,7 @@ from .calibration import Calibration
 LAW_CODES = {"off": 0, "paper": 1, "threshold": 2}
 
 
-@dataclass(frozen=True)
-class LawInput:
+class LawInput(NamedTuple):
     """What a law may use (all validated): yaw rate (rad/s), rollover index (-),
     speed (m/s)."""
 

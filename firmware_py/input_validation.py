@@ -62,10 +62,13 @@ class Fault(enum.IntFlag):
 
 REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
 CONSUMED = ("Sync",) + REQUIRED
-TIMEOUT_BIT = {"Steering": Fault.STEER_TIMEOUT, "Imu": Fault.IMU_TIMEOUT,
-               "WheelSpeeds": Fault.WSS_TIMEOUT, "BrakeStatus": Fault.BRAKE_STATUS_TIMEOUT}
-E2E_BIT = {"Steering": Fault.STEER_E2E, "Imu": Fault.IMU_E2E,
-           "WheelSpeeds": Fault.WSS_E2E, "BrakeStatus": Fault.BRAKE_STATUS_E2E}
+TIMEOUT_BIT = {"Steering": int(Fault.STEER_TIMEOUT), "Imu": int(Fault.IMU_TIMEOUT),
+               "WheelSpeeds": int(Fault.WSS_TIMEOUT), "BrakeStatus": int(Fault.BRAKE_STATUS_TIMEOUT)}
+E2E_BIT = {"Steering": int(Fault.STEER_E2E), "Imu": int(Fault.IMU_E2E),
+           "WheelSpeeds": int(Fault.WSS_E2E), "BrakeStatus": int(Fault.BRAKE_STATUS_E2E)}
+# the same bits as plain ints for the hot path (IntFlag arithmetic is slow)
+F_RANGE, F_RATE, F_STUCK = int(Fault.RANGE), int(Fault.RATE_OF_CHANGE), int(Fault.STUCK_SIGNAL)
+F_ACTUATOR, F_YAW = int(Fault.ACTUATOR_FAULT), int(Fault.YAW_PLAUSIBILITY)
 STATUS_SIGNAL = {"Steering": "SasStatus", "Imu": "ImuStatus", "WheelSpeeds": "WssStatus"}
 SENSOR_OK, SENSOR_INITIALISING = 0, 1
 # BrakeStatus.BrakeFaults: bit 0 command timeout, 1 command rejected, 2/3 actuator fault
@@ -95,6 +98,7 @@ class MessageMonitor:
     e2e: E2EReceiver
     checks: list[_Check]
     values: dict[str, float] = field(default_factory=dict)   # last accepted
+    limits: tuple = ()                   # checks as (signal, lo, hi, rate) tuples
     accepted_at: float | None = None     # cycle time of the last accepted frame
     fresh: bool = False                  # a frame was accepted in this cycle
     ever_valid: bool = False
@@ -210,7 +214,8 @@ class InputValidator:
             # lost in the cycle where the timeout_cycles-th frame in a row is missing
             rx = E2EReceiver(period, n_valid=vc.e2e_n_valid, m_invalid=vc.e2e_m_invalid,
                              timeout_cycles=vc.timeout_cycles - 0.5)
-            self.monitors[name] = MessageMonitor(name, period, rx, checks[name])
+            self.monitors[name] = MessageMonitor(name, period, rx, checks[name],
+                                                 limits=tuple((c.signal, c.lo, c.hi, c.rate) for c in checks[name]))
         self._stuck = {k: _Stuck() for k in ("YawRate", "AccelLat", "SteerAngle",
                                              "WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight")}
         self.stuck_signals: set[str] = set()
@@ -246,17 +251,21 @@ class InputValidator:
             if st != SENSOR_OK:
                 mon.status_fault = True
                 return "status_fault"
-        for c in mon.checks:
-            x = sig[c.signal]
-            if not (c.lo <= x <= c.hi) or not math.isfinite(x):
+        # rate of change against the last accepted value, unless there is none (start,
+        # or after a timeout); NaN fails the range test
+        prev = mon.values if (mon.accepted_at is not None and not mon.timed_out) else None
+        dt = max(now - mon.accepted_at, mon.period) if prev else 0.0
+        rate_bad = False
+        for name, lo, hi, rate in mon.limits:
+            x = sig[name]
+            if not lo <= x <= hi:
                 mon.range_error = True
                 return "range"
-        if mon.accepted_at is not None and not mon.timed_out and mon.values:
-            dt = max(now - mon.accepted_at, mon.period)
-            for c in mon.checks:
-                if abs(sig[c.signal] - mon.values[c.signal]) > c.rate * dt:
-                    mon.rate_error = True
-                    return "rate"
+            if prev and abs(x - prev[name]) > rate * dt:
+                rate_bad = True
+        if rate_bad:
+            mon.rate_error = True
+            return "rate"
         # accepted
         mon.e2e.on_frame(True, now)
         kind = "superseded" if mon.fresh else "accepted"
@@ -299,19 +308,19 @@ class InputValidator:
                 faults |= E2E_BIT[name]
                 reasons.append(f"{name} E2E invalid")
             if mon.status_fault:
-                faults |= Fault.RANGE
+                faults |= F_RANGE
                 reasons.append(f"{name} sensor reports FAULT")
             if mon.range_error:
-                faults |= Fault.RANGE
+                faults |= F_RANGE
             if mon.rate_error:
-                faults |= Fault.RATE_OF_CHANGE
+                faults |= F_RATE
             if not ok and mon.ever_valid:
                 critical = True
         all_seen = all(self.monitors[n].ever_valid for n in REQUIRED)
         # stuck signals (fed once per fresh frame)
         self._feed_stuck(now)
         if self.stuck_signals:
-            faults |= Fault.STUCK_SIGNAL
+            faults |= F_STUCK
             critical = True
             reasons.append("stuck: " + ", ".join(sorted(self.stuck_signals)))
             for n, sigs in (("Imu", ("YawRate", "AccelLat")), ("Steering", ("SteerAngle",)),
@@ -322,14 +331,14 @@ class InputValidator:
         if valid["BrakeStatus"]:
             bf = int(bs.values.get("BrakeFaults", 0))
             if bf & BRAKE_ACTUATOR_FAULT:
-                faults |= Fault.ACTUATOR_FAULT
+                faults |= F_ACTUATOR
                 critical = True
                 reasons.append("brake actuator fault")
             elif bf & BRAKE_CMD_PROBLEM:
-                faults |= Fault.ACTUATOR_FAULT
+                faults |= F_ACTUATOR
                 degraded = True
                 reasons.append("brake unit reports command timeout/rejection")
-        return Health(valid, int(faults), critical, degraded, False, all_seen, reasons)
+        return Health(valid, faults, critical, degraded, False, all_seen, reasons)
 
     def _feed_stuck(self, now: float) -> None:
         vc = self.v

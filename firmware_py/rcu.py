@@ -37,7 +37,9 @@ from .bicycle_model import BicycleModel
 from .brake_allocation import BrakeAllocator
 from .calibration import Calibration
 from .control_laws import LAW_CODES, LawInput, make_law
-from .input_validation import CONSUMED, Fault, InputValidator
+from .input_validation import CONSUMED, F_YAW, Fault, InputValidator
+
+F_LOW_SPEED, F_DEADLINE, F_SYNC = int(Fault.LOW_SPEED), int(Fault.DEADLINE_OVERRUN), int(Fault.SYNC_LOST)
 from .rollover_index import RolloverIndex, fuse
 from .state_estimator import FilterState, StateEstimator
 from .supervisor import Mode, SpeedGate, Supervisor
@@ -282,7 +284,7 @@ class Rcu:
         self._speed = v
         speed_ok = self._gate.update(v) if wss_ok else self._gate.update(0.0)
         if wss_ok and not speed_ok:
-            faults |= Fault.LOW_SPEED
+            faults |= F_LOW_SPEED
         # yaw moment the brakes actually produce (eq. 10), from BrakeStatus
         if bs_ok:
             p_l, p_r = val.value("BrakeStatus", "PressureLeft"), val.value("BrakeStatus", "PressureRight")
@@ -301,11 +303,11 @@ class Rcu:
         if sensors_ok:
             bad_a, bad_s = val.plausibility(now, dt, speed_ok, dm, m_brake, max(p_l, p_r))
             if bad_a:
-                faults |= Fault.YAW_PLAUSIBILITY
+                faults |= F_YAW
                 critical = True
                 reasons.append("yaw rate disagrees with a_y / v")
             if bad_s:
-                faults |= Fault.YAW_PLAUSIBILITY
+                faults |= F_YAW
                 degraded = True
                 reasons.append("yaw rate disagrees with the steering model")
         else:
@@ -347,10 +349,10 @@ class Rcu:
         self._sync_jumps_seen = val.sync_jumps
         self._sync_lost_pending = False
         if now < self._deadline_until:
-            faults |= Fault.DEADLINE_OVERRUN
+            faults |= F_DEADLINE
             degraded = True
         if now < self._sync_lost_until:
-            faults |= Fault.SYNC_LOST
+            faults |= F_SYNC
             degraded = True
         degraded = degraded or estimator_suspect
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -47,8 +47,7 @@ class FilterState(enum.IntEnum):
     DIVERGED = 3
 
 
-@dataclass(frozen=True)
-class Estimate:
+class Estimate(NamedTuple):
     beta: float          # rad
     yaw_rate: float      # rad/s
     state: FilterState

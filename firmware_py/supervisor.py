@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from .calibration import Calibration
 
@@ -36,8 +37,7 @@ class Mode(enum.IntEnum):
     FAILSAFE = 4
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):
     mode: Mode
     control: bool           # run the law and allocate pressure this cycle
     use_measured: bool      # the law uses measured yaw rate / eq. (26), not the estimate
