@@ -55,6 +55,7 @@ class BrakeHydraulics:
         self.left = 0.0
         self.right = 0.0
         self.stuck: dict[str, float] = {}
+        self._idle_steps = 0
 
     def demand(self, left: float, right: float) -> None:
         self.demand_left = float(left)
@@ -71,8 +72,16 @@ class BrakeHydraulics:
         self.stuck[side] = float(getattr(self, side) if pressure is None else pressure)
 
     def step(self) -> tuple[float, float]:
+        dl, dr = self.demand_left, self.demand_right
+        if dl == 0.0 and dr == 0.0 and self.left == 0.0 and self.right == 0.0 and not self.stuck:
+            # released and idle (the common case): nothing to do once the delay line is empty
+            if self._idle_steps > self._n_delay:
+                return 0.0, 0.0
+            self._idle_steps += 1
+        else:
+            self._idle_steps = 0
         p = self.params
-        self._delay.append((self.demand_left, self.demand_right))
+        self._delay.append((dl, dr))
         tl, tr = self._delay[0] if self._n_delay else self._delay[-1]
         self.left = lag_rate_limit(self.left, tl, self.dt, p.tau, p.rate_limit, p.p_max)
         self.right = lag_rate_limit(self.right, tr, self.dt, p.tau, p.rate_limit, p.p_max)

@@ -59,8 +59,8 @@ CONTACT_ALL = 0
 CONTACT_LEFT_UP = 1
 CONTACT_RIGHT_UP = -1
 
-# smoothing of the rolling-resistance torque sign near standstill (rad/s), squared
-_W_EPS2 = 0.5 ** 2
+# spin below which the rolling-resistance torque ramps to zero (rad/s)
+_W_EPS = 0.5
 _sin = math.sin
 _cos = math.cos
 _sqrt = math.sqrt
@@ -120,6 +120,14 @@ class ModelParams(NamedTuple):
     tire_f: TireConst
     tire_r: TireConst
     geo: RollGeometry
+    # ground_loads() constants: m g l_r / l, m h / l, m g, h m, 1 / b, b_r / b, b_l / b
+    gl_f0: float
+    gl_kx: float
+    gl_mg: float
+    gl_ky: float
+    gl_inv_b: float
+    gl_br: float
+    gl_bl: float
 
     @classmethod
     def from_config(cls, cfg: VehicleConfig) -> "ModelParams":
@@ -133,7 +141,9 @@ class ModelParams(NamedTuple):
         return cls(v.m, v.J, v.l_f, v.l_r, v.b_l, v.b_r, v.y_f, v.wheel_radius, v.I_wheel_front,
                    v.I_wheel_rear, 0.5 * v.air_density * v.drag_area, t.rolling_resistance, t.v_low,
                    cfg.brake.gain, (2 * math.pi * v.lt_freq) ** 2, 2 * v.lt_damping * 2 * math.pi * v.lt_freq,
-                   tf, tr, roll_geometry(v))
+                   tf, tr, roll_geometry(v),
+                   v.m * v.g * v.l_r / v.l, v.m * v.h / v.l, v.m * v.g, v.h * v.m, 1.0 / v.b,
+                   v.b_r / v.b, v.b_l / v.b)
 
 
 def initial_state(speed: float, p: ModelParams) -> list[float]:
@@ -153,15 +163,23 @@ def _wheel_acc(omega: float, t_net: float, t_brake: float, inertia: float) -> fl
     return 0.0
 
 
-def _core(x: Sequence[float], u: Inputs, p: ModelParams, with_aux: bool):
+def derivatives(x: Sequence[float], u: Inputs, p: ModelParams, _aux: bool = False) -> list[float]:
+    """dx/dt at state ``x`` under inputs ``u`` (pure; see module docstring).
+
+    ``_aux=True`` returns ``(dx, Aux)`` instead (that is :func:`evaluate`)."""
     vx, vy, r, psi, _X, _Y, wf, wl, wr, phi, phid, axl, ayl, axld, ayld = x
     delta, td_l, td_r, pb_l, pb_r, contact = u
     (m, J, l_f, l_r, b_l, b_r, y_f, R_w, I_wf, I_wr, k_drag, f_r, v_low, brake_gain, w_lt2, c_lt,
-     tire_f, tire_r, geo) = p  # one unpack: this function is the hot path (4 calls per step)
+     tire_f, tire_r, geo, gl_f0, gl_kx, gl_mg, gl_ky, gl_inv_b, gl_br, gl_bl) = p  # one unpack: this function is the hot path (4 calls per step)
 
     # --- vertical loads and roll ------------------------------------------------------
     if contact == 0:
-        fzf, fzl, fzr = ground_loads(axl, ayl, geo)   # eqs. (20), (24), (25)
+        # = ground_loads(axl, ayl, geo), eqs. (20), (24), (25), with constants hoisted
+        fzf = gl_f0 - gl_kx * axl
+        tlat = (y_f * fzf + gl_ky * ayl) * gl_inv_b
+        rear = gl_mg - fzf
+        fzl = rear * gl_br - tlat
+        fzr = rear * gl_bl + tlat
         if fzf < 0.0:
             fzf = 0.0
         if fzl < 0.0:
@@ -198,17 +216,17 @@ def _core(x: Sequence[float], u: Inputs, p: ModelParams, with_aux: bool):
     # --- wheel spin: drive, brake (Coulomb), rolling resistance, tyre reaction ---------
     # I_w w' = T_drive - T_rr - F_x R - T_brake. The brake is Coulomb friction: it opposes
     # a turning wheel with its full torque and holds a stopped (locked) one up to it
-    # (= _wheel_acc, written out: hot path). Rolling resistance f_r F_z R, its sign
-    # smoothed near w = 0.
+    # (= _wheel_acc, written out: hot path). Rolling resistance f_r F_z R, ramped in
+    # over 0 <= w < _W_EPS so that it vanishes at standstill (w >= 0 always).
     frr = f_r * R_w
     gain_r = brake_gain * R_w
-    tn = -frr * fzf * wf / _sqrt(wf * wf + _W_EPS2) - fxw * R_w
+    tn = -frr * fzf * (1.0 if wf >= _W_EPS else wf / _W_EPS) - fxw * R_w
     dwf = tn / I_wf if (wf > 0.0 or tn > 0.0) else 0.0
     tb = gain_r * pb_l if pb_l > 0.0 else 0.0
-    tn = td_l - frr * fzl * wl / _sqrt(wl * wl + _W_EPS2) - fxl * R_w
+    tn = td_l - frr * fzl * (1.0 if wl >= _W_EPS else wl / _W_EPS) - fxl * R_w
     dwl = (tn - tb) / I_wr if (wl > 0.0 or tn > tb) else 0.0
     tb = gain_r * pb_r if pb_r > 0.0 else 0.0
-    tn = td_r - frr * fzr * wr / _sqrt(wr * wr + _W_EPS2) - fxr * R_w
+    tn = td_r - frr * fzr * (1.0 if wr >= _W_EPS else wr / _W_EPS) - fxr * R_w
     dwr = (tn - tb) / I_wr if (wr > 0.0 or tn > tb) else 0.0
 
     # --- body: eqs. (5), (10), (13)-(15) with the actual forces ------------------------
@@ -233,19 +251,14 @@ def _core(x: Sequence[float], u: Inputs, p: ModelParams, with_aux: bool):
           ayld,
           w_lt2 * (ax - axl) - c_lt * axld,
           w_lt2 * (ay - ayl) - c_lt * ayld]
-    if not with_aux:
+    if not _aux:
         return dx
     return dx, Aux(fzf, fzl, fzr, ax, ay, fxf, fyf, fxl, fyl, fxr, fyr, kf, kl, kr, af, al, ar, mz)
 
 
 def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[list[float], Aux]:
     """Derivatives and the auxiliary outputs (loads, forces, accelerations) at ``x``."""
-    return _core(x, u, p, True)
-
-
-def derivatives(x: Sequence[float], u: Inputs, p: ModelParams, _aux: bool = False) -> list[float]:
-    """dx/dt at state ``x`` under inputs ``u`` (pure; see module docstring)."""
-    return _core(x, u, p, _aux)
+    return derivatives(x, u, p, True)
 
 
 def derivatives_array(x: Sequence[float], u: Inputs, p: ModelParams):
@@ -255,11 +268,11 @@ def derivatives_array(x: Sequence[float], u: Inputs, p: ModelParams):
     return np.asarray(evaluate(x, u, p)[0], dtype=float)
 
 
-def contact_events(x: list[float], contact: int, p: ModelParams) -> tuple[int, bool, str | None]:
+def contact_events(x: list[float], contact: int, p: ModelParams) -> tuple[int, bool, str | None, float]:
     """Discrete contact logic after a step; mutates ``x`` (roll states) in place.
 
-    Returns (new contact mode, rolled_over, event) with event in {None, 'lift_left',
-    'lift_right', 'touchdown'}:
+    Returns (new contact mode, rolled_over, event, RI) with event in {None, 'lift_left',
+    'lift_right', 'touchdown'} and RI from the vertical loads (+-1 with a wheel up):
     - all down and a rear load from the load-transfer accelerations < 0 -> that wheel lifts;
     - wheel up and the roll angle back through 0 -> touchdown (plastic: roll rate -> 0);
     - wheel up and theta >= atan(d / h) (CoG over the tipping axis) -> rolled over.
@@ -275,19 +288,22 @@ def contact_events(x: list[float], contact: int, p: ModelParams) -> tuple[int, b
     if contact == 0:
         _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], geo)
         if fzl < 0.0 and fzl <= fzr:
-            return CONTACT_LEFT_UP, False, "lift_left"
+            return CONTACT_LEFT_UP, False, "lift_left", -1.0
         if fzr < 0.0:
-            return CONTACT_RIGHT_UP, False, "lift_right"
-        return 0, False, None
+            return CONTACT_RIGHT_UP, False, "lift_right", 1.0
+        return 0, False, None, (fzl - fzr) / (fzl + fzr)
     side = 1 if contact > 0 else -1
     theta = x[PHI] * side
     if theta <= 0.0:
         x[PHI] = 0.0
         x[PHI_D] = 0.0
-        return 0, False, "touchdown"
+        _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], geo)
+        fzl, fzr = max(fzl, 0.0), max(fzr, 0.0)
+        return 0, False, "touchdown", (fzl - fzr) / (fzl + fzr) if fzl + fzr > 0 else 0.0
+    ri = -float(side)
     if theta >= critical_angle(side, geo):
-        return contact, True, None
-    return contact, False, None
+        return contact, True, None, ri
+    return contact, False, None, ri
 
 
 def kinetic_energy(x: Sequence[float], p: ModelParams) -> float:

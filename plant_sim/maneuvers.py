@@ -17,7 +17,8 @@ iso3888-1      closed loop: a preview driver follows the ISO 3888-1       25 deg
 fishhook       NHTSA fishhook: ramp to A at 45 deg/s (720 deg/s at a     11.7 deg
                16:1 hand wheel), 250 ms dwell, ramp to -A, 3 s hold,
                back to 0; A = 6.5 x delta(0.3 g) for Table I at 13.9 m/s
-step-steer     ramp to A at 40 deg/s from t = 0.5 s, hold                 2 deg
+step-steer     ramp to A at 40 deg/s from t = 0.5 s, hold. Table I at        2 deg
+               13.9 m/s: 2.7 no lift, 2.9 lift and touchdown, 3.1 rolls over
 sine-dwell     FMVSS 126: 0.7 Hz sine, 500 ms dwell at its second peak    11.7 deg
                (3/4 period), then the last quarter; A = 6.5 x delta(0.3 g)
 ramp-steer     slowly increasing steer, 1 deg/s from t = 0.5 s up to A,   8 deg
@@ -28,9 +29,17 @@ csv:FILE       (time s, delta) rows, linear interpolation, held after    profile
                A given: the profile is scaled so its peak |delta| = |A|
 =============  ========================================================  ===========
 
-Default dlc amplitude: 3.5 deg. At 13.9 m/s with Table I and no controller the left
-rear wheel lifts (in the first half period) and the vehicle touches down again: it
-does NOT roll over. See ``DLC_DEFAULT_NOTE`` for the measured figures.
+Default dlc amplitude: 3.5 deg, chosen inside the band where, at 13.9 m/s with Table I
+and no controller, a rear wheel lifts but the vehicle does NOT roll over. Measured
+(seed-independent; tests/plant_sim/test_dynamics.py pins the outcome):
+
+- first lift at 3.19 deg, rollover from 3.75 deg (bisection, 6 s runs); for comparison a
+  rigid MuJoCo tricycle lifted at a 3.1 deg sine at 13.9 m/s (facts.md);
+- at 3.5 deg: "lift and touchdown". Left rear wheel up at t = 1.449 s (a_y = 5.08 m/s^2,
+  0.98 of the quasi-static 5.195 - the load-transfer overshoot lifts it early), down at
+  2.124 s; then right 2.457-3.100 s, right 3.451-4.113 s, left 4.470-5.057 s. Peak
+  |RI| = 1 (a wheel up), 2.57 s with a wheel up in all, peak roll 1.9 deg about the
+  tipping axis, peak wheel lift 3.4 cm (NHTSA's tip-up criterion is 5 cm).
 
 delta(0.3 g) = 0.3 g / (G_r v) = 1.80 deg for Table I at 13.9 m/s (G_r = 6.73 1/s).
 """
@@ -45,8 +54,7 @@ from typing import Callable
 DEFAULT_SPEED = 13.9
 _D2R = math.pi / 180.0
 
-DLC_DEFAULT_AMPLITUDE = 3.5
-DLC_DEFAULT_NOTE = ("filled in by tests/plant_sim/test_maneuvers.py: see the module docstring")
+DLC_DEFAULT_AMPLITUDE = 3.5   # deg; lifts at >= 3.19, rolls over at >= 3.75 (Table I, 13.9 m/s)
 
 
 @dataclass

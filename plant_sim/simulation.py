@@ -33,7 +33,7 @@ from .integrator import rk4_step
 from .maneuvers import Maneuver, make_maneuver
 from .params import VehicleConfig, load_vehicle
 from .sensors import SensorModel
-from .vertical_loads import body_tilt, ground_loads, rollover_index
+from .vertical_loads import body_tilt, rollover_index
 
 OUTCOME_NO_LIFT = "no lift"
 OUTCOME_LIFT = "lift and touchdown"
@@ -150,22 +150,19 @@ class Plant:
         u = Inputs(self.delta_now(), td, td, pl, pr, self.contact)
         self._u = u
         x = rk4_step(derivatives, self.x, u, p, self.dt)
-        contact, rolled, event = contact_events(x, self.contact, p)
+        contact, rolled, event, ri = contact_events(x, self.contact, p)
         self.x = x
         self.k += 1
         st = self.stats
-        if contact == CONTACT_ALL:
-            _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], p.geo)
-            ri = rollover_index(max(fzl, 0.0), max(fzr, 0.0))
-            if abs(ri) > st["max_abs_ri"]:
-                st["max_abs_ri"] = abs(ri)
-        else:
+        if ri > st["max_abs_ri"] or -ri > st["max_abs_ri"]:
+            st["max_abs_ri"] = abs(ri)
+        if contact != CONTACT_ALL:
             self._lift_steps += 1
-            st["max_abs_ri"] = 1.0
             th = abs(x[PHI])
             if th > st["max_roll"]:
                 st["max_roll"] = th
                 st["max_lift_height"] = p.geo.wheel_arm * math.sin(th)
+            st["lift_time_total"] = self._lift_steps * self.dt
         if event is not None:
             self._on_event(event, contact)
         self.contact = contact
@@ -173,7 +170,6 @@ class Plant:
             self.rolled_over = True
             st["rollover_time"] = self.t
             self.events.append((self.t, "rolled_over"))
-        st["lift_time_total"] = self._lift_steps * self.dt
 
     def _on_event(self, event: str, contact: int) -> None:
         st = self.stats
