@@ -42,6 +42,15 @@ def _require_vcan() -> bool:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "vcan: needs a SocketCAN vcan0 (runs directly or inside the trike vcan-vm)")
+    if IN_VM and not os.environ.get("HYPOTHESIS_PROFILE"):
+        # Emulated CPU, 20-40x slower: Hypothesis' 200 ms deadline would be noise.
+        try:
+            from hypothesis import settings
+        except ImportError:
+            pass
+        else:
+            settings.register_profile("trike-vcan-vm", deadline=None)
+            settings.load_profile("trike-vcan-vm")
     if IN_VM and os.environ.get(RESULTS_ENV):
         config.pluginmanager.register(_ResultRecorder(Path(os.environ[RESULTS_ENV])),
                                       "trike-vcan-vm-results")
