@@ -5,6 +5,14 @@ cost of its CAN node (encode + send on python-can's virtual bus).
 
 Reports CPU time (time.process_time) as well as wall time: on a shared machine wall
 time also counts other processes. Goal (issue 3): >= 20x real time on one core.
+
+What limits it (profiled): CPython bytecode, not maths. One derivative evaluation is
+~10 us (three Magic-Formula tyres with combined slip, loads, roll, 15 states; the
+same as the simpler sketch of facts.md), RK4 needs four (~40 us), and RK4's stage
+arithmetic on 15-element float lists costs another ~12 us; contact events, hydraulics
+and bookkeeping ~5 us. numpy is slower at this size. Ways past it: a compiled path
+(numba, needs the dependency; tests would have to run both paths), or taking the
+kinematics (psi, X, Y, which feed nothing back) out of the RK4 state.
 """
 from __future__ import annotations
 

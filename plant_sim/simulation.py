@@ -35,6 +35,8 @@ from .params import VehicleConfig, load_vehicle
 from .sensors import SensorModel
 from .vertical_loads import body_tilt, rollover_index
 
+_new_tuple = tuple.__new__
+
 OUTCOME_NO_LIFT = "no lift"
 OUTCOME_LIFT = "lift and touchdown"
 OUTCOME_LIFTED = "lifted at end"        # a wheel still up when the run ended (not rolled over)
@@ -147,7 +149,8 @@ class Plant:
             return
         p = self.params
         td = self.drive_torque
-        u = Inputs(self.delta_now(), td, td, pl, pr, self.contact)
+        # tuple.__new__: a NamedTuple's own constructor costs 0.5 us, this runs 1000x per s
+        u = _new_tuple(Inputs, (self.delta_now(), td, td, pl, pr, self.contact))
         self._u = u
         x = rk4_step(derivatives, self.x, u, p, self.dt)
         contact, rolled, event, ri = contact_events(x, self.contact, p)
