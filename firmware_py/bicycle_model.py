@@ -59,6 +59,7 @@ class DiscreteModel(NamedTuple):
     Psi: np.ndarray    # (2, 2)
     T: float
     v: float
+    raw: tuple = ()    # the 12 entries as floats (Phi, Gamma, Psi row-major) for scalar code
 
 
 class BicycleModel:
@@ -119,10 +120,10 @@ class BicycleModel:
         c1 = p.C_alpha_f / (p.m * v)
         c2 = p.l_f * p.C_alpha_f / p.J
         bj = 1.0 / p.J
-        Gamma = np.array([[s11 * c1 + s12 * c2, s12 * bj],
-                          [s21 * c1 + s22 * c2, s22 * bj]])
-        return DiscreteModel(np.array([[p11, p12], [p21, p22]]), Gamma,
-                             np.array([[s11, s12], [s21, s22]]), T, v)
+        g11, g12, g21, g22 = s11 * c1 + s12 * c2, s12 * bj, s21 * c1 + s22 * c2, s22 * bj
+        return DiscreteModel(np.array([[p11, p12], [p21, p22]]), np.array([[g11, g12], [g21, g22]]),
+                             np.array([[s11, s12], [s21, s22]]), T, v,
+                             (p11, p12, p21, p22, g11, g12, g21, g22, s11, s12, s21, s22))
 
     def discretize_expm(self, v: float, T: float) -> DiscreteModel:
         """Reference ZOH via ``scipy.linalg.expm`` of the augmented 5x5 matrix
@@ -142,7 +143,8 @@ class BicycleModel:
         M2[:2, 2] = [0.0, 1.0]
         E2 = expm(M2 * T)
         Psi = np.column_stack([E[:2, 4], E2[:2, 2]])
-        return DiscreteModel(E[:2, :2], E[:2, 2:4], Psi, T, v)
+        raw = tuple(E[:2, :2].ravel()) + tuple(E[:2, 2:4].ravel()) + tuple(Psi.ravel())
+        return DiscreteModel(E[:2, :2], E[:2, 2:4], Psi, T, v, tuple(float(x) for x in raw))
 
 
 def _phi(lam: complex, T: float) -> complex:

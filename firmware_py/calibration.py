@@ -127,6 +127,7 @@ class ThresholdLaw:
 class ControlTuning:
     min_speed: float = _p(0.5, 20, "m/s", "below this the model is singular: no estimate, no control")
     min_speed_hysteresis: float = _p(0, 5, "m/s", "speed must exceed min_speed + this to re-arm")
+    ri_with_accel_long: bool = _flag("keep eq. (20)'s a_x term in eqs. (26)/(29) (the paper sets a_x = 0)")
     paper: PaperLaw = field(default_factory=PaperLaw)
     threshold: ThresholdLaw = field(default_factory=ThresholdLaw)
 

@@ -183,6 +183,7 @@ class Health:
     steer_suspect: bool            # yaw rate disagrees with the steering model
     all_seen: bool                 # every required message has been valid at least once
     reasons: list[str]
+    new_timeouts: list[str] = field(default_factory=list)   # messages lost in this cycle
 
     @property
     def inputs_valid(self) -> bool:
@@ -289,6 +290,7 @@ class InputValidator:
         faults = 0
         critical = degraded = False
         reasons: list[str] = []
+        new_timeouts: list[str] = []
         valid: dict[str, bool] = {}
         for name, mon in self.monitors.items():
             st = mon.e2e.check(now)
@@ -304,6 +306,7 @@ class InputValidator:
                 faults |= TIMEOUT_BIT[name]
                 if not was:
                     reasons.append(f"{name} timeout")
+                    new_timeouts.append(name)
             if st is E2EState.INVALID:
                 faults |= E2E_BIT[name]
                 reasons.append(f"{name} E2E invalid")
@@ -338,7 +341,7 @@ class InputValidator:
                 faults |= F_ACTUATOR
                 degraded = True
                 reasons.append("brake unit reports command timeout/rejection")
-        return Health(valid, faults, critical, degraded, False, all_seen, reasons)
+        return Health(valid, faults, critical, degraded, False, all_seen, reasons, new_timeouts)
 
     def _feed_stuck(self, now: float) -> None:
         vc = self.v
@@ -376,13 +379,16 @@ class InputValidator:
             self.stuck_signals.discard(name)   # the value moved again
 
     def speed(self) -> float:
-        """Vehicle speed: median of the three wheel speeds (one braked, slipping or
-        locked rear wheel cannot pull it down; the paper takes v_wf ~ v_CoG)."""
+        """Vehicle speed from the wheel speeds: the front wheel (not driven, never braked
+        by the RCU, never the lifting one; the paper takes v_wf ~ v_CoG), unless it reads
+        below the median of the three (a front wheel braked by the rider or skidding).
+        A braked, locked or lifted rear wheel cannot pull it down."""
         w = self.monitors["WheelSpeeds"].values
         if not w:
             return 0.0
         a, b, c = w["WheelSpeedFront"], w["WheelSpeedRearLeft"], w["WheelSpeedRearRight"]
-        return max(min(a, b), min(max(a, b), c))
+        median = max(min(a, b), min(max(a, b), c))
+        return a if a >= median else median
 
     def plausibility(self, now: float, dt: float, speed_ok: bool, dm, brake_moment: float,
                      pressure_max_bar: float) -> tuple[bool, bool]:
@@ -409,8 +415,7 @@ class InputValidator:
             self.yaw_vs_steer.reset()
             return bad_a, False
         b0, r0 = self._ref
-        (p11, p12), (p21, p22) = dm.Phi.tolist()
-        (g11, g12), (g21, g22) = dm.Gamma.tolist()
+        p11, p12, p21, p22, g11, g12, g21, g22 = dm.raw[:8]
         self._ref = (p11 * b0 + p12 * r0 + g11 * delta + g12 * brake_moment,
                      p21 * b0 + p22 * r0 + g21 * delta + g22 * brake_moment)
         r_ref = self._ref[1]

@@ -87,6 +87,7 @@ class Rcu:
         self._model = BicycleModel(calibration.vehicle)
         self._est = StateEstimator(calibration)
         self._ri = RolloverIndex.from_vehicle(calibration.vehicle)
+        self._ri_ax = calibration.control.ri_with_accel_long
         self._alloc = BrakeAllocator(calibration.vehicle, calibration.actuator)
         p = calibration.vehicle
         self._rear_load = p.m * p.g * p.l_f / p.l   # static rear axle load (N), from eq. (21)
@@ -268,11 +269,9 @@ class Rcu:
             per["received"] = per.get("received", 0) + 1
             per[kind] = per.get(kind, 0) + 1
         self._pending.clear()
-        was_out = {n: m.timed_out for n, m in val.monitors.items()}
         health = val.evaluate(now)
-        for n, m in val.monitors.items():
-            if m.timed_out and not was_out[n]:
-                self._count(n, "timeout")
+        for n in health.new_timeouts:
+            self._count(n, "timeout")
         valid = health.valid
         faults = health.faults
         critical, degraded = health.critical, health.degraded
@@ -287,13 +286,14 @@ class Rcu:
             faults |= F_LOW_SPEED
         # yaw moment the brakes actually produce (eq. 10), from BrakeStatus
         if bs_ok:
-            p_l, p_r = val.value("BrakeStatus", "PressureLeft"), val.value("BrakeStatus", "PressureRight")
+            bsv = val.monitors["BrakeStatus"].values
+            p_l, p_r = bsv["PressureLeft"], bsv["PressureRight"]
         else:
             p_l, p_r = self._demand   # only feeds the filter; FAILSAFE anyway
         sensors_ok = steer_ok and imu_ok and wss_ok
-        delta = val.value("Steering", "SteerAngle")
-        r_meas = val.value("Imu", "YawRate")
-        ay_meas = val.value("Imu", "AccelLat")
+        imu_v = val.monitors["Imu"].values
+        delta = val.monitors["Steering"].values.get("SteerAngle", 0.0)
+        r_meas, ay_meas = imu_v.get("YawRate", 0.0), imu_v.get("AccelLat", 0.0)
         # the filter's input: 380 P per wheel, but no more than the tyre can transmit
         m_brake = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(ay_meas), self._rear_load,
                                                   cal.estimator.tyre_friction)
@@ -330,9 +330,10 @@ class Rcu:
 
         # 4. rollover index
         if sensors_ok:
-            ri_meas = self._ri.from_accel(ay_meas)
+            ax = imu_v.get("AccelLong", 0.0) if self._ri_ax else 0.0
+            ri_meas = self._ri.from_accel(ay_meas, ax)
             if est.state is FilterState.RUNNING:
-                ri_mod = self._ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, delta, v))
+                ri_mod = self._ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, delta, v), ax)
             else:
                 ri_mod = ri_meas
             ri_ctl = fuse(ri_mod, ri_meas)
@@ -359,7 +360,7 @@ class Rcu:
         # 5. supervise, control, allocate
         dec = self._sup.step(now, dt, critical=critical, all_seen=health.all_seen, degraded=degraded,
                              use_measured=bad_s or estimator_suspect, speed_ok=speed_ok,
-                             reason="; ".join(reasons))
+                             reason="; ".join(reasons) if reasons else "")
         if dec.control and sensors_ok and bs_ok:
             e = self._estimate
             if dec.use_measured:

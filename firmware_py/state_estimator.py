@@ -87,21 +87,20 @@ class StateEstimator:
 
     @property
     def beta(self) -> float:
-        return float(self.kf.x[0, 0])
+        return self.kf.x.item(0)
 
     @property
     def yaw_rate(self) -> float:
-        return float(self.kf.x[1, 0])
+        return self.kf.x.item(1)
 
     def process_noise(self, dm, v: float) -> np.ndarray:
         """Q of the module docstring for the discrete model ``dm`` at speed v."""
         T = dm.T
-        (s11, s12), (s21, s22) = dm.Psi.tolist()
+        _, _, _, _, d1, _, d2, _, s11, s12, s21, s22 = dm.raw   # d: steering input column
         kF = 1.0 / (self._m * v)
         kM = 1.0 / self._J
         f1, f2 = s11 * kF, s21 * kF                # Psi [1/(m v), 0]^T
         m1, m2 = s12 * kM, s22 * kM                # Psi [0, 1/J]^T
-        d1, d2 = dm.Gamma[0, 0], dm.Gamma[1, 0]    # steering input column
         qF, qM, sd = self._qF / T, self._qM / T, self._sd2
         q11 = qF * f1 * f1 + qM * m1 * m1 + sd * d1 * d1
         q12 = qF * f1 * f2 + qM * m1 * m2 + sd * d1 * d2
@@ -170,7 +169,8 @@ class StateEstimator:
             self.nis_mean += a * (self.nis - self.nis_mean)
         self._u = np.array([[delta], [brake_moment]])
         b, r = self.beta, self.yaw_rate
-        if (not (math.isfinite(b) and math.isfinite(r) and math.isfinite(float(kf.P.sum())))
+        (P11, P12), (_, P22) = kf.P.tolist()
+        if (not (math.isfinite(b) and math.isfinite(r) and math.isfinite(P11 + P12 + P22))
                 or abs(b) > self.cal.estimator.beta_limit
                 or not math.isfinite(self.nis_mean) or self.nis_mean > self.cal.estimator.nis_diverged):
             self.divergences += 1
@@ -189,7 +189,8 @@ class StateEstimator:
         return self._out()
 
     def _out(self) -> Estimate:
-        return Estimate(self.beta, self.yaw_rate, self.state, self.nis, self.nis_mean)
+        b, r = self.kf.x.ravel().tolist()
+        return Estimate(b, r, self.state, self.nis, self.nis_mean)
 
 
 def _inv2(S: np.ndarray) -> np.ndarray:

@@ -111,10 +111,13 @@ def test_constant_signals_without_witness_are_not_stuck():
     assert not f.val.stuck_signals and not h.critical
 
 
-def test_speed_is_median():
+def test_speed_from_front_wheel_or_median():
     f = Feed()
-    f.cycle(wss={"WheelSpeedFront": 13.9, "WheelSpeedRearLeft": 0.0, "WheelSpeedRearRight": 14.1})
+    # a locked right rear and a lifted, spinning-down left rear do not pull the speed down
+    f.cycle(wss={"WheelSpeedFront": 13.9, "WheelSpeedRearLeft": 2.0, "WheelSpeedRearRight": 0.0})
     assert f.val.speed() == pytest.approx(13.9)
+    f.cycle(wss={"WheelSpeedFront": 1.0, "WheelSpeedRearLeft": 12.0, "WheelSpeedRearRight": 12.2})
+    assert f.val.speed() == pytest.approx(12.0)     # front braked by the rider: median
 
 
 def test_yaw_vs_accel_plausibility():

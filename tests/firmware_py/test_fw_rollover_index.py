@@ -1,5 +1,6 @@
 """Rollover index eqs. (26) and (29) against hand-computed values."""
 import dataclasses
+import math
 
 import pytest
 
@@ -57,3 +58,14 @@ def test_fusion_takes_larger_magnitude():
     assert fuse(-0.5, 0.3) == -0.5
     assert fuse(0.2, -0.7) == -0.7
     assert fuse(0.4, 0.4) == 0.4
+
+
+def test_longitudinal_term_reduces_to_eq_26_and_follows_the_load_balance():
+    assert RI.from_accel(3.0, 0.0) == RI.from_accel(3.0)
+    # braking at a_x = -4 m/s^2: rear load m (g l_f + h a_x)/l, lateral transfer unchanged
+    m, g, h, l, b, lf = P.m, P.g, P.h, P.l, P.b, P.l_f
+    rear = m * (g * lf + h * -4.0) / l
+    diff = -2 * h * m * 3.0 / b           # F_zrl - F_zrr, centred CoG
+    assert RI.from_accel(3.0, -4.0) == pytest.approx(diff / rear)
+    assert abs(RI.from_accel(3.0, -4.0)) > abs(RI.from_accel(3.0))   # braking raises |RI|
+    assert math.isfinite(RI.from_accel(3.0, -1e6))
