@@ -14,9 +14,16 @@ and counter faults (frozen, jump) re-encode the frame with a *valid* Profile 2
 CRC: only plausibility checks can catch them. Transport faults (corrupt CRC, bit
 flip, wrong DLC) break the frame the way a wire or a gateway would.
 
-``Sync`` is the bench's time base (in lock-step it is the RCU's timer, like a
-CANopen SYNC), not a vehicle message: no fault touches it, except
-``controller_overrun``, which withholds it to model cycles that did not run.
+The bench's own frames are not vehicle traffic and no fault touches them: ``Sync``
+(in lock-step the RCU's timer, like a CANopen SYNC) and the ``PlantTruth*``
+frames (instrumentation for the logger) -- everything the PLANT node sends. The
+one exception is ``controller_overrun``, which withholds Sync to model RCU cycles
+that did not run.
+
+``mask=True`` builds the *twin* of a run: every frame a fault changed, injected or
+held back is dropped instead of delivered (losses, starvation and transmit faults stay).
+A receiver that treats invalid frames exactly as lost ones behaves identically in
+both runs until it reports the difference; the campaign checks that (SG1).
 
 Determinism: every random choice comes from ``random.Random(scenario.seed)``, and
 time comes from the injector's clock (the campaign sets it to simulated time each
@@ -41,6 +48,7 @@ from dbc.codec import Contract, MessageSpec, load_contract
 from dbc.e2e import COUNTER_MODULO, protect
 
 SYNC = "Sync"
+BENCH_NODE = "PLANT"
 SIDES = ("rcu", "plant")
 
 # SocketCAN error classes (linux/can/error.h); an error frame's ID is CAN_ERR_FLAG | classes.
@@ -135,7 +143,9 @@ KINDS: dict[FaultKind, KindInfo] = {
                                       "a third node sends the message with `value` (or `offset`), valid CRC and the "
                                       "next counter, just before each genuine frame",
                                       {"value": None, "offset": None}, True),
-    FaultKind.BRAKE_STUCK: KindInfo(TargetType.BRAKE_SIDE, "one rear brake actuator sticks (brake unit hook)", {}, True),
+    FaultKind.BRAKE_STUCK: KindInfo(TargetType.BRAKE_SIDE,
+                                    "one rear brake actuator sticks at its pressure, or `pressure` (brake unit hook)",
+                                    {"pressure": None}, True),
     FaultKind.CONTROLLER_OVERRUN: KindInfo(TargetType.NONE,
                                            "the RCU's cycles do not run (Sync withheld, RX queued) for the duration",
                                            {}, True),
@@ -355,7 +365,9 @@ class Fault:
             nodes = {n.name for n in self.contract.db.nodes}
             if t not in nodes:
                 raise ValueError(f"fault {self.s.kind.value}: target {t!r} is not a DBC node; nodes: {sorted(nodes)}")
-            return {s.frame_id for s in self.contract.by_name.values() if t in s.senders and s.name != SYNC}
+            if t == BENCH_NODE:
+                raise ValueError(f"fault {self.s.kind.value}: {BENCH_NODE} is the bench, never faulted")
+            return {s.frame_id for s in self.contract.by_name.values() if t in s.senders}
         if info.target is TargetType.SIDE and t not in SIDES:
             raise ValueError(f"fault {self.s.kind.value}: target {t!r} must be one of {SIDES}")
         if info.target is TargetType.BRAKE_SIDE and t not in ("left", "right"):
@@ -363,10 +375,10 @@ class Fault:
         return None
 
     def _message_name(self, name: str) -> str:
-        if name == SYNC:
-            raise ValueError(f"fault {self.s.kind.value}: Sync is the bench's time base and is never faulted "
-                             "(use controller_overrun to skip RCU cycles)")
-        self.contract[name]
+        if BENCH_NODE in self.contract[name].senders:
+            raise ValueError(f"fault {self.s.kind.value}: {name} is a bench frame (Sync is the bench's time base, "
+                             "PlantTruth* its instrumentation) and is never faulted; "
+                             "use controller_overrun to skip RCU cycles")
         return name
 
     def targets(self, msg: can.Message) -> bool:
@@ -400,7 +412,7 @@ class Drop(Fault):
     """drop_message / drop_node / drop_all: the frames never arrive."""
 
     def rx(self, msg, t, side):
-        if self.s.active(t) and self.targets(msg) and not _is_sync(self.contract, msg):
+        if self.s.active(t) and self.targets(msg) and not is_bench_frame(self.contract, msg):
             self._effect(t)
             return []
         return [msg]
@@ -652,7 +664,8 @@ class Babble(Fault):
         self.sent: dict[str, int] = collections.defaultdict(int)
 
     def _starves(self, msg: can.Message) -> bool:
-        return bool(self.s.param("starve")) and msg.arbitration_id > self.id and not _is_sync(self.contract, msg)
+        return (bool(self.s.param("starve")) and not msg.is_error_frame and msg.arbitration_id > self.id
+                and not is_bench_frame(self.contract, msg))
 
     def rx(self, msg, t, side):
         if self.s.active(t) and self._starves(msg):
@@ -684,7 +697,8 @@ def frames_due(s: FaultScenario, t: float, rate: float) -> int:
 
 
 class BrakeStuck(Fault):
-    """The brake unit's actuator fault hook: ``stuck_side`` on the plant's brake unit."""
+    """One rear actuator sticks, through the brake unit's fault hook
+    (``plant.brake_unit.inject_stuck(side, pressure)``; ``pressure`` None = where it is)."""
 
     def __init__(self, scenario, contract):
         super().__init__(scenario, contract)
@@ -693,22 +707,19 @@ class BrakeStuck(Fault):
     def on_tick(self, plant, rcu, t):
         unit = brake_unit_of(plant)
         if self.s.active(t) and not self.applied:
-            unit.stuck_side = self.s.target
+            unit.inject_stuck(self.s.target, self.s.param("pressure"))
             self.applied = True
             self._effect(t)
         elif self.applied and not self.s.active(t):
-            unit.stuck_side = None
+            unit.inject_stuck(None)
             self.applied = False
 
 
 def brake_unit_of(plant: object) -> Any:
-    for attr in ("brake_unit", "brake", "brakes"):
-        unit = getattr(plant, attr, None)
-        if unit is not None and hasattr(unit, "stuck_side"):
-            return unit
-    if hasattr(plant, "stuck_side"):
-        return plant
-    raise ValueError("brake_stuck: the plant has no brake unit with a 'stuck_side' hook")
+    unit = getattr(plant, "brake_unit", None)
+    if unit is None or not callable(getattr(unit, "inject_stuck", None)):
+        raise ValueError("brake_stuck: the plant has no brake_unit with an inject_stuck(side, pressure) hook")
+    return unit
 
 
 class Overrun(Fault):
@@ -747,7 +758,7 @@ class ErrorFrames(Fault):
             raise ValueError("error_frames: form must be socketcan, candump or both")
 
     def rx(self, msg, t, side):
-        if side == self.s.target and self.s.active(t) and not _is_sync(self.contract, msg) \
+        if side == self.s.target and self.s.active(t) and not is_bench_frame(self.contract, msg) \
                 and self.rng.random() < float(self.s.param("loss")):
             self._effect(t)
             return []
@@ -785,13 +796,13 @@ class BusOff(Fault):
             raise ValueError("bus_off: tx must be 'raise' or 'drop'")
 
     def rx(self, msg, t, side):
-        if side == self.s.target and self.s.active(t) and not _is_sync(self.contract, msg):
+        if side == self.s.target and self.s.active(t) and not is_bench_frame(self.contract, msg):
             self._effect(t)
             return []
         return [msg]
 
     def tx(self, msg, t, side):
-        if side == self.s.target and self.s.active(t):
+        if side == self.s.target and self.s.active(t) and not is_bench_frame(self.contract, msg):
             if self.s.param("tx") == "raise":
                 raise can.CanOperationError("Failed to transmit: Network is down (injected bus-off)", errno.ENETDOWN)
             return None
@@ -830,6 +841,14 @@ def _is_sync(contract: Contract, msg: can.Message) -> bool:
             and msg.arbitration_id == contract[SYNC].frame_id)
 
 
+def is_bench_frame(contract: Contract, msg: can.Message) -> bool:
+    """Sent by the PLANT node (Sync, PlantTruth*): the bench's, not the vehicle's."""
+    if msg.is_error_frame or msg.is_extended_id:
+        return False
+    spec = contract.by_id.get(msg.arbitration_id)
+    return spec is not None and BENCH_NODE in spec.senders
+
+
 class FaultInjector:
     """The scenarios and their state, shared by every bus it wraps.
 
@@ -838,8 +857,9 @@ class FaultInjector:
     timestamp seen). ``record`` keeps every delivery for the oracle."""
 
     def __init__(self, scenarios: Iterable[FaultScenario] = (), contract: Contract | None = None,
-                 clock: Callable[[], float] | None = None, record: bool = True) -> None:
+                 clock: Callable[[], float] | None = None, record: bool = True, mask: bool = False) -> None:
         self.contract = contract or load_contract()
+        self.mask = mask
         self.scenarios = list(scenarios)
         self.faults = [FAULT_CLASSES[s.kind](s, self.contract) for s in self.scenarios]
         self._clock = clock
@@ -886,6 +906,8 @@ class FaultInjector:
             for m in frames:
                 nxt.extend(f.rx(m, t, side))
             frames = nxt
+        if self.mask:
+            frames = [m for m in frames if m is msg]
         if self.record:
             for m in frames:
                 self.deliveries.append(Delivery(t, side, m, "genuine" if m is msg else "modified"))
@@ -900,6 +922,8 @@ class FaultInjector:
         out: list[can.Message] = []
         for f in self.faults:
             out.extend(m for m in f.spontaneous(t, side) if accept(m))
+        if self.mask:
+            out = []
         if self.record:
             for m in out:
                 self.deliveries.append(Delivery(t, side, m, "injected"))

@@ -335,6 +335,9 @@ def test_brake_stuck_uses_the_brake_unit_hook():
     class Unit:
         stuck_side = None
 
+        def inject_stuck(self, side, pressure=None):
+            self.stuck_side = side
+
     class Plant:
         def __init__(self):
             self.brake_unit = Unit()
@@ -359,3 +362,35 @@ def test_deliveries_are_recorded_for_the_oracle(rigs):
         r.tick(k)
     assert [d.origin for d in r.inj.deliveries] == ["genuine", "lost", "genuine"]
     assert r.inj.effects() == [{"name": "drop_message@Imu", "affected": 1, "first_effect": pytest.approx(0.01)}]
+
+
+def test_bench_frames_are_never_faulted(rigs):
+    """Sync and PlantTruth* are the bench's (time base, instrumentation), not the vehicle's."""
+    bench = ("Sync", "PlantTruthA", "PlantTruthB", "PlantTruthC")
+    for scen in (sc("drop_all"), sc("babbling_node"), sc("bus_off", "rcu"), sc("error_frames", "rcu", loss=1.0)):
+        r = rigs(scen)
+        for k in range(8):
+            got = [n for n in names_of(r.tick(k, bench + ("Imu",))) if isinstance(n, str)]
+            assert [n for n in got if n in bench] == list(bench), (scen.kind, k, got)
+    with pytest.raises(ValueError, match="bench frame"):
+        FaultInjector([sc("corrupt_crc", "PlantTruthA")], C)
+    with pytest.raises(ValueError, match="never faulted"):
+        FaultInjector([sc("drop_node", "PLANT")], C)
+
+
+def test_mask_mode_delivers_only_the_untouched_genuine_frames(rigs):
+    """The twin run: what a fault changed or injected is dropped, losses stay."""
+    cases = {"corrupt_crc": ("Imu", {}, 0), "duplicate": ("Imu", {}, 1), "babbling_node": ("", {"rate": 1000.0}, 0),
+             "spoofed_frame": ("Imu.YawRate", {"value": 1.0}, 1)}
+    for kind, (target, kw, n_in_window) in cases.items():
+        plain, twin = rigs(sc(kind, target, **kw)), rigs(sc(kind, target, **kw))
+        twin.inj.mask = True
+        for k in range(12):
+            a = [m for m in plain.tick(k) if m.arbitration_id != 0]   # without the flood
+            b = twin.tick(k)
+            if 5 <= k < 10:
+                assert len(b) == n_in_window, (kind, k, b)
+                if b:   # the genuine frame, bit for bit
+                    assert bytes(b[0].data) == bytes(a[-1].data if kind == "spoofed_frame" else a[0].data)
+            else:
+                assert [bytes(m.data) for m in b] == [bytes(m.data) for m in a], (kind, k)
