@@ -14,6 +14,7 @@ them; wall time is shown beside. Then the stages alone.
 from __future__ import annotations
 
 import argparse
+import collections
 import gc
 import json
 import math
@@ -43,12 +44,50 @@ def pct(xs: list[float], p: float) -> float:
     return s[min(len(s) - 1, int(p * (len(s) - 1) + 0.5))]
 
 
-def full_cycle(n: int, law: str) -> dict:
+class _MemoryBus(can.BusABC):
+    """A bus driver that costs (almost) nothing: frames in a deque, sent frames counted.
+    Shows the RCU's own CPU time without python-can's virtual-bus copy and queue."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="memory")
+        self.rx: collections.deque = collections.deque()
+        self.sent = 0
+
+    def send(self, msg, timeout=None) -> None:
+        self.sent += 1
+
+    def _recv_internal(self, timeout):
+        return (self.rx.popleft() if self.rx else None), False
+
+
+class _MemoryNode:
+    def __init__(self, bus: _MemoryBus) -> None:
+        self.bus = bus
+        self._seen = 0
+
+    def send(self, msg) -> None:
+        self.bus.rx.append(msg)
+
+    def recv(self, timeout=None):
+        if self._seen < self.bus.sent:
+            self._seen += 1
+            return True
+        return None
+
+    def shutdown(self) -> None:
+        pass
+
+
+def full_cycle(n: int, law: str, driver: str = "virtual") -> dict:
     contract = load_contract()
     cal = load_calibration()
     ch = f"bench-step-{time.monotonic_ns()}"
-    rcu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    node = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    if driver == "virtual":
+        rcu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+        node = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    else:
+        rcu_bus = _MemoryBus()
+        node = _MemoryNode(rcu_bus)
     rcu = Rcu(rcu_bus, cal, law=law, rate_hz=100.0, contract=contract)
     enc = FrameEncoder(contract)
     gain = BicycleModel(cal.vehicle).steady_state_yaw_rate(1.0, 13.9)
@@ -80,7 +119,7 @@ def full_cycle(n: int, law: str) -> dict:
             got = 0
             while node.recv(timeout=0) is not None:
                 got += 1
-            assert got == 3
+            assert got == 3, got
             if k >= warm:
                 times.append(dt)
                 walls.append(dw)
@@ -165,10 +204,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     res = full_cycle(args.cycles, args.law)
+    mem = full_cycle(args.cycles, args.law, driver="memory")
     st = stages()
     if args.json:
-        print(json.dumps({"full_cycle_us": res, "stages_us": dict(st), "budget_us": BUDGET_US,
-                          "target_p99_us": TARGET_P99_US}))
+        print(json.dumps({"full_cycle_us": res, "full_cycle_memory_bus_us": mem, "stages_us": dict(st),
+                          "budget_us": BUDGET_US, "target_p99_us": TARGET_P99_US}))
         return 0
     print(f"RCU full cycle (law={args.law}, {res['n']} cycles, gc off): RX 5 frames .. TX 3 frames")
     print(f"{'':<10}{'p50 us':>10}{'p99 us':>10}{'max us':>10}")
@@ -183,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{100 * res['max'] / b:>10.1f}")
     verdict = "meets" if res["p99"] <= TARGET_P99_US else "MISSES"
     print(f"\np99 {res['p99']:.1f} us {verdict} the {TARGET_P99_US:.0f} us target")
+    print(f"same cycle on a zero-cost bus driver (no virtual-bus copy/queue): CPU p50 {mem['p50']:.1f} "
+          f"p99 {mem['p99']:.1f} max {mem['max']:.1f} us")
     print("\nstages (median us per call):")
     for name, us in st:
         print(f"  {name:<46}{us:>8.1f}")

@@ -108,30 +108,38 @@ class MessageMonitor:
     timed_out: bool = False
 
 
-@dataclass
 class _Stuck:
-    """Bit-identical run of one signal and its witness excursion."""
+    """Bit-identical run of one signal and its witnesses' excursions over the run.
+    ``feed`` is cheap while the value moves (the normal case: sensor noise)."""
 
-    value: float | None = None
-    since: float = 0.0
-    w_min: float = math.inf
-    w_max: float = -math.inf
-    w_sum: float = 0.0
-    n: int = 0
-    k_min: float = math.inf      # second (kinematic) witness
-    k_max: float = -math.inf
+    __slots__ = ("value", "since", "w_min", "w_max", "w_sum", "n", "k_min", "k_max")
 
-    def feed(self, value: float, now: float, witness: float, kin: float = 0.0) -> None:
+    def __init__(self) -> None:
+        self.value: float | None = None
+        self.since = 0.0
+        self.n = 0
+
+    def feed(self, value: float, now: float, witness: float, kin: float = 0.0) -> bool:
+        """Account for a new sample; True while the value has not changed."""
         if value != self.value:
-            self.value, self.since = value, now
+            self.value, self.since, self.n = value, now, 0
+            return False
+        if self.n == 0:
             self.w_min = self.w_max = witness
             self.k_min = self.k_max = kin
-            self.w_sum, self.n = abs(witness), 1
+            self.w_sum = abs(witness)
         else:
-            self.w_min, self.w_max = min(self.w_min, witness), max(self.w_max, witness)
-            self.k_min, self.k_max = min(self.k_min, kin), max(self.k_max, kin)
+            if witness < self.w_min:
+                self.w_min = witness
+            elif witness > self.w_max:
+                self.w_max = witness
+            if kin < self.k_min:
+                self.k_min = kin
+            elif kin > self.k_max:
+                self.k_max = kin
             self.w_sum += abs(witness)
-            self.n += 1
+        self.n += 1
+        return True
 
     def duration(self, now: float) -> float:
         return now - self.since if self.value is not None else 0.0
@@ -349,34 +357,43 @@ class InputValidator:
         v = self.speed()
         l = self.cal.vehicle.l
         delta = steer.values.get("SteerAngle", 0.0)
+        stuck = self.stuck_signals
+        st = self._stuck
         if imu.fresh:
             r, ay = imu.values["YawRate"], imu.values["AccelLat"]
             # witnesses: a_y, and the kinematic yaw rate v delta / l (and a_y = v^2 delta / l)
-            s_r, s_a = self._stuck["YawRate"], self._stuck["AccelLat"]
-            s_r.feed(r, now, ay, v * delta / l)
-            s_a.feed(ay, now, r, v * v * delta / l)
-            self._judge("YawRate", s_r, now, s_r.excursion >= vc.stuck_witness_accel_lat
-                        or s_r.kin_excursion >= vc.stuck_witness_yaw_rate)
-            self._judge("AccelLat", s_a, now, s_a.excursion >= vc.stuck_witness_yaw_rate
-                        or s_a.kin_excursion >= vc.stuck_witness_accel_lat)
+            s_r, s_a = st["YawRate"], st["AccelLat"]
+            if s_r.feed(r, now, ay, v * delta / l):
+                self._judge("YawRate", s_r, now, s_r.excursion >= vc.stuck_witness_accel_lat
+                            or s_r.kin_excursion >= vc.stuck_witness_yaw_rate)
+            elif stuck:
+                stuck.discard("YawRate")          # the value moved again
+            if s_a.feed(ay, now, r, v * v * delta / l):
+                self._judge("AccelLat", s_a, now, s_a.excursion >= vc.stuck_witness_yaw_rate
+                            or s_a.kin_excursion >= vc.stuck_witness_accel_lat)
+            elif stuck:
+                stuck.discard("AccelLat")
         if steer.fresh:
-            s = self._stuck["SteerAngle"]
-            s.feed(steer.values["SteerAngle"], now, steer.values["SteerRate"])
-            self._judge("SteerAngle", s, now, s.mean_abs >= vc.stuck_witness_steer_rate)
+            s = st["SteerAngle"]
+            if s.feed(steer.values["SteerAngle"], now, steer.values["SteerRate"]):
+                self._judge("SteerAngle", s, now, s.mean_abs >= vc.stuck_witness_steer_rate)
+            elif stuck:
+                stuck.discard("SteerAngle")
         if wss.fresh:
             ax = imu.values.get("AccelLong", 0.0)
+            wv = wss.values
             for name in ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight"):
-                s = self._stuck[name]
-                w = wss.values[name]
-                s.feed(w, now, ax)
-                # a wheel at 0.00 is stopped or locked, which is not a stuck sensor
-                self._judge(name, s, now, w != 0.0 and s.mean_abs >= vc.stuck_witness_accel_long)
+                s = st[name]
+                w = wv[name]
+                if s.feed(w, now, ax):
+                    # a wheel at 0.00 is stopped or locked, which is not a stuck sensor
+                    self._judge(name, s, now, w != 0.0 and s.mean_abs >= vc.stuck_witness_accel_long)
+                elif stuck:
+                    stuck.discard(name)
 
     def _judge(self, name: str, s: _Stuck, now: float, witness_moved: bool) -> None:
-        if s.duration(now) >= self.v.stuck_time - 1e-9 and witness_moved:
+        if witness_moved and now - s.since >= self.v.stuck_time - 1e-9:
             self.stuck_signals.add(name)
-        elif s.duration(now) == 0.0:
-            self.stuck_signals.discard(name)   # the value moved again
 
     def speed(self) -> float:
         """Vehicle speed from the wheel speeds: the front wheel (not driven, never braked

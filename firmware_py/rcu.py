@@ -158,7 +158,13 @@ class Rcu:
 
     @property
     def speed(self) -> float:
+        """Vehicle speed the RCU uses (m/s), from the wheel speeds."""
         return self._speed
+
+    @property
+    def nis(self) -> tuple[float, float]:
+        """(last NIS, its moving average) of the Kalman filter (chi-square, 2 dof, mean 2)."""
+        return self._est.nis, self._est.nis_mean
 
     @property
     def sim_time(self) -> float | None:
@@ -407,6 +413,7 @@ class Rcu:
             "fault_bits": self._fault_bits,
             "faults": [f.name for f in Fault if self._fault_bits & f],
             "filter_state": self._filter_state.name,
+            "nis_mean": self._est.nis_mean if math.isfinite(self._est.nis_mean) else None,
             "deadline_misses": self._deadline_misses,
             "last_demand_bar": list(self._demand),
             "estimate": {k: (None if not math.isfinite(x) else x) for k, x in e._asdict().items()},

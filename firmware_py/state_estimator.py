@@ -71,6 +71,11 @@ class StateEstimator:
         self._D = p.C_alpha_f / p.m
         self._R = np.diag([s.yaw_rate ** 2, s.accel_lat ** 2 + self._D ** 2 * self._sd2])
         self._m, self._J = p.m, p.J
+        self._hb = -(p.C_alpha_f + p.C_alpha_r) / p.m                    # eq. (28), beta column
+        self._cd_m = (p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f) / p.m   # times 1/v: psi_dot column
+        self._H = np.array([[0.0, 1.0], [self._hb, 0.0]])
+        self._z = np.zeros((2, 1))
+        self._nis_tau, self._nis_diverged, self._beta_limit = e.nis_average_time, e.nis_diverged, e.beta_limit
         self.state = FilterState.HOLD_LOW_SPEED
         self._need_init = True
         self._u = np.zeros((2, 1))          # input held over the coming step
@@ -81,6 +86,11 @@ class StateEstimator:
         self.reset_state(0.0, 0.0)
 
     # --- helpers ---------------------------------------------------------------------
+    def _set_u(self, delta: float, brake_moment: float) -> None:
+        u = np.empty((2, 1))
+        u[0, 0], u[1, 0] = delta, brake_moment
+        self._u = u
+
     def reset_state(self, beta: float, yaw_rate: float) -> None:
         self.kf.x = np.array([[beta], [yaw_rate]])
         self.kf.P = self._P0.copy()
@@ -140,7 +150,7 @@ class StateEstimator:
             self.state = FilterState.HOLD_LOW_SPEED
             self._need_init = True
             self.reset_state(0.0, z[0] if z is not None else 0.0)
-            self._u = np.array([[delta], [brake_moment]])
+            self._set_u(delta, brake_moment)
             self.nis = math.nan
             return self._out()
         if self._need_init:
@@ -151,7 +161,7 @@ class StateEstimator:
             self._need_init = False
             self.resets += 1
             self.state = FilterState.RESET
-            self._u = np.array([[delta], [brake_moment]])
+            self._set_u(delta, brake_moment)
             self.nis, self.nis_mean = math.nan, 2.0
             return self._out()
         if dm is None:
@@ -160,19 +170,21 @@ class StateEstimator:
         kf.predict(u=self._u, B=dm.Gamma, F=dm.Phi, Q=self.process_noise(dm, v))
         self.nis = math.nan
         if z is not None:
-            zz = np.array([[z[0]], [z[1] - self._D * delta]])
-            kf.update(zz, R=self._R, H=self.measurement_matrix(v))
+            zz, H = self._z, self._H       # preallocated, written in place (filterpy copies z)
+            zz[0, 0], zz[1, 0] = z[0], z[1] - self._D * delta
+            H[1, 0], H[1, 1] = self._hb, self._cd_m / v
+            kf.update(zz, R=self._R, H=H)
             (y1,), (y2,) = kf.y.tolist()
             (i11, i12), (i21, i22) = kf.SI.tolist()
             self.nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i21 * y1 + i22 * y2)
-            a = min(1.0, dt / self.cal.estimator.nis_average_time)
+            a = min(1.0, dt / self._nis_tau)
             self.nis_mean += a * (self.nis - self.nis_mean)
-        self._u = np.array([[delta], [brake_moment]])
-        b, r = self.beta, self.yaw_rate
+        self._set_u(delta, brake_moment)
+        b, r = kf.x.ravel().tolist()
         (P11, P12), (_, P22) = kf.P.tolist()
         if (not (math.isfinite(b) and math.isfinite(r) and math.isfinite(P11 + P12 + P22))
-                or abs(b) > self.cal.estimator.beta_limit
-                or not math.isfinite(self.nis_mean) or self.nis_mean > self.cal.estimator.nis_diverged):
+                or abs(b) > self._beta_limit
+                or not math.isfinite(self.nis_mean) or self.nis_mean > self._nis_diverged):
             self.divergences += 1
             self.state = FilterState.DIVERGED
             self._need_init = True
