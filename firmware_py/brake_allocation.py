@@ -27,6 +27,8 @@ class BrakeRequest(NamedTuple):
     yaw_moment: float = 0.0
     symmetric_bar: float = 0.0
     pressure_cap_bar: float = math.inf
+    cap_left_bar: float = math.inf      # per-wheel caps (a law's wheel-slip limiter)
+    cap_right_bar: float = math.inf
 
 
 NO_BRAKING = BrakeRequest()
@@ -85,6 +87,10 @@ class BrakeAllocator:
         tl, tr = self.pressures_for(m)
         want = 1 if tl > 0 else (-1 if tr > 0 else 0)
         tl, tr = min(tl + sym, cap), min(tr + sym, cap)
+        if req.cap_left_bar < tl:
+            tl = max(req.cap_left_bar, 0.0)
+        if req.cap_right_bar < tr:
+            tr = max(req.cap_right_bar, 0.0)
         # interlock: the side being released must be down to the symmetric level
         # before the other side takes the yaw part
         if want == 1 and self.right > sym:

@@ -121,6 +121,11 @@ class ThresholdLaw:
     speed_reduction: bool = _flag("brake both rear wheels when |RI| stays above ri_on")
     speed_reduction_delay: float = _p(0, 10, "s", "time above ri_on before the speed reduction starts")
     speed_reduction_pressure_bar: float = _p(0, 200, "bar", "symmetric pressure of the speed reduction")
+    prediction_time: float = _p(0, 2, "s", "look-ahead of the trigger: |RI| + T d|RI|/dt (rising part only)")
+    rate_filter_time: float = _p(0.001, 1, "s", "time constant of the low-pass on d|RI|/dt", lo_open=True)
+    slip_max: float = _p(0.01, 1, "-", "wheel slip (v_front - v_wheel)/v_front above which the wheel's pressure is cut")
+    slip_release_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter cuts a slipping wheel's pressure")
+    slip_recover_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter gives pressure back")
 
 
 @dataclass(frozen=True)

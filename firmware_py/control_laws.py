@@ -30,11 +30,13 @@ LAW_CODES = {"off": 0, "paper": 1, "threshold": 2}
 
 class LawInput(NamedTuple):
     """What a law may use (all validated): yaw rate (rad/s), rollover index (-),
-    speed (m/s)."""
+    speed (m/s), rear wheel slips (v_front - v_wheel)/v_front (-)."""
 
     yaw_rate: float
     ri: float
     speed: float
+    slip_left: float = 0.0
+    slip_right: float = 0.0
 
 
 class ControlLaw(Protocol):
@@ -75,7 +77,17 @@ class PaperLaw:
 
 
 class ThresholdLaw:
-    """Hysteresis + PI on the RI excess, outer rear wheel; optional speed reduction."""
+    """Predictive trigger with hysteresis, PI on the excess, outer rear wheel, slip-limited.
+
+    The trigger looks ahead: ``m = |RI| + T_p max(d|RI|/dt, 0)`` (the rising part of a
+    low-passed derivative), because on a delta tricycle braking itself unloads the
+    rear axle (eq. 20) and moves the lift threshold down: a law that waits for |RI| to
+    reach 0.6 brakes into the lift. Engages at ``m > ri_on``, releases at ``m < ri_off``.
+    A wheel-slip limiter per wheel cuts the pressure of a wheel whose slip exceeds
+    ``slip_max`` and gives it back slowly: a locked rear wheel transmits μ F_z but loses
+    its lateral force, the rear slides out and the yaw moment is lost (the paper's
+    "tire slips" at high gain).
+    """
 
     name, code = "threshold", LAW_CODES["threshold"]
 
@@ -84,42 +96,64 @@ class ThresholdLaw:
         self.p = t
         self.b_l, self.b_r = cal.vehicle.b_l, cal.vehicle.b_r
         self.gain = cal.actuator.brake_gain
-        self.engaged = False
-        self.integral = 0.0     # bar
-        self.high_time = 0.0    # s with |RI| > ri_on since engagement
-        self.reducing = False
+        self.reset()
 
     def reset(self) -> None:
         self.engaged = False
-        self.integral = 0.0
-        self.high_time = 0.0
+        self.integral = 0.0     # bar
+        self.high_time = 0.0    # s with the trigger above ri_on since engagement
         self.reducing = False
+        self.prev_abs_ri: float | None = None
+        self.abs_ri_rate = 0.0  # 1/s, low-passed
+        self.cap = [self.p.pressure_max_bar, self.p.pressure_max_bar]   # slip limiter, bar
+
+    def trigger(self, ri: float, dt: float) -> float:
+        """``|RI| + T_p max(d|RI|/dt, 0)`` with a first-order low-pass on the rate."""
+        r = abs(ri)
+        if self.prev_abs_ri is not None and dt > 0:
+            a = dt / (self.p.rate_filter_time + dt)
+            self.abs_ri_rate += a * ((r - self.prev_abs_ri) / dt - self.abs_ri_rate)
+        self.prev_abs_ri = r
+        return r + self.p.prediction_time * max(self.abs_ri_rate, 0.0)
+
+    def _slip_limit(self, slips: tuple[float, float], dt: float) -> None:
+        p = self.p
+        for i, slip in enumerate(slips):
+            if slip > p.slip_max:
+                self.cap[i] = max(0.0, self.cap[i] - p.slip_release_bar_per_s * dt)
+            else:
+                self.cap[i] = min(p.pressure_max_bar, self.cap[i] + p.slip_recover_bar_per_s * dt)
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
         p = self.p
-        r = abs(inp.ri)
-        if not math.isfinite(r):
+        if not math.isfinite(inp.ri):
             self.reset()
             return NO_BRAKING
-        if not self.engaged and r > p.ri_on:
+        m = self.trigger(inp.ri, dt)
+        self._slip_limit((inp.slip_left, inp.slip_right), dt)
+        if not self.engaged and m > p.ri_on:
             self.engaged = True
-        elif self.engaged and r < p.ri_off:
-            self.reset()
+        elif self.engaged and m < p.ri_off:
+            self.engaged = False
+            self.integral = 0.0
+            self.high_time = 0.0
+            self.reducing = False
         if not self.engaged:
             return NO_BRAKING
-        e = r - p.ri_off
+        e = m - p.ri_off
         unsat = p.kp_bar * e + self.integral
         # conditional integration (anti-windup): do not integrate further into saturation
         if not (unsat >= p.pressure_max_bar and e > 0):
             self.integral = min(max(self.integral + p.ki_bar_per_s * e * dt, 0.0), p.pressure_max_bar)
         pressure = min(max(p.kp_bar * e + self.integral, 0.0), p.pressure_max_bar)
-        self.high_time = self.high_time + dt if r > p.ri_on else 0.0
+        self.high_time = self.high_time + dt if m > p.ri_on else 0.0
         if p.speed_reduction and self.high_time >= p.speed_reduction_delay:
             self.reducing = True
-        # outer wheel: RI < 0 -> load on the right -> brake right -> M_z = -b_r F
+        # outer wheel: RI < 0 -> load on the right -> brake right -> M_z = -b_r F (eq. 10)
         m_z = -self.b_r * self.gain * pressure if inp.ri < 0 else self.b_l * self.gain * pressure
         sym = p.speed_reduction_pressure_bar if self.reducing else 0.0
-        return BrakeRequest(yaw_moment=m_z, symmetric_bar=sym, pressure_cap_bar=p.pressure_max_bar)
+        return BrakeRequest(yaw_moment=m_z, symmetric_bar=sym, pressure_cap_bar=p.pressure_max_bar,
+                            cap_left_bar=self.cap[0], cap_right_bar=self.cap[1])
 
 
 def make_law(name: str, cal: Calibration) -> ControlLaw:

@@ -369,10 +369,14 @@ class Rcu:
                              reason="; ".join(reasons) if reasons else "")
         if dec.control and sensors_ok and bs_ok:
             e = self._estimate
+            wv = val.monitors["WheelSpeeds"].values
+            v_ref = max(wv.get("WheelSpeedFront", v), 1.0)   # the unbraked front wheel
+            slip_l = min(max((v_ref - wv.get("WheelSpeedRearLeft", v_ref)) / v_ref, 0.0), 1.0)
+            slip_r = min(max((v_ref - wv.get("WheelSpeedRearRight", v_ref)) / v_ref, 0.0), 1.0)
             if dec.use_measured:
-                inp = LawInput(r_meas, e.ri_measured, v)
+                inp = LawInput(r_meas, e.ri_measured, v, slip_l, slip_r)
             else:
-                inp = LawInput(e.yaw_rate, e.ri_control, v)
+                inp = LawInput(e.yaw_rate, e.ri_control, v, slip_l, slip_r)
             req = self._law.step(inp, dt)
             self._demand = self._alloc.step(req, dt, dec.pressure_scale)
         else:

@@ -2,6 +2,7 @@
 import pytest
 
 from firmware_py.calibration import load_calibration
+from firmware_py.brake_allocation import BrakeAllocator
 from firmware_py.control_laws import LawInput, make_law
 
 CAL = load_calibration()
@@ -57,3 +58,33 @@ def test_threshold_speed_reduction_after_delay():
 def test_unknown_law():
     with pytest.raises(ValueError, match="unknown control law"):
         make_law("bang", CAL)
+
+
+def test_threshold_trigger_looks_ahead_on_a_fast_rise():
+    cal = load_calibration()
+    fast, slow = make_law("threshold", cal), make_law("threshold", cal)
+    # |RI| at 0.45, below ri_on = 0.6: a fast rise (4 /s) engages, a steady value does not
+    engaged_fast = engaged_slow = False
+    for k in range(10):
+        r_fast = fast.step(LawInput(0.3, -(0.05 + 0.04 * k), 13.9), DT)
+        r_slow = slow.step(LawInput(0.3, -0.45, 13.9), DT)
+        engaged_fast |= r_fast.yaw_moment < 0
+        engaged_slow |= r_slow.yaw_moment < 0
+    assert engaged_fast and not engaged_slow
+
+
+def test_threshold_slip_limiter_cuts_a_locking_wheel():
+    cal = load_calibration()
+    law = make_law("threshold", cal)
+    t = cal.control.threshold
+    for _ in range(20):
+        r = law.step(LawInput(0.3, -0.9, 13.9, slip_left=0.0, slip_right=0.0), DT)
+    assert r.cap_right_bar == t.pressure_max_bar
+    for _ in range(5):  # the braked (right) wheel locks
+        r = law.step(LawInput(0.3, -0.9, 13.9, slip_left=0.0, slip_right=0.9), DT)
+    assert r.cap_right_bar == pytest.approx(t.pressure_max_bar - 5 * t.slip_release_bar_per_s * DT)
+    assert r.cap_left_bar == t.pressure_max_bar
+    alloc = BrakeAllocator(cal.vehicle, cal.actuator)
+    for _ in range(50):
+        left, right = alloc.step(r, DT)
+    assert left == 0.0 and right == pytest.approx(r.cap_right_bar)
