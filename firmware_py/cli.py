@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
+from pathlib import Path
 
 EPILOG = """\
 examples:
@@ -37,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (wall with real, simulated with sync)")
     parser.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
+    parser.add_argument("--ready-file", default=None, metavar="FILE",
+                        help="create FILE once the bus is open (HIL orchestration waits for it)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED),
                    bitrate=getattr(args, "bitrate", None))
     try:
+        if args.ready_file:  # frames are queued from here on: the plant may start
+            Path(args.ready_file).write_text(f"{os.getpid()}\n")
         if not args.json:
             print(f"trike controller: law={args.law} rate={args.rate:g} Hz clock={args.clock} "
                   f"calibration={cal.source} bus={bus.channel_info}", file=sys.stderr)

@@ -45,6 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="real: wall-clock 100 Hz; lockstep: wait for the RCU's BrakeCmd each Sync")
     g.add_argument("--lockstep-timeout", type=float, default=1.0,
                    help="lock-step: seconds to wait for a BrakeCmd before advancing anyway (default: 1)")
+    g.add_argument("--rate", type=float, default=100.0,
+                   help="control rate in Hz: one Sync per period (default: 100)")
     g.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
 
 
@@ -67,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
                    bitrate=getattr(args, "bitrate", None), **kw)
     try:
         res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
-                        duration=maneuver.duration, lockstep_timeout=args.lockstep_timeout)
+                        duration=maneuver.duration, lockstep_timeout=args.lockstep_timeout,
+                        control_period=1.0 / args.rate)
     finally:
         bus.shutdown()
     if args.json:
