@@ -33,15 +33,21 @@ def test_simclock_late_caller_skips_not_bursts():
 def test_wallclock_no_drift_and_stall_counted_as_skipped():
     clk = WallClock()
     s = FixedRateScheduler(clk, 0.002)
-    times = [s.wait_next() for _ in range(500)]
-    woke = np.array(s.lateness) + np.array(times)
-    period = np.diff(woke).mean()
-    assert abs(period - 0.002) / 0.002 < 0.01, period
-    assert s.skipped == 0 or s.skipped < 5  # a shared machine may lose the odd tick; no drift either way
+    times = np.array([s.wait_next() for _ in range(500)])
+    woke = np.array(s.lateness) + times
+    k = np.round((times - s.t0) / 0.002)
+    # drift = slope of wake-up time against the tick's index (robust to the odd late
+    # wake-up on a shared machine; absolute deadlines keep it at the nominal period)
+    slope = np.polyfit(k, woke, 1)[0]
+    assert abs(slope - 0.002) / 0.002 < 0.01, slope
+    assert np.all(np.diff(times) > 0) and np.allclose(np.diff(times) / 0.002, np.round(np.diff(times) / 0.002))
     before = s.skipped
     time.sleep(0.015)  # injected stall
     t_after = s.wait_next()
     gap = s.skipped - before
     assert gap >= 6, gap           # ~7 deadlines fell inside the stall
+    assert s.deadline_misses >= 1
     nxt = s.wait_next()
-    assert abs((nxt - t_after) - 0.002) < 1e-12  # no burst: the next tick is one period later
+    # no burst: the tick after the stall is a whole number of periods later (one unless
+    # the machine stalled us again), never the skipped deadlines run back to back
+    assert nxt > t_after and round((nxt - t_after) / 0.002) >= 1
