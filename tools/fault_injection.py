@@ -21,7 +21,8 @@ one exception is ``controller_overrun``, which withholds Sync to model RCU cycle
 that did not run.
 
 ``mask=True`` builds the *twin* of a run: every frame a fault changed, injected or
-held back is dropped instead of delivered (losses, starvation and transmit faults stay).
+held back is dropped instead of delivered (losses, starvation and transmit faults
+stay); a frame the fault re-encoded bit-identically counts as unchanged.
 A receiver that treats invalid frames exactly as lost ones behaves identically in
 both runs until it reports the difference; the campaign checks that (SG1).
 
@@ -841,6 +842,13 @@ def _is_sync(contract: Contract, msg: can.Message) -> bool:
             and msg.arbitration_id == contract[SYNC].frame_id)
 
 
+def same_frame(a: can.Message, b: can.Message) -> bool:
+    """Identical on the wire (ID, flags, DLC, payload)."""
+    return (a.arbitration_id == b.arbitration_id and a.is_extended_id == b.is_extended_id
+            and a.is_remote_frame == b.is_remote_frame and a.is_error_frame == b.is_error_frame
+            and a.dlc == b.dlc and bytes(a.data) == bytes(b.data))
+
+
 def is_bench_frame(contract: Contract, msg: can.Message) -> bool:
     """Sent by the PLANT node (Sync, PlantTruth*): the bench's, not the vehicle's."""
     if msg.is_error_frame or msg.is_extended_id:
@@ -906,11 +914,15 @@ class FaultInjector:
             for m in frames:
                 nxt.extend(f.rx(m, t, side))
             frames = nxt
+        # the first output frame bit-identical to the input is the genuine one (a re-encode
+        # that changed nothing, e.g. the first frame of a frozen counter, is not a fault)
+        gi = next((i for i, m in enumerate(frames) if m is msg or same_frame(m, msg)), None)
         if self.mask:
-            frames = [m for m in frames if m is msg]
+            frames = [frames[gi]] if gi is not None else []
+            gi = 0 if frames else None
         if self.record:
-            for m in frames:
-                self.deliveries.append(Delivery(t, side, m, "genuine" if m is msg else "modified"))
+            for i, m in enumerate(frames):
+                self.deliveries.append(Delivery(t, side, m, "genuine" if i == gi else "modified"))
         if not frames and self.record:
             self.deliveries.append(Delivery(t, side, msg, "lost"))
         return frames
@@ -1002,3 +1014,9 @@ class FaultyBus(can.BusABC):
     def shutdown(self) -> None:
         super().shutdown()
         self.inner.shutdown()
+
+    def __del__(self) -> None:
+        # a runner that shuts the inner bus down (run_closed_loop does) has closed this view too
+        if getattr(getattr(self, "inner", None), "_is_shutdown", False):
+            self._is_shutdown = True
+        super().__del__()
