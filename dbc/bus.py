@@ -8,17 +8,13 @@ configuration applies (``CAN_INTERFACE``/``CAN_CHANNEL`` environment variables,
 from __future__ import annotations
 
 import argparse
-import logging
 from typing import Any, Iterable
 
 import can
 
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNEL = "trike"
-# SocketCAN: CAN_ERR_FLAG | all error classes, so error frames reach the node.
-_CAN_ERR_MASK = 0x1FFFFFFF
 
-log = logging.getLogger(__name__)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,25 +60,13 @@ def open_bus(interface: str | None = None, channel: str | None = None,
         filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in consumed_ids]
     if cfg["interface"] == "socketcan":
         cfg.setdefault("receive_own_messages", False)
+        cfg.setdefault("ignore_rx_error_frames", False)  # python-can then sets CAN_RAW_ERR_FILTER
         bus = can.Bus(**cfg)
         if filters is not None:
-            try:
-                _set_socketcan_filters(bus, filters)
-            except OSError as exc:  # filters are an optimisation; the codec still rejects
-                log.warning("could not set kernel filters on %s: %s", cfg["channel"], exc)
+            bus.set_filters(filters)  # kernel filters: CAN_RAW_FILTER
         return bus
     # No software filters elsewhere: python-can's BusABC.recv(timeout=0) returns None at
     # the first frame a software filter rejects, even with wanted frames still queued,
     # which silently starves a node that drains without blocking. The node's
     # FrameDecoder classifies unwanted frames (NOT_CONSUMED / UNKNOWN_ID) instead.
     return can.Bus(**cfg)
-
-
-def _set_socketcan_filters(bus: can.BusABC, filters: list[dict]) -> None:
-    import socket
-    import struct
-
-    bus.set_filters(filters)
-    sock = getattr(bus, "socket", None)
-    if sock is not None:
-        sock.setsockopt(socket.SOL_CAN_RAW, socket.CAN_RAW_ERR_FILTER, struct.pack("=I", _CAN_ERR_MASK))
