@@ -11,6 +11,7 @@ CarSim played in the paper, so that closed-loop results are not circular:
 - :mod:`.driver`          constant throttle; pure-pursuit driver for ISO 3888-1
 - :mod:`.sensors`         noise, bias, DBC quantisation, seeded
 - :mod:`.integrator`      fixed-step RK4
+- :mod:`.fast_step`       the plant's hot path: RK4 + contact events, bit-for-bit the reference, ~1.4x faster
 - :mod:`.maneuvers`       ``make_maneuver(name, amplitude_deg, speed, duration)``
 - :mod:`.simulation`      ``Plant(vehicle, maneuver, seed)``: step, brake demand, truth
 - :mod:`.brake_unit`      the brake node: BrakeCmd in (E2E-checked), BrakeStatus out, 100 ms release

@@ -39,6 +39,13 @@ sequence (list, tuple, 1-D numpy array) and returns a list of floats: at this si
 scalar ``math`` on Python floats is several times faster than numpy on 13-element
 arrays (profiled; the plant must run >= 20x real time at 1 kHz). ``np.asarray`` the
 result for vector maths.
+
+This function (with :func:`.integrator.rk4_step` and :func:`contact_events`) is the
+readable reference. The Plant steps through :mod:`.fast_step`, the same RK4 step and
+contact events written out for speed with the same floating-point operations in the same
+order (bit-for-bit equal; ``tests/plant_sim/test_fast_step.py``). A change to the physics
+here, in :mod:`.tire` or in :mod:`.vertical_loads` must be mirrored there: those tests fail
+until it is.
 """
 from __future__ import annotations
 
@@ -170,7 +177,7 @@ def derivatives(x: Sequence[float], u: Inputs, p: ModelParams, _aux: bool = Fals
     vx, vy, r, psi, _X, _Y, wf, wl, wr, phi, phid, axl, ayl, axld, ayld = x
     delta, td_l, td_r, pb_l, pb_r, contact = u
     (m, J, l_f, l_r, b_l, b_r, y_f, R_w, I_wf, I_wr, k_drag, f_r, v_low, brake_gain, w_lt2, c_lt,
-     tire_f, tire_r, geo, gl_f0, gl_kx, gl_mg, gl_ky, gl_inv_b, gl_br, gl_bl) = p  # one unpack: this function is the hot path (4 calls per step)
+     tire_f, tire_r, geo, gl_f0, gl_kx, gl_mg, gl_ky, gl_inv_b, gl_br, gl_bl) = p  # one unpack (fast_step mirrors this)
 
     # --- vertical loads and roll ------------------------------------------------------
     if contact == 0:

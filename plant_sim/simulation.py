@@ -11,7 +11,11 @@ hydraulics, the driver's throttle and the sensor models. It knows nothing about 
     print(plant.outcome, plant.stats)
 
 Per physics step: hydraulics step -> steering input (zero-order hold) -> RK4 with the
-inputs held -> contact events (lift / touchdown / rollover).
+inputs held -> contact events (lift / touchdown / rollover). The RK4 step and the contact
+events run through :mod:`.fast_step` (``Plant(..., fast=True)``, the default), which gives
+the same numbers to the last bit as the readable reference path (``fast=False``:
+:func:`.integrator.rk4_step` on :func:`.dynamics.derivatives`, then
+:func:`.dynamics.contact_events`).
 """
 from __future__ import annotations
 
@@ -29,6 +33,7 @@ from .dynamics import (AX_LT, AY_LT, CONTACT_ALL, PHI, PHI_D, PSI, VX, VY, W_F, 
 from .dynamics import R as _R
 from .dynamics import X as _X
 from .dynamics import Y as _Y
+from .fast_step import make_step
 from .integrator import rk4_step
 from .maneuvers import Maneuver, make_maneuver
 from .params import VehicleConfig, load_vehicle
@@ -87,7 +92,7 @@ class Plant:
 
     def __init__(self, vehicle: VehicleConfig | str | Path | None = None,
                  maneuver: Maneuver | str = "dlc", seed: int = 0, physics_dt: float = 0.001,
-                 speed: float | None = None) -> None:
+                 speed: float | None = None, fast: bool = True) -> None:
         if not (0 < physics_dt <= 0.001 + 1e-12):
             raise ValueError(f"physics_dt must be in (0, 1 ms] (>= 1 kHz), got {physics_dt}")
         self.config = vehicle if isinstance(vehicle, VehicleConfig) else load_vehicle(vehicle)
@@ -97,6 +102,8 @@ class Plant:
         self.dt = physics_dt
         self.speed0 = float(self.maneuver.speed if speed is None else speed)
         self.params = ModelParams.from_config(self.config)
+        self._fast_step = None
+        self.fast = fast
         self.x: list[float] = initial_state(self.speed0, self.params)
         self.contact = CONTACT_ALL
         self.rolled_over = False
@@ -119,6 +126,17 @@ class Plant:
         }
 
     # ------------------------------------------------------------------ stepping
+    @property
+    def fast(self) -> bool:
+        """True: each physics step runs the specialised :func:`.fast_step.make_step`
+        (the same numbers to the last bit, ~1.4x faster); False: the readable reference,
+        ``rk4_step(derivatives, ...)`` + ``contact_events``. Settable at any time."""
+        return self._fast_step is not None
+
+    @fast.setter
+    def fast(self, on: bool) -> None:
+        self._fast_step = make_step(self.params, self.dt) if on else None
+
     @property
     def t(self) -> float:
         return self.k * self.dt
@@ -147,24 +165,32 @@ class Plant:
         if self.rolled_over:            # on its side: nothing left to simulate
             self.k += 1
             return
-        p = self.params
+        k = self.k
+        if self._delta_k != k:          # = self.delta_now(), inlined (runs 1000x per s)
+            self._delta = float(self.maneuver.delta(k * self.dt, self))
+            self._delta_k = k
         td = self.drive_torque
-        # tuple.__new__: a NamedTuple's own constructor costs 0.5 us, this runs 1000x per s
-        u = _new_tuple(Inputs, (self.delta_now(), td, td, pl, pr, self.contact))
+        # tuple.__new__: a NamedTuple's own constructor costs 0.5 us
+        u = _new_tuple(Inputs, (self._delta, td, td, pl, pr, self.contact))
         self._u = u
-        x = rk4_step(derivatives, self.x, u, p, self.dt)
-        contact, rolled, event, ri = contact_events(x, self.contact, p)
+        fast_step = self._fast_step
+        if fast_step is not None:
+            x, contact, rolled, event, ri = fast_step(self.x, u)
+        else:
+            x = rk4_step(derivatives, self.x, u, self.params, self.dt)
+            contact, rolled, event, ri = contact_events(x, self.contact, self.params)
         self.x = x
-        self.k += 1
+        self.k = k + 1
         st = self.stats
-        if ri > st["max_abs_ri"] or -ri > st["max_abs_ri"]:
+        m = st["max_abs_ri"]
+        if ri > m or -ri > m:
             st["max_abs_ri"] = abs(ri)
         if contact != CONTACT_ALL:
             self._lift_steps += 1
             th = abs(x[PHI])
             if th > st["max_roll"]:
                 st["max_roll"] = th
-                st["max_lift_height"] = p.geo.wheel_arm * math.sin(th)
+                st["max_lift_height"] = self.params.geo.wheel_arm * math.sin(th)
             st["lift_time_total"] = self._lift_steps * self.dt
         if event is not None:
             self._on_event(event, contact)
