@@ -93,7 +93,7 @@ def plot_demo(runs: dict[str, RunSeries], out_dir: Path, subtitle: str = "") -> 
         ax.set_title(f"Fig. 6 - RI and rear loads, law '{n}'" + (" (open loop)" if n == "off" else " vs open loop"))
         ax.set_xlabel("time [s]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        ax.legend(fontsize=7, loc="upper left", ncol=2)
     fig.tight_layout()
     paths.append(out_dir / "fig6_ri_vertical_forces.png")
     fig.savefig(paths[-1], dpi=110)
