@@ -1,0 +1,133 @@
+"""trike timing: the figures are computed right and reported completely.
+
+The machine is shared, so no test asserts a timing figure: the statistics are
+checked on synthetic data, the real-time runs only for structure and honesty
+(every option reported, every run labelled, no CPU hog left behind)."""
+import argparse
+import json
+import os
+import threading
+
+import can
+import numpy as np
+import pytest
+
+from dbc.codec import FrameEncoder, load_contract
+from tools.timing import (CpuHogs, RealtimeOptions, add_arguments, apply_realtime, bus_timing, machine, percentiles,
+                          run)
+
+C = load_contract()
+
+
+def _args(*argv):
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(list(argv))
+
+
+def test_percentiles_in_microseconds():
+    xs = np.arange(1, 1001) * 1e-6          # 1..1000 us
+    p = percentiles(xs)
+    assert p["p50"] == pytest.approx(500.5, abs=0.1) and p["max"] == pytest.approx(1000.0)
+    assert p["p99"] == pytest.approx(990.01, abs=0.1) and p["p99.9"] == pytest.approx(999.0, abs=0.1)
+    assert p["n"] == 1000
+    assert percentiles([]) == {"p50": None, "p99": None, "p99.9": None, "max": None, "n": 0}
+
+
+def _frames(period=0.01, n=50, late_every=10, lag=0.003):
+    """A plant that publishes Imu then Sync each tick, one tick in ``late_every`` 2 ms
+    late, and an RCU whose BrakeCmd echoes the tick ``lag`` s after it."""
+    enc = FrameEncoder(C)
+    out = []
+    for k in range(n):
+        t = k * period + (0.002 if k % late_every == 5 else 0.0)
+        for name, vals in (("Imu", {}), ("Sync", {"SyncCounter": k})):
+            m = enc.encode(name, vals, timestamp=t)
+            out.append(m)
+        out.append(enc.encode("BrakeCmd", {"SyncEcho": k}, timestamp=t + lag))
+        out.append(enc.encode("BrakeCmd", {"SyncEcho": k}, timestamp=t + lag + 0.001))   # not the first: ignored
+    return out
+
+
+def test_bus_timing_jitter_and_latency_from_synthetic_frames():
+    bt = bus_timing(_frames(), 0.01, starts=[k * 0.01 + 0.001 for k in range(50)])
+    imu = bt["jitter"]["Imu"]
+    assert imu["frames"] == 50 and imu["mean_period_ms"] == pytest.approx(10.0, abs=0.01)
+    dev = imu["abs_deviation_us"]
+    assert dev["max"] == pytest.approx(2000.0, abs=1.0) and dev["p50"] == pytest.approx(0.0, abs=1.0)
+    lat = bt["latency_us"]
+    assert lat["Imu"]["n"] == 50 and lat["Imu"]["p50"] == pytest.approx(3000.0, abs=1.0)
+    assert lat["imu_age_at_cycle_start"]["p50"] == pytest.approx(1000.0, abs=1.0)
+    assert lat["cycle_start_to_brakecmd"]["p50"] == pytest.approx(2000.0, abs=1.0)
+
+
+def _in_thread(fn):
+    out = {}
+    t = threading.Thread(target=lambda: out.setdefault("r", fn()))
+    t.start()
+    t.join()
+    return out["r"]
+
+
+def test_realtime_options_are_reported_applied_or_refused():
+    rep = _in_thread(lambda: apply_realtime(RealtimeOptions(fifo=1000, cpu=99999, gc_control=False,
+                                                            timer_slack_ns=50_000)))
+    assert rep["sched_fifo"].startswith("refused")     # priority 1000 is invalid everywhere
+    assert rep["cpu_affinity"].startswith("refused")
+    assert rep["timer_slack"].startswith("applied") and rep["gc"] == "left enabled"
+    rep = _in_thread(lambda: apply_realtime(RealtimeOptions()))
+    assert all(v.startswith("not requested") for k, v in rep.items() if k != "gc")
+
+
+def test_machine_is_recorded():
+    m = machine()
+    assert m["kernel"] and m["python"] and m["cpus"] >= 1 and len(m["loadavg_at_start"]) == 3
+
+
+def _children() -> set[int]:
+    return {int(p) for p in os.listdir("/proc") if p.isdigit()
+            and _ppid(p) == os.getpid()}
+
+
+def _ppid(pid: str) -> int:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().rsplit(")", 1)[1].split()[1])
+    except (OSError, ValueError, IndexError):
+        return -1
+
+
+def test_cpu_hogs_start_and_are_all_stopped():
+    before = _children()
+    with CpuHogs(2) as h:
+        assert len(h.group.children) == 2
+        assert all(c.returncode() is None for c in h.group.children.values())
+    assert all(c.returncode() is not None for c in h.group.children.values())
+    assert _children() <= before
+
+
+def test_cli_json_is_one_object_with_every_figure(tmp_path, capsys):
+    png = tmp_path / "t.png"
+    rc = run(_args("--duration", "0.6", "--load", "1", "--json", "--plot", str(png)))
+    out = capsys.readouterr().out
+    assert out.count("\n") == 1
+    rep = json.loads(out)
+    assert rc == 0
+    assert [r["load_processes"] for r in rep["runs"]] == [0, 1]
+    for r in rep["runs"]:
+        c = r["controller"]
+        for key in ("wakeup_lateness_us", "cycle_cpu_us", "cycle_wall_us"):
+            assert set(c[key]) == {"p50", "p99", "p99.9", "max", "n"} and c[key]["n"] > 0, key
+        assert c["ticks"] > 0 and c["error"] == "" and set(c["options"]) == {"sched_fifo", "cpu_affinity",
+                                                                           "timer_slack", "gc"}
+        assert r["latency_sensor_to_brakecmd_us"]["all_sensors"]["n"] > 0
+        assert {"Imu", "Sync", "BrakeCmd", "RcuStatus"} <= set(r["jitter"])
+        assert r["frames"] > 0 and "_samples" not in r
+    assert rep["machine"]["kernel"] and png.stat().st_size > 10_000
+
+
+def test_bad_arguments_are_clear():
+    with pytest.raises(ValueError, match="outside 50..1000"):
+        run(_args("--rate", "5000"))
+    with pytest.raises(ValueError, match="duration"):
+        run(_args("--duration", "0"))
