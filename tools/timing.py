@@ -107,18 +107,21 @@ class LoopTiming:
     error: str = ""
 
 
-def controller_loop(bus: can.BusABC, rate_hz: float, duration: float, stop: threading.Event,
-                    opts: RealtimeOptions, law: str = "paper", calibration: Path | None = None) -> LoopTiming:
-    """The RCU on a fixed-rate wall-clock loop, measured cycle by cycle."""
-    from dbc.clock import FixedRateScheduler, WallClock
+def make_rcu(bus: can.BusABC, rate_hz: float, law: str = "paper", calibration: Path | None = None):
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
 
+    return Rcu(bus, load_calibration(calibration) if calibration else load_calibration(), law=law, rate_hz=rate_hz)
+
+
+def controller_loop(rcu, rate_hz: float, duration: float, stop: threading.Event,
+                    opts: RealtimeOptions) -> LoopTiming:
+    """``rcu`` on a fixed-rate wall-clock loop for ``duration`` s, measured cycle by cycle."""
+    from dbc.clock import FixedRateScheduler, WallClock
+
     res = LoopTiming()
-    rcu = Rcu(bus, load_calibration(calibration) if calibration else load_calibration(), law=law, rate_hz=rate_hz)
     res.options = apply_realtime(opts)
     n = int(round(duration * rate_hz))
-    res.lateness = [0.0] * 0
     cpu = res.cpu
     wall = res.wall
     starts = res.starts
@@ -170,6 +173,18 @@ class Recorder:
     def start(self) -> "Recorder":
         self._t.start()
         return self
+
+    def wait_for(self, frame_id: int, timeout: float) -> bool:
+        """True once a frame with ``frame_id`` has been recorded (polls, gives up after ``timeout`` s)."""
+        end = time.monotonic() + timeout
+        seen = 0
+        while time.monotonic() < end:
+            frames = self.frames
+            if any(m.arbitration_id == frame_id and not m.is_error_frame for m in frames[seen:]):
+                return True
+            seen = len(frames)
+            time.sleep(0.01)
+        return False
 
     def stop(self) -> list[can.Message]:
         time.sleep(0.1)
@@ -231,6 +246,10 @@ def bus_timing(frames: list[can.Message], period: float, starts: list[float] | N
             "latency_samples": {n: v for n, v in latency.items()}}
 
 
+def contract_id(name: str) -> int:
+    return load_contract()[name].frame_id
+
+
 def machine() -> dict[str, Any]:
     cpu = ""
     try:
@@ -288,6 +307,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
         plant_report: dict[str, Any] = {}
         rec_bus = open_bus(spec.interface, spec.channel)
         rcu_bus = open_bus(spec.interface, spec.channel)
+        rcu = make_rcu(rcu_bus, spec.rate_hz, spec.law)   # imports and set-up before the plant starts
         recorder = Recorder(rec_bus).start()
         plant_thread = None
         group = None
@@ -303,10 +323,15 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                 group = ProcessGroup()
                 group.start("plant", python_module_argv(
                     "tools.cli", "plant", "--interface", spec.interface, "--channel", spec.channel,
-                    "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz), "--duration", str(spec.duration + 0.5),
+                    "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz), "--duration", str(spec.duration + 2.0),
                     "--clock", "real", "--json"), env=child_env())
-                time.sleep(0.3)
-            loop = controller_loop(rcu_bus, spec.rate_hz, spec.duration, stop, spec.opts, spec.law)
+            # measure only while the plant is live: wait for its first Sync (a process may take a
+            # while to import, 20-40x longer inside the emulated VM)
+            if not recorder.wait_for(contract_id("Sync"), timeout=120.0):
+                raise RuntimeError("the plant sent no Sync within 120 s")
+            loop = controller_loop(rcu, spec.rate_hz, spec.duration, stop, spec.opts)
+        except RuntimeError as exc:
+            loop = LoopTiming(error=str(exc))
         finally:
             stop.set()
             if plant_thread is not None:
@@ -319,6 +344,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                 b.shutdown()
         wall = time.monotonic() - t0
     bt = bus_timing(frames, period, loop.starts)
+    imu_id = contract_id("Imu")
     out = {
         "load_processes": spec.load, "rate_hz": spec.rate_hz, "duration_s": spec.duration, "wall_s": round(wall, 2),
         "controller": {
@@ -333,7 +359,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
         "_samples": {"lateness": loop.lateness, "cpu": loop.cpu, "wall": loop.wall,
                      "latency": [x for v in bt["latency_samples"].values() for x in v],
                      "jitter_imu": list(np.diff([float(m.timestamp) for m in frames
-                                                 if m.arbitration_id == 0x110 and not m.is_error_frame]) - period)},
+                                                 if m.arbitration_id == imu_id and not m.is_error_frame]) - period)},
     }
     return out
 
@@ -343,8 +369,8 @@ def _plant_thread(bus: can.BusABC, spec: RunSpec, stop: threading.Event, out: di
     from plant_sim.node import run_plant
 
     try:
-        man = make_maneuver(spec.maneuver, duration=spec.duration + 0.5)
-        rep = run_plant(bus, maneuver=man, clock="real", duration=spec.duration + 0.5,
+        man = make_maneuver(spec.maneuver, duration=spec.duration + 2.0)
+        rep = run_plant(bus, maneuver=man, clock="real", duration=spec.duration + 2.0,
                         control_period=1.0 / spec.rate_hz, physics_dt=min(0.001, 1.0 / spec.rate_hz), stop=stop)
         out.update({k: rep.get(k) for k in ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
                     if k in rep})
@@ -440,8 +466,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 The controller loop is a FixedRateScheduler around Rcu.cycle(now) in this process; the
 plant runs on its wall clock beside it (a thread on virtual, a `trike plant` process on
 socketcan). Figures: wake-up lateness, CPU and wall time per cycle, period jitter of each
-message on the bus, sensor frame -> BrakeCmd latency (matched by BrakeCmd.SyncEcho),
-deadline misses; p50/p99/p99.9/max. Never a pass/fail: the machine decides the numbers."""
+message on the bus, sensor frame -> BrakeCmd latency (matched by BrakeCmd.SyncEcho; split into
+the data's age when the cycle starts, set by the phase between the two free-running loops, and
+cycle start -> BrakeCmd on the bus), deadline misses; p50/p99/p99.9/max. The loop starts once the
+plant's first Sync is on the bus. Never a pass/fail: the machine decides the numbers."""
     g = parser.add_argument_group("bus")
     g.add_argument("--interface", "-i", default="virtual", help="virtual (default) or socketcan")
     g.add_argument("--channel", "-c", default=None, help="e.g. vcan0 (default vcan0 on socketcan, private on virtual)")
