@@ -5,7 +5,7 @@ Two phases, half the frames each (tools/rx_fuzz.py has the generators):
 1. random frames only (any ID, flags, DLC, payload), 25 per cycle: the RCU must never
    demand pressure;
 2. a valid steady-turn stream (the paper law brakes) with 10 % of the genuine frames
-   replaced by invalid mutations (CRC, bit flips, DLC, remote, repeated counter),
+   replaced by invalid mutations (CRC, 1-2 bit flips, DLC, remote, repeated counter),
    2 % by out-of-range values with a valid CRC, and 4 junk frames per cycle.
 
 Checks (exit 1 if one fails): no exception inside the cycle, status every cycle,

@@ -13,7 +13,7 @@ Frame generators, all from a ``random.Random`` (deterministic for a seed):
 - :func:`junk_frame`: traffic the RCU does not consume (unknown IDs, other nodes'
   messages, 29-bit IDs, error frames);
 - :func:`mutate_invalid`: a genuine frame made invalid *without* advancing the
-  receiver's counter state (CRC, 1-3 flipped bits, DLC, remote, repeated counter),
+  receiver's counter state (CRC, 1-2 flipped bits, DLC, remote, repeated counter),
   so it must act exactly as if the frame had been lost;
 - :func:`out_of_range`: a genuine frame with one value beyond the DBC range and a
   valid CRC (a sensor that computes its CRC over garbage).
@@ -183,8 +183,8 @@ def mutate_invalid(msg: can.Message, how: str, rng: random.Random, previous: can
     base = dict(arbitration_id=msg.arbitration_id, is_extended_id=False, timestamp=msg.timestamp)
     if how == "crc":
         data[0] ^= rng.randrange(1, 256)
-    elif how == "bit_flip":   # CRC-8H2F catches every 1..3-bit error at this length
-        for b in rng.sample(range(8, 64), rng.randint(1, 3)):
+    elif how == "bit_flip":   # E2E P2 catches every 1- and 2-bit error here (not every 3-bit one)
+        for b in rng.sample(range(8, 64), rng.randint(1, 2)):
             data[b // 8] ^= 1 << (b % 8)
     elif how == "dlc":
         n = rng.choice([k for k in range(0, 9) if k != len(data)])

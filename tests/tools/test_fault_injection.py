@@ -181,14 +181,36 @@ def test_corrupt_crc_and_wrong_dlc_fail_validation(rigs):
     assert all(m.dlc == 5 and r.dec.decode(m).status is DecodeStatus.WRONG_DLC for m in frames)
 
 
-@pytest.mark.parametrize("bits", [1, 2, 3])
-def test_bit_flips_of_up_to_three_bits_are_always_caught_by_the_crc(rigs, bits):
-    # CRC-8H2F has Hamming distance 4 at this length: 1..3 flipped bits are always detected
+@pytest.mark.parametrize("bits", [1, 2])
+def test_one_and_two_bit_flips_are_always_caught(rigs, bits):
     for seed in range(60):
         r = rigs(FaultScenario(FaultKind.BIT_FLIP, "Imu", 0.0, 1.0, {"bits": bits}, seed=seed))
         (m,) = r.tick(0, values={"Imu": {"YawRate": 0.1 * seed / 60, "AccelLat": 2.0}})
         assert r.dec.decode(m).status is DecodeStatus.CRC_ERROR, seed
         r.close()
+
+
+def test_e2e_profile2_residual_errors_over_bytes_1_to_7():
+    """Exhaustive: every 1- and 2-bit error is detected; of the 27 720 3-bit patterns, 38
+    pass. All of those flip an alive-counter bit, which also selects another Data ID
+    (DataIDList = base + counter): to the CRC that is a 4-bit error (its Hamming
+    distance is 4). docs/safety.md cites these numbers."""
+    import itertools
+
+    for name in ("Imu", "BrakeCmd"):
+        spec = C[name]
+        base = bytearray(FrameEncoder(C).encode(name, {}).data)
+        passed = {1: [], 2: [], 3: []}
+        for n in passed:
+            for bits in itertools.combinations(range(8, 64), n):
+                d = bytearray(base)
+                for b in bits:
+                    d[b // 8] ^= 1 << (b % 8)
+                if crc_ok(bytes(d), spec.data_ids):
+                    passed[n].append(bits)
+        assert passed[1] == [] and passed[2] == []
+        assert len(passed[3]) == 38
+        assert all(any(8 <= b < 12 for b in bits) for bits in passed[3])   # a counter bit each time
 
 
 def test_bit_flip_is_deterministic_per_seed(rigs):
