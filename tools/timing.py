@@ -38,6 +38,7 @@ import numpy as np
 from dbc.codec import FrameDecoder, load_contract
 
 PR_SET_TIMERSLACK = 29
+PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
 QUANTILES = (("p50", 50.0), ("p99", 99.0), ("p99.9", 99.9), ("max", 100.0))
 SENSORS = ("Steering", "Imu", "WheelSpeeds")
 TX_MESSAGES = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "Sync", "BrakeCmd", "RcuStatus", "RcuEstimate")
@@ -323,7 +324,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                 group = ProcessGroup()
                 group.start("plant", python_module_argv(
                     "tools.cli", "plant", "--interface", spec.interface, "--channel", spec.channel,
-                    "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz), "--duration", str(spec.duration + 2.0),
+                    "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz), "--duration", str(spec.duration + PLANT_MARGIN),
                     "--clock", "real", "--json"), env=child_env())
             # measure only while the plant is live: wait for its first Sync (a process may take a
             # while to import, 20-40x longer inside the emulated VM)
@@ -337,6 +338,11 @@ def measure(spec: RunSpec) -> dict[str, Any]:
             if plant_thread is not None:
                 plant_thread.join(timeout=10)
             if group is not None:
+                # let the plant finish its (short) remaining run so it prints its report
+                try:
+                    group.wait("plant", timeout=120.0)
+                except TimeoutError:
+                    plant_report["note"] = "stopped before it finished: no report"
                 group.stop_all(grace=2.0)
                 plant_report.update(_plant_process_report(group))
             frames = recorder.stop()
@@ -369,8 +375,8 @@ def _plant_thread(bus: can.BusABC, spec: RunSpec, stop: threading.Event, out: di
     from plant_sim.node import run_plant
 
     try:
-        man = make_maneuver(spec.maneuver, duration=spec.duration + 2.0)
-        rep = run_plant(bus, maneuver=man, clock="real", duration=spec.duration + 2.0,
+        man = make_maneuver(spec.maneuver, duration=spec.duration + PLANT_MARGIN)
+        rep = run_plant(bus, maneuver=man, clock="real", duration=spec.duration + PLANT_MARGIN,
                         control_period=1.0 / spec.rate_hz, physics_dt=min(0.001, 1.0 / spec.rate_hz), stop=stop)
         out.update({k: rep.get(k) for k in ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
                     if k in rep})
