@@ -4,7 +4,6 @@ and every frame is counted exactly once."""
 import math
 import random
 
-import pytest
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from dbc.codec import load_contract

@@ -8,7 +8,6 @@ import json
 import os
 import threading
 
-import can
 import numpy as np
 import pytest
 
