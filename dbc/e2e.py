@@ -25,13 +25,17 @@ import anycrc
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 _CRC8_AUTOSAR = anycrc.Model("CRC8-AUTOSAR")
+_crc8 = _CRC8_AUTOSAR.calc
+_ONE_BYTE = {i: bytes((i,)) for i in range(256)}   # a Data ID as the byte appended to the CRC input
 
 COUNTER_MODULO = 16
 
 
 def profile2_crc(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> int:
     """CRC-8H2F of ``payload[1:]`` followed by ``data_ids[counter]`` (Profile 2)."""
-    return _CRC8_AUTOSAR.calc(bytes(payload[1:]) + bytes((data_ids[payload[1] & 0x0F],)))
+    data_id = data_ids[payload[1] & 0x0F]
+    tail = _ONE_BYTE.get(data_id) if type(data_id) is int else None
+    return _crc8(bytes(payload[1:]) + (tail if tail is not None else bytes((data_id,))))
 
 
 def profile2_crc_reference(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> int:
