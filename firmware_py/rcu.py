@@ -44,6 +44,9 @@ from .rollover_index import RolloverIndex, fuse
 from .state_estimator import FilterState, StateEstimator
 from .supervisor import Mode, SpeedGate, Supervisor
 
+# Sync statuses whose CRC was good: each new SyncCounter among them is a control tick
+_SYNC_TICKS = (DecodeStatus.OK, DecodeStatus.COUNTER_JUMP, DecodeStatus.COUNTER_REPEATED)
+
 RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 1000.0
 WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
 MAX_FRAMES_PER_DRAIN = 2000  # a flooding bus cannot starve the cycle (the rest waits)
@@ -100,6 +103,7 @@ class Rcu:
         self._misses_seen = 0
         self._sync_jumps_seen = 0
         self._sync_lost_pending = False
+        self._last_sync_tick: int | None = None
         self._ran = 0
         self._deadline_until = -math.inf
         self._sync_lost_until = -math.inf
@@ -232,7 +236,16 @@ class Rcu:
             self._pending.pop(0)
             self._count("rcu", "pending_overflow")
         self._pending.append(res)
-        if sync and name == "Sync" and res.ok:
+        if sync and name == "Sync" and res.status in _SYNC_TICKS:
+            # A Sync with a good CRC is a tick even after lost Syncs (its alive counter
+            # then jumps): skipping it would stop the status (SG4). A repeated
+            # SyncCounter (a duplicated frame) is not a new tick.
+            tick = int(res.signals["SyncCounter"])
+            if tick == self._last_sync_tick:
+                return
+            if not res.ok:
+                self._sync_lost_pending = True
+            self._last_sync_tick = tick
             self._sim_time = res.signals["SimTime"]
             self._run(self._sim_time)
             self._ran += 1
@@ -303,7 +316,7 @@ class Rcu:
         # the filter's input: 380 P per wheel, but no more than the tyre can transmit
         m_brake = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(ay_meas), self._rear_load,
                                                   cal.estimator.tyre_friction)
-        dm = self._model.discretize(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
+        dm = self._model.zoh(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
 
         # 5 (validation part). plausibility of the yaw rate
         if sensors_ok:
