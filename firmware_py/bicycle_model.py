@@ -62,6 +62,16 @@ class DiscreteModel(NamedTuple):
     raw: tuple = ()    # the 12 entries as floats (Phi, Gamma, Psi row-major) for scalar code
 
 
+class DiscreteStep(NamedTuple):
+    """The same ZOH as :class:`DiscreteModel` without the arrays: ``raw`` holds the 12
+    entries (Phi, Gamma, Psi row-major). What the RCU's cycle needs (the filter and the
+    plausibility check read ``T`` and ``raw`` only)."""
+
+    T: float
+    v: float
+    raw: tuple
+
+
 class BicycleModel:
     """The model of eqs. (12), (17), (28) for one calibrated vehicle."""
 
@@ -73,6 +83,9 @@ class BicycleModel:
         self._cd = p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f       # N m/rad
         self._cq = p.l_f ** 2 * p.C_alpha_f + p.l_r ** 2 * p.C_alpha_r  # N m^2/rad
         self._m, self._J = p.m, p.J
+        self._caf = p.C_alpha_f
+        self._c2 = p.l_f * p.C_alpha_f / p.J       # steering input of psi_ddot, C[1]
+        self._bj = 1.0 / p.J                       # yaw-moment input, B[1]
 
     # --- continuous time -------------------------------------------------------------
     def a_entries(self, v: float) -> tuple[float, float, float, float]:
@@ -113,17 +126,24 @@ class BicycleModel:
     # --- discrete time ---------------------------------------------------------------
     def discretize(self, v: float, T: float) -> DiscreteModel:
         """Exact ZOH of (A(v), [C(v), B]) over T seconds, closed form (see module doc)."""
-        a11, a12, a21, a22 = self.a_entries(v)
-        e = expm2_and_integral(a11, a12, a21, a22, T)
-        (p11, p12, p21, p22), (s11, s12, s21, s22) = e
-        p = self.vehicle
-        c1 = p.C_alpha_f / (p.m * v)
-        c2 = p.l_f * p.C_alpha_f / p.J
-        bj = 1.0 / p.J
-        g11, g12, g21, g22 = s11 * c1 + s12 * c2, s12 * bj, s21 * c1 + s22 * c2, s22 * bj
+        raw = self._zoh(v, T)
+        p11, p12, p21, p22, g11, g12, g21, g22, s11, s12, s21, s22 = raw
         return DiscreteModel(np.array([[p11, p12], [p21, p22]]), np.array([[g11, g12], [g21, g22]]),
-                             np.array([[s11, s12], [s21, s22]]), T, v,
-                             (p11, p12, p21, p22, g11, g12, g21, g22, s11, s12, s21, s22))
+                             np.array([[s11, s12], [s21, s22]]), T, v, raw)
+
+    def zoh(self, v: float, T: float) -> DiscreteStep:
+        """:meth:`discretize` without the arrays (the same numbers)."""
+        return DiscreteStep(T, v, self._zoh(v, T))
+
+    def _zoh(self, v: float, T: float) -> tuple:
+        m, J = self._m, self._J
+        # a_entries(v), eqs. (17) and (12)
+        (p11, p12, p21, p22), (s11, s12, s21, s22) = expm2_and_integral(
+            -self._cs / (m * v), self._cd / (m * v * v) - 1.0, self._cd / J, -self._cq / (J * v), T)
+        c1 = self._caf / (m * v)
+        c2, bj = self._c2, self._bj
+        return (p11, p12, p21, p22, s11 * c1 + s12 * c2, s12 * bj, s21 * c1 + s22 * c2, s22 * bj,
+                s11, s12, s21, s22)
 
     def discretize_expm(self, v: float, T: float) -> DiscreteModel:
         """Reference ZOH via ``scipy.linalg.expm`` of the augmented 5x5 matrix
