@@ -162,3 +162,23 @@ def test_e2e_receiver_state_machine():
     assert rx.check(0.08 + 0.031) is E2EState.TIMEOUT
     rx.on_frame(True, 0.2)
     assert rx.state is E2EState.INIT
+
+
+def test_every_error_of_up_to_three_bits_touching_the_counter_is_detected():
+    """The Data ID lists are chosen so that a corrupted alive counter, which also selects
+    another Data ID, never cancels out in the CRC: all 1-3 bit errors in bytes 1..7
+    that flip a counter bit are detected, for every message and every counter value.
+    (Errors that leave the counter alone are covered by the CRC's Hamming distance 4.)"""
+    import itertools
+
+    patterns = [bits for n in (1, 2, 3) for bits in itertools.combinations(range(8, 64), n)
+                if any(8 <= b < 12 for b in bits)]
+    for name in PROTECTED:
+        ids = C[name].data_ids
+        for counter in range(16):
+            base = bytearray(FrameEncoder(C).encode(name, {}, counter=counter).data)
+            for bits in patterns:
+                d = bytearray(base)
+                for b in bits:
+                    d[b // 8] ^= 1 << (b % 8)
+                assert d[0] != profile2_crc(d, ids), (name, counter, bits)

@@ -191,15 +191,16 @@ def test_one_and_two_bit_flips_are_always_caught(rigs, bits):
 
 
 def test_e2e_profile2_residual_errors_over_bytes_1_to_7():
-    """Exhaustive: every 1- and 2-bit error is detected; of the 27 720 3-bit patterns, 38
-    pass. All of those flip an alive-counter bit, which also selects another Data ID
-    (DataIDList = base + counter): to the CRC that is a 4-bit error (its Hamming
-    distance is 4). docs/safety.md cites these numbers."""
+    """Exhaustive: every 1-, 2- and 3-bit error in bytes 1..7 is detected, whatever the
+    alive counter. With Data IDs of the form base + counter, 38 of the 27 720 3-bit
+    patterns passed: each flipped a counter bit, which selected a Data ID differing in
+    that same bit, a 4-bit error to the CRC (its Hamming distance). trike.dbc's
+    E2EDataIDList values were searched so that no such pair exists (docs/safety.md)."""
     import itertools
 
-    for name in ("Imu", "BrakeCmd"):
+    for name, counter in (("Imu", 0), ("BrakeCmd", 7), ("Steering", 13)):
         spec = C[name]
-        base = bytearray(FrameEncoder(C).encode(name, {}).data)
+        base = bytearray(FrameEncoder(C).encode(name, {}, counter=counter).data)
         passed = {1: [], 2: [], 3: []}
         for n in passed:
             for bits in itertools.combinations(range(8, 64), n):
@@ -208,9 +209,7 @@ def test_e2e_profile2_residual_errors_over_bytes_1_to_7():
                     d[b // 8] ^= 1 << (b % 8)
                 if crc_ok(bytes(d), spec.data_ids):
                     passed[n].append(bits)
-        assert passed[1] == [] and passed[2] == []
-        assert len(passed[3]) == 38
-        assert all(any(8 <= b < 12 for b in bits) for bits in passed[3])   # a counter bit each time
+        assert passed == {1: [], 2: [], 3: []}, (name, {k: len(v) for k, v in passed.items()})
 
 
 def test_bit_flip_is_deterministic_per_seed(rigs):
