@@ -77,6 +77,12 @@ BRAKE_CMD_PROBLEM, BRAKE_ACTUATOR_FAULT = 0b0011, 0b1100
 # transport statuses that count against the E2E tally of a consumed message
 _E2E_ERRORS = {DecodeStatus.CRC_ERROR, DecodeStatus.COUNTER_REPEATED, DecodeStatus.COUNTER_JUMP,
                DecodeStatus.WRONG_DLC, DecodeStatus.REMOTE_FRAME}
+# enum members for the hot path (an attribute lookup on an Enum class is slow)
+_OK, _OUT_OF_RANGE = DecodeStatus.OK, DecodeStatus.OUT_OF_RANGE
+_VALID, _INVALID, _TIMEOUT, _NODATA = E2EState.VALID, E2EState.INVALID, E2EState.TIMEOUT, E2EState.NODATA
+_STUCK_GROUPS = (("Imu", ("YawRate", "AccelLat")), ("Steering", ("SteerAngle",)),
+                 ("WheelSpeeds", ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight")))
+_WHEELS = ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight")
 
 
 @dataclass
@@ -228,6 +234,8 @@ class InputValidator:
         self._stuck = {k: _Stuck() for k in ("YawRate", "AccelLat", "SteerAngle",
                                              "WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight")}
         self.stuck_signals: set[str] = set()
+        self._l = cal.vehicle.l
+        self._stuck_t = vc.stuck_time - 1e-9
         self.yaw_vs_accel = _Debounced()
         self.yaw_vs_steer = _Debounced()
         self._ref: tuple[float, float] | None = None     # open-loop steering model state
@@ -243,14 +251,15 @@ class InputValidator:
         """Check one decoded frame of a consumed message at cycle time ``now``.
         Returns the counter kind: ``accepted`` or why it was not used."""
         mon = self.monitors.get(res.name or "")
+        status = res.status
         if mon is None:
-            return res.status.value
-        if not res.ok:
-            if res.status in _E2E_ERRORS:
+            return status.value
+        if status is not _OK:
+            if status in _E2E_ERRORS:
                 mon.e2e.on_frame(False, now)
-            elif res.status is DecodeStatus.OUT_OF_RANGE:
+            elif status is _OUT_OF_RANGE:
                 mon.range_error = True
-            return res.status.value
+            return status.value
         sig = res.signals
         stat_name = STATUS_SIGNAL.get(mon.name)
         if stat_name is not None:
@@ -262,16 +271,27 @@ class InputValidator:
                 return "status_fault"
         # rate of change against the last accepted value, unless there is none (start,
         # or after a timeout); NaN fails the range test
-        prev = mon.values if (mon.accepted_at is not None and not mon.timed_out) else None
-        dt = max(now - mon.accepted_at, mon.period) if prev else 0.0
+        accepted_at = mon.accepted_at
+        prev = mon.values if (accepted_at is not None and not mon.timed_out) else None
         rate_bad = False
-        for name, lo, hi, rate in mon.limits:
-            x = sig[name]
-            if not lo <= x <= hi:
-                mon.range_error = True
-                return "range"
-            if prev and abs(x - prev[name]) > rate * dt:
-                rate_bad = True
+        if prev:
+            dt = now - accepted_at
+            period = mon.period
+            if period > dt:      # max(now - accepted_at, period)
+                dt = period
+            for name, lo, hi, rate in mon.limits:
+                x = sig[name]
+                if not lo <= x <= hi:
+                    mon.range_error = True
+                    return "range"
+                if abs(x - prev[name]) > rate * dt:
+                    rate_bad = True
+        else:
+            for name, lo, hi, _ in mon.limits:
+                x = sig[name]
+                if not lo <= x <= hi:
+                    mon.range_error = True
+                    return "range"
         if rate_bad:
             mon.rate_error = True
             return "rate"
@@ -303,22 +323,23 @@ class InputValidator:
         for name, mon in self.monitors.items():
             st = mon.e2e.check(now)
             was = mon.timed_out
-            mon.timed_out = st is E2EState.TIMEOUT or (st is E2EState.NODATA and mon.ever_valid)
-            ok = st is E2EState.VALID and not mon.status_fault
+            timed_out = mon.timed_out = st is _TIMEOUT or (st is _NODATA and mon.ever_valid)
+            status_fault = mon.status_fault
+            ok = st is _VALID and not status_fault
             if ok:
                 mon.ever_valid = True
             valid[name] = ok
             if name == "Sync":
                 continue
-            if mon.timed_out:
+            if timed_out:
                 faults |= TIMEOUT_BIT[name]
                 if not was:
                     reasons.append(f"{name} timeout")
                     new_timeouts.append(name)
-            if st is E2EState.INVALID:
+            if st is _INVALID:
                 faults |= E2E_BIT[name]
                 reasons.append(f"{name} E2E invalid")
-            if mon.status_fault:
+            if status_fault:
                 faults |= F_RANGE
                 reasons.append(f"{name} sensor reports FAULT")
             if mon.range_error:
@@ -327,20 +348,24 @@ class InputValidator:
                 faults |= F_RATE
             if not ok and mon.ever_valid:
                 critical = True
-        all_seen = all(self.monitors[n].ever_valid for n in REQUIRED)
+        mons = self.monitors
+        all_seen = True
+        for n in REQUIRED:
+            if not mons[n].ever_valid:
+                all_seen = False
+                break
         # stuck signals (fed once per fresh frame)
         self._feed_stuck(now)
-        if self.stuck_signals:
+        stuck = self.stuck_signals
+        if stuck:
             faults |= F_STUCK
             critical = True
-            reasons.append("stuck: " + ", ".join(sorted(self.stuck_signals)))
-            for n, sigs in (("Imu", ("YawRate", "AccelLat")), ("Steering", ("SteerAngle",)),
-                            ("WheelSpeeds", ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight"))):
-                if self.stuck_signals.intersection(sigs):
+            reasons.append("stuck: " + ", ".join(sorted(stuck)))
+            for n, sigs in _STUCK_GROUPS:
+                if stuck.intersection(sigs):
                     valid[n] = False
-        bs = self.monitors["BrakeStatus"]
         if valid["BrakeStatus"]:
-            bf = int(bs.values.get("BrakeFaults", 0))
+            bf = int(mons["BrakeStatus"].values.get("BrakeFaults", 0))
             if bf & BRAKE_ACTUATOR_FAULT:
                 faults |= F_ACTUATOR
                 critical = True
@@ -353,41 +378,49 @@ class InputValidator:
 
     def _feed_stuck(self, now: float) -> None:
         vc = self.v
-        imu, steer, wss = self.monitors["Imu"], self.monitors["Steering"], self.monitors["WheelSpeeds"]
+        mons = self.monitors
+        imu, steer, wss = mons["Imu"], mons["Steering"], mons["WheelSpeeds"]
         v = self.speed()
-        l = self.cal.vehicle.l
+        l = self._l
         delta = steer.values.get("SteerAngle", 0.0)
         stuck = self.stuck_signals
         st = self._stuck
+        t_stuck = self._stuck_t     # a run must last stuck_time (judged with 1e-9 slack)
         if imu.fresh:
-            r, ay = imu.values["YawRate"], imu.values["AccelLat"]
+            iv = imu.values
+            r, ay = iv["YawRate"], iv["AccelLat"]
             # witnesses: a_y, and the kinematic yaw rate v delta / l (and a_y = v^2 delta / l)
             s_r, s_a = st["YawRate"], st["AccelLat"]
             if s_r.feed(r, now, ay, v * delta / l):
-                self._judge("YawRate", s_r, now, s_r.excursion >= vc.stuck_witness_accel_lat
-                            or s_r.kin_excursion >= vc.stuck_witness_yaw_rate)
+                if ((s_r.excursion >= vc.stuck_witness_accel_lat or s_r.kin_excursion >= vc.stuck_witness_yaw_rate)
+                        and now - s_r.since >= t_stuck):
+                    stuck.add("YawRate")
             elif stuck:
                 stuck.discard("YawRate")          # the value moved again
             if s_a.feed(ay, now, r, v * v * delta / l):
-                self._judge("AccelLat", s_a, now, s_a.excursion >= vc.stuck_witness_yaw_rate
-                            or s_a.kin_excursion >= vc.stuck_witness_accel_lat)
+                if ((s_a.excursion >= vc.stuck_witness_yaw_rate or s_a.kin_excursion >= vc.stuck_witness_accel_lat)
+                        and now - s_a.since >= t_stuck):
+                    stuck.add("AccelLat")
             elif stuck:
                 stuck.discard("AccelLat")
         if steer.fresh:
             s = st["SteerAngle"]
-            if s.feed(steer.values["SteerAngle"], now, steer.values["SteerRate"]):
-                self._judge("SteerAngle", s, now, s.mean_abs >= vc.stuck_witness_steer_rate)
+            sv = steer.values
+            if s.feed(sv["SteerAngle"], now, sv["SteerRate"]):
+                if s.mean_abs >= vc.stuck_witness_steer_rate and now - s.since >= t_stuck:
+                    stuck.add("SteerAngle")
             elif stuck:
                 stuck.discard("SteerAngle")
         if wss.fresh:
             ax = imu.values.get("AccelLong", 0.0)
             wv = wss.values
-            for name in ("WheelSpeedFront", "WheelSpeedRearLeft", "WheelSpeedRearRight"):
+            for name in _WHEELS:
                 s = st[name]
                 w = wv[name]
                 if s.feed(w, now, ax):
                     # a wheel at 0.00 is stopped or locked, which is not a stuck sensor
-                    self._judge(name, s, now, w != 0.0 and s.mean_abs >= vc.stuck_witness_accel_long)
+                    if w != 0.0 and s.mean_abs >= vc.stuck_witness_accel_long and now - s.since >= t_stuck:
+                        stuck.add(name)
                 elif stuck:
                     stuck.discard(name)
 
@@ -404,7 +437,11 @@ class InputValidator:
         if not w:
             return 0.0
         a, b, c = w["WheelSpeedFront"], w["WheelSpeedRearLeft"], w["WheelSpeedRearRight"]
-        median = max(min(a, b), min(max(a, b), c))
+        # median = max(min(a, b), min(max(a, b), c)), as the builtins do it (the first on ties)
+        lo = b if b < a else a
+        hi = b if b > a else a
+        mid = c if c < hi else hi
+        median = mid if mid > lo else lo
         return a if a >= median else median
 
     def plausibility(self, now: float, dt: float, speed_ok: bool, dm, brake_moment: float,

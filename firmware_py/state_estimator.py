@@ -63,7 +63,14 @@ class StateEstimator:
         self.model = BicycleModel(cal.vehicle)
         p, s, e = cal.vehicle, cal.sensors, cal.estimator
         self.kf = KalmanFilter(dim_x=2, dim_z=2, dim_u=2)
-        self.kf.inv = _inv2  # S is 2x2: closed-form inverse, ~10x cheaper than np.linalg.inv
+        self.kf.inv = self._inv2  # S is 2x2: closed-form inverse, ~10x cheaper than np.linalg.inv
+        # F, B (= Gamma) and Q of each step are written in place into the filter's own
+        # arrays (flat views below); predict() then uses them (numpy on 2x2 is overhead)
+        kf = self.kf
+        kf.F, kf.B, kf.Q = np.eye(2), np.zeros((2, 2)), np.zeros((2, 2))
+        self._Ff, self._Bf, self._Qf = kf.F.reshape(-1), kf.B.reshape(-1), kf.Q.reshape(-1)
+        self._SI = np.zeros((2, 2))        # the inverse of S, rewritten by each update
+        self._SIf = self._SI.reshape(-1)
         self._P0 = np.diag([e.initial_beta_std ** 2, e.initial_yaw_rate_std ** 2])
         self._qF = e.lateral_force_noise_density ** 2     # N^2/Hz
         self._qM = e.yaw_moment_noise_density ** 2        # (N m)^2/Hz
@@ -74,11 +81,14 @@ class StateEstimator:
         self._hb = -(p.C_alpha_f + p.C_alpha_r) / p.m                    # eq. (28), beta column
         self._cd_m = (p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f) / p.m   # times 1/v: psi_dot column
         self._H = np.array([[0.0, 1.0], [self._hb, 0.0]])
+        self._Hf = self._H.reshape(-1)
         self._z = np.zeros((2, 1))
+        self._zf = self._z.reshape(-1)
         self._nis_tau, self._nis_diverged, self._beta_limit = e.nis_average_time, e.nis_diverged, e.beta_limit
         self.state = FilterState.HOLD_LOW_SPEED
         self._need_init = True
         self._u = np.zeros((2, 1))          # input held over the coming step
+        self._uf = self._u.reshape(-1)
         self.nis = math.nan
         self.nis_mean = 2.0
         self.resets = 0
@@ -87,9 +97,9 @@ class StateEstimator:
 
     # --- helpers ---------------------------------------------------------------------
     def _set_u(self, delta: float, brake_moment: float) -> None:
-        u = np.empty((2, 1))
-        u[0, 0], u[1, 0] = delta, brake_moment
-        self._u = u
+        u = self._uf          # in place: predict() reads it and keeps nothing
+        u[0] = delta
+        u[1] = brake_moment
 
     def reset_state(self, beta: float, yaw_rate: float) -> None:
         self.kf.x = np.array([[beta], [yaw_rate]])
@@ -105,17 +115,19 @@ class StateEstimator:
 
     def process_noise(self, dm, v: float) -> np.ndarray:
         """Q of the module docstring for the discrete model ``dm`` at speed v."""
-        T = dm.T
-        _, _, _, _, d1, _, d2, _, s11, s12, s21, s22 = dm.raw   # d: steering input column
+        q11, q12, q22 = self._q_entries(dm.raw, dm.T, v)
+        return np.array([[q11, q12], [q12, q22]])
+
+    def _q_entries(self, raw: tuple, T: float, v: float) -> tuple[float, float, float]:
+        _, _, _, _, d1, _, d2, _, s11, s12, s21, s22 = raw   # d: steering input column
         kF = 1.0 / (self._m * v)
         kM = 1.0 / self._J
         f1, f2 = s11 * kF, s21 * kF                # Psi [1/(m v), 0]^T
         m1, m2 = s12 * kM, s22 * kM                # Psi [0, 1/J]^T
         qF, qM, sd = self._qF / T, self._qM / T, self._sd2
-        q11 = qF * f1 * f1 + qM * m1 * m1 + sd * d1 * d1
-        q12 = qF * f1 * f2 + qM * m1 * m2 + sd * d1 * d2
-        q22 = qF * f2 * f2 + qM * m2 * m2 + sd * d2 * d2
-        return np.array([[q11, q12], [q12, q22]])
+        return (qF * f1 * f1 + qM * m1 * m1 + sd * d1 * d1,
+                qF * f1 * f2 + qM * m1 * m2 + sd * d1 * d2,
+                qF * f2 * f2 + qM * m2 * m2 + sd * d2 * d2)
 
     def measurement_matrix(self, v: float) -> np.ndarray:
         hb, hr, _ = self.model.output_row(v)
@@ -142,8 +154,9 @@ class StateEstimator:
         ``v`` speed (m/s), ``delta`` front-wheel angle (rad), ``brake_moment`` M_z from
         the measured pressures (N m). ``active`` (speed above the minimum, decided by
         the caller's hysteresis; default ``v >= min_speed``) gates the filter. ``dm``
-        may pass this step's :class:`~.bicycle_model.DiscreteModel` if the caller has
-        already computed it at (v, dt)."""
+        may pass this step's :class:`~.bicycle_model.DiscreteModel` (or the array-free
+        :class:`~.bicycle_model.DiscreteStep`) if the caller has already computed it at
+        (v, dt); only its ``T`` and ``raw`` are read."""
         if active is None:
             active = v >= self.cal.control.min_speed
         if not active or not (v > 0 and math.isfinite(v)):
@@ -165,26 +178,37 @@ class StateEstimator:
             self.nis, self.nis_mean = math.nan, 2.0
             return self._out()
         if dm is None:
-            dm = self.model.discretize(v, dt)
+            raw, T = self.model._zoh(v, dt), dt
+        else:
+            raw, T = dm.raw, dm.T
         kf = self.kf
-        kf.predict(u=self._u, B=dm.Gamma, F=dm.Phi, Q=self.process_noise(dm, v))
-        self.nis = math.nan
+        # this step's Phi, Gamma and Q, in place in kf.F, kf.B, kf.Q (predict() reads them)
+        F, B, Q = self._Ff, self._Bf, self._Qf
+        F[0], F[1], F[2], F[3], B[0], B[1], B[2], B[3] = raw[:8]
+        q11, q12, q22 = self._q_entries(raw, T, v)
+        Q[0], Q[1], Q[2], Q[3] = q11, q12, q12, q22
+        kf.predict(u=self._u)
+        nis = math.nan
         if z is not None:
-            zz, H = self._z, self._H       # preallocated, written in place (filterpy copies z)
-            zz[0, 0], zz[1, 0] = z[0], z[1] - self._D * delta
-            H[1, 0], H[1, 1] = self._hb, self._cd_m / v
-            kf.update(zz, R=self._R, H=H)
+            zz = self._zf                  # preallocated, written in place (filterpy copies z)
+            zz[0], zz[1] = z[0], z[1] - self._D * delta
+            self._Hf[3] = self._cd_m / v   # H[1, 0] = H_beta does not depend on v
+            kf.update(self._z, R=self._R, H=self._H)
             (y1,), (y2,) = kf.y.tolist()
             (i11, i12), (i21, i22) = kf.SI.tolist()
-            self.nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i21 * y1 + i22 * y2)
+            nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i21 * y1 + i22 * y2)
             a = min(1.0, dt / self._nis_tau)
-            self.nis_mean += a * (self.nis - self.nis_mean)
-        self._set_u(delta, brake_moment)
+            self.nis_mean += a * (nis - self.nis_mean)
+        self.nis = nis
+        u = self._uf
+        u[0] = delta
+        u[1] = brake_moment
         b, r = kf.x.ravel().tolist()
         (P11, P12), (_, P22) = kf.P.tolist()
+        nis_mean = self.nis_mean
         if (not (math.isfinite(b) and math.isfinite(r) and math.isfinite(P11 + P12 + P22))
                 or abs(b) > self._beta_limit
-                or not math.isfinite(self.nis_mean) or self.nis_mean > self._nis_diverged):
+                or not math.isfinite(nis_mean) or nis_mean > self._nis_diverged):
             self.divergences += 1
             self.state = FilterState.DIVERGED
             self._need_init = True
@@ -193,8 +217,8 @@ class StateEstimator:
             else:
                 self.reset_state(0.0, 0.0)
             return self._out()
-        self.state = FilterState.RUNNING
-        return self._out()
+        self.state = _RUNNING
+        return Estimate(b, r, _RUNNING, nis, nis_mean)
 
     def current(self) -> Estimate:
         """The estimate as it stands, without a step."""
@@ -204,11 +228,16 @@ class StateEstimator:
         b, r = self.kf.x.ravel().tolist()
         return Estimate(b, r, self.state, self.nis, self.nis_mean)
 
+    def _inv2(self, S: np.ndarray) -> np.ndarray:
+        """Inverse of S (2x2, the innovation covariance) into one array rewritten by each
+        update (filterpy uses it at once, for K; kf.SI is that array)."""
+        (a, b), (c, d) = S.tolist()
+        det = a * d - b * c
+        if det == 0.0 or not math.isfinite(det):
+            return np.linalg.inv(S)  # raises LinAlgError for a singular S: the caller resets
+        out = self._SIf
+        out[0], out[1], out[2], out[3] = d / det, -b / det, -c / det, a / det
+        return self._SI
 
-def _inv2(S: np.ndarray) -> np.ndarray:
-    """Inverse of a 2x2 matrix (the innovation covariance, symmetric positive definite)."""
-    (a, b), (c, d) = S.tolist()
-    det = a * d - b * c
-    if det == 0.0 or not math.isfinite(det):
-        return np.linalg.inv(S)  # raises LinAlgError for a singular S: the caller resets
-    return np.array([[d / det, -b / det], [-c / det, a / det]])
+
+_RUNNING = FilterState.RUNNING
