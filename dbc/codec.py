@@ -20,7 +20,7 @@ from cantools.database.conversion import (BaseConversion, IdentityConversion, Li
                                           NamedSignalConversion)
 
 from . import DBC_PATH
-from .e2e import COUNTER_MODULO, counter_delta, crc_ok, protect
+from .e2e import COUNTER_MODULO, Profile2, counter_delta, crc_ok, protect
 
 E2E_SIGNALS = ("CRC", "Counter")
 ERROR_FLAG = 0x20000000  # SocketCAN CAN_ERR_FLAG as it appears in candump IDs
@@ -157,11 +157,12 @@ class FastMessageCodec:
       Counter 0), i.e. ``cantools encode(..., scaling=True, padding=False, strict=False)``.
     """
 
-    __slots__ = ("spec", "source", "decode_raw", "decode_float", "decode_checked", "encode")
+    __slots__ = ("spec", "e2e", "source", "decode_raw", "decode_float", "decode_checked", "encode")
 
     def __init__(self, spec: MessageSpec, fields: list[_Field], enc: list[_Field] | None,
                  base: tuple[int, int]) -> None:
         self.spec = spec
+        self.e2e = _profile2(spec.data_ids)   # E2E of the message, prepared (None: unprotected)
         ns: dict = {}
         src = [_gen_decode("decode_raw", fields, "raw", ns), _gen_decode("decode_float", fields, "float", ns),
                _gen_decode("decode_checked", fields, "checked", ns)]
@@ -337,6 +338,16 @@ def _gen_encode(enc: list[_Field], base: tuple[int, int], length: int, ns: dict)
 
 
 _CONVERSIONS = (IdentityConversion, LinearConversion, LinearIntegerConversion, NamedSignalConversion)
+
+
+def _profile2(data_ids: tuple[int, ...] | None) -> Profile2 | None:
+    """The prepared E2E of a Data ID list as the contract checks it (16 bytes), else None
+    (the codec then uses the plain functions, whatever they make of it)."""
+    if data_ids is None or len(data_ids) != COUNTER_MODULO:
+        return None
+    if not all(type(d) is int and 0 <= d <= 255 for d in data_ids):
+        return None
+    return Profile2(data_ids)
 _COMPILED: dict[tuple, tuple | None] = {}   # generated functions by (source, constants)
 _UNSEEN = object()
 
@@ -375,7 +386,9 @@ class FrameEncoder:
         alive counter (for fault injection); otherwise it advances by one per call."""
         spec = self.contract[name]
         fc = self._fast.get(name)
-        payload = fc.encode(values) if fc is not None and fc.spec is spec and fc.encode is not None else None
+        if fc is not None and fc.spec is not spec:
+            fc = None
+        payload = fc.encode(values) if fc is not None and fc.encode is not None else None
         if payload is None:
             payload = self._encode_reference(spec, values)
         if spec.data_ids is not None:
@@ -383,7 +396,11 @@ class FrameEncoder:
                 counter = self._counters.get(name, -1) + 1
             counter %= COUNTER_MODULO
             self._counters[name] = counter
-            protect(payload, counter, spec.data_ids)
+            e2e = fc.e2e if fc is not None else None
+            if e2e is not None:
+                e2e.protect(payload, counter)
+            else:
+                protect(payload, counter, spec.data_ids)
         return can.Message(arbitration_id=spec.frame_id, data=payload, is_extended_id=False,
                            timestamp=timestamp, dlc=len(payload))
 
@@ -467,7 +484,8 @@ class FrameDecoder:
         ids = spec.data_ids
         if ids is not None:
             counter = data[1] & 0x0F
-            if not crc_ok(data, ids):
+            e2e = fc.e2e if fc is not None else None
+            if not (e2e.ok(data) if e2e is not None else crc_ok(data, ids)):
                 return DecodedFrame(_CRC_ERROR, fid, ts, name, signals if fc is None else fc.decode_raw(data),
                                     counter, detail=f"{name}: CRC 0x{data[0]:02X} does not match")
             last = self._last_counter

@@ -56,6 +56,29 @@ def crc_ok(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> bool:
     return len(payload) >= 2 and payload[0] == profile2_crc(payload, data_ids)
 
 
+class Profile2:
+    """:func:`profile2_crc`, :func:`crc_ok` and :func:`protect` for one Data ID list, with
+    the appended Data ID bytes prepared once (the codec's per-frame path)."""
+
+    __slots__ = ("data_ids", "_tails")
+
+    def __init__(self, data_ids: tuple[int, ...]) -> None:
+        self.data_ids = data_ids
+        self._tails = tuple(bytes((d,)) for d in data_ids)   # ValueError for an ID beyond a byte
+
+    def crc(self, payload: bytes | bytearray) -> int:
+        return _crc8(bytes(payload[1:]) + self._tails[payload[1] & 0x0F])
+
+    def ok(self, payload: bytes | bytearray) -> bool:
+        return len(payload) >= 2 and payload[0] == _crc8(bytes(payload[1:]) + self._tails[payload[1] & 0x0F])
+
+    def protect(self, payload: bytearray, counter: int) -> bytearray:
+        c = counter & 0x0F
+        payload[1] = (payload[1] & 0xF0) | c
+        payload[0] = _crc8(bytes(payload[1:]) + self._tails[c])
+        return payload
+
+
 def counter_delta(previous: int, current: int) -> int:
     """Forward distance of the alive counter, 0..15 (0 = repeated, 1 = next)."""
     return (current - previous) % COUNTER_MODULO
@@ -110,26 +133,32 @@ class E2EReceiver:
             self.last_good = now
             self.good_run += 1
             self.error_tally = max(0, self.error_tally - 1)
-            if self.state is E2EState.VALID or self.good_run >= self.n_valid:
-                self.state = E2EState.VALID
+            if self.state is _VALID or self.good_run >= self.n_valid:
+                self.state = _VALID
             else:
-                self.state = E2EState.INIT
+                self.state = _INIT
         else:
             self.errors += 1
             self.good_run = 0
             self.error_tally += 1
             if self.error_tally >= self.m_invalid:
-                self.state = E2EState.INVALID
+                self.state = _INVALID
         return self.state
 
     def check(self, now: float) -> E2EState:
         """Apply the timeout at time ``now`` and return the state."""
-        if self.last_good is not None and self.state is not E2EState.NODATA:
-            if now - self.last_good > self.timeout_cycles * self.cycle_time + 1e-9:
-                self.state = E2EState.TIMEOUT
+        last_good = self.last_good
+        if last_good is not None and self.state is not _NODATA:
+            if now - last_good > self.timeout_cycles * self.cycle_time + 1e-9:
+                self.state = _TIMEOUT
                 self.good_run = 0
         return self.state
 
     @property
     def valid(self) -> bool:
-        return self.state is E2EState.VALID
+        return self.state is _VALID
+
+
+# the members as module constants: an attribute lookup on an Enum class is slow
+_NODATA, _INIT, _VALID, _INVALID, _TIMEOUT = (E2EState.NODATA, E2EState.INIT, E2EState.VALID, E2EState.INVALID,
+                                              E2EState.TIMEOUT)

@@ -68,40 +68,64 @@ class BrakeAllocator:
         ``brake_gain P`` capped at ``mu F_z`` of that wheel, with the rear load
         ``rear_load`` (N) split by the rollover index, eq. (19):
         F_zrl = rear_load (1 + RI)/2, F_zrr = rear_load (1 - RI)/2."""
+        # min()/max() written out as the builtins evaluate them (the first argument on ties)
         g = self.act.brake_gain
-        ri = min(max(ri, -1.0), 1.0) if math.isfinite(ri) else 0.0
-        f_l = min(g * max(left_bar, 0.0), mu * rear_load * (1.0 + ri) * 0.5)
-        f_r = min(g * max(right_bar, 0.0), mu * rear_load * (1.0 - ri) * 0.5)
+        if math.isfinite(ri):
+            ri = -1.0 if -1.0 > ri else ri          # max(ri, -1.0)
+            ri = 1.0 if 1.0 < ri else ri            # min(.., 1.0)
+        else:
+            ri = 0.0
+        f_l = g * (0.0 if 0.0 > left_bar else left_bar)
+        lim = mu * rear_load * (1.0 + ri) * 0.5
+        f_l = lim if lim < f_l else f_l
+        f_r = g * (0.0 if 0.0 > right_bar else right_bar)
+        lim = mu * rear_load * (1.0 - ri) * 0.5
+        f_r = lim if lim < f_r else f_r
         return self.b_l * f_l - self.b_r * f_r
 
     def step(self, req: BrakeRequest, dt: float, scale: float = 1.0) -> tuple[float, float]:
         """Next (left, right) pressure demand in bar for request ``req`` after ``dt`` s.
         ``scale`` multiplies the pressure limit (DEGRADED)."""
-        dt = dt if dt > 0 and math.isfinite(dt) else 0.0
-        cap = min(self.act.pressure_max_bar, req.pressure_cap_bar) * max(0.0, min(1.0, scale))
-        if not math.isfinite(cap) or cap < 0:
+        # min()/max() written out as the builtins evaluate them (the first argument on ties)
+        isfinite = math.isfinite
+        dt = dt if dt > 0 and isfinite(dt) else 0.0
+        act = self.act
+        cap, rcap = act.pressure_max_bar, req.pressure_cap_bar
+        cap = rcap if rcap < cap else cap                      # min(pressure_max, cap of the law)
+        s1 = scale if scale < 1.0 else 1.0                     # max(0.0, min(1.0, scale))
+        cap = cap * (s1 if s1 > 0.0 else 0.0)
+        if not isfinite(cap) or cap < 0:
             cap = 0.0
-        m = req.yaw_moment if math.isfinite(req.yaw_moment) else 0.0
-        sym = req.symmetric_bar if math.isfinite(req.symmetric_bar) else 0.0
-        sym = min(max(sym, 0.0), cap)
+        m = req.yaw_moment
+        if not isfinite(m):
+            m = 0.0
+        sym = req.symmetric_bar
+        if not isfinite(sym):
+            sym = 0.0
+        sym = 0.0 if 0.0 > sym else sym                        # min(max(sym, 0.0), cap)
+        sym = cap if cap < sym else sym
         tl, tr = self.pressures_for(m)
         want = 1 if tl > 0 else (-1 if tr > 0 else 0)
-        tl, tr = min(tl + sym, cap), min(tr + sym, cap)
+        tl, tr = tl + sym, tr + sym                            # min(t + sym, cap)
+        tl = cap if cap < tl else tl
+        tr = cap if cap < tr else tr
         if req.cap_left_bar < tl:
-            tl = max(req.cap_left_bar, 0.0)
+            c = req.cap_left_bar
+            tl = 0.0 if 0.0 > c else c
         if req.cap_right_bar < tr:
-            tr = max(req.cap_right_bar, 0.0)
+            c = req.cap_right_bar
+            tr = 0.0 if 0.0 > c else c
         # interlock: the side being released must be down to the symmetric level
         # before the other side takes the yaw part
         if want == 1 and self.right > sym:
             tl, tr = min(tl, max(sym, self.left if self.side == 1 else sym)), sym
         elif want == -1 and self.left > sym:
             tl, tr = sym, min(tr, max(sym, self.right if self.side == -1 else sym))
-        up, down = self.act.rate_up_bar_per_s * dt, self.act.rate_down_bar_per_s * dt
-        self.left = _limit(tl, self.left, up, down, cap)
-        self.right = _limit(tr, self.right, up, down, cap)
-        self.side = 1 if self.left > self.right else (-1 if self.right > self.left else 0)
-        return self.left, self.right
+        up, down = act.rate_up_bar_per_s * dt, act.rate_down_bar_per_s * dt
+        self.left = left = _limit(tl, self.left, up, down, cap)
+        self.right = right = _limit(tr, self.right, up, down, cap)
+        self.side = 1 if left > right else (-1 if right > left else 0)
+        return left, right
 
     def ramp_to_zero(self, dt: float) -> tuple[float, float]:
         """Release both sides at the fail-safe ramp rate (never rises)."""
@@ -116,6 +140,12 @@ class BrakeAllocator:
 def _limit(target: float, prev: float, up: float, down: float, cap: float) -> float:
     """Rate limit towards ``target`` (itself clamped to [0, cap]); never negative. A
     pressure above a lowered cap comes down at the release rate, not in one step."""
-    target = min(max(target, 0.0), cap)
-    out = min(max(target, prev - down), prev + up)
-    return max(0.0, out)
+    # = max(0.0, min(max(min(max(target, 0.0), cap), prev - down), prev + up)), the
+    # builtins' way (the first argument on ties)
+    target = 0.0 if 0.0 > target else target
+    target = cap if cap < target else target
+    lo = prev - down
+    out = lo if lo > target else target
+    hi = prev + up
+    out = hi if hi < out else out
+    return out if out > 0.0 else 0.0

@@ -46,6 +46,9 @@ from .supervisor import Mode, SpeedGate, Supervisor
 
 # Sync statuses whose CRC was good: each new SyncCounter among them is a control tick
 _SYNC_TICKS = (DecodeStatus.OK, DecodeStatus.COUNTER_JUMP, DecodeStatus.COUNTER_REPEATED)
+# enum members for the hot path (an attribute lookup on an Enum class is slow)
+_NOT_CONSUMED, _BUS_STATUSES = DecodeStatus.NOT_CONSUMED, (DecodeStatus.ERROR_FRAME, DecodeStatus.EXTENDED_ID)
+_RUNNING, _DIVERGED = FilterState.RUNNING, FilterState.DIVERGED
 
 RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 1000.0
 WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
@@ -216,27 +219,29 @@ class Rcu:
 
     def _drain(self, sync: bool, max_cycles: int | None = None) -> None:
         recv = self._bus.recv
+        ingest = self._ingest
         for _ in range(MAX_FRAMES_PER_DRAIN):
             msg = recv(timeout=0)
             if msg is None:
                 return
-            self._ingest(msg, sync)
+            ingest(msg, sync)
             if max_cycles is not None and self._ran >= max_cycles:
                 return
 
     def _ingest(self, msg: can.Message, sync: bool) -> None:
         res = self._dec.decode(msg)
         name = res.name
-        if name is None or res.status is DecodeStatus.NOT_CONSUMED:
-            key = "bus" if res.status in (DecodeStatus.ERROR_FRAME, DecodeStatus.EXTENDED_ID) else (
-                "unknown" if name is None else name)
-            self._count(key, res.status.value)
+        status = res.status
+        if name is None or status is _NOT_CONSUMED:
+            key = "bus" if status in _BUS_STATUSES else ("unknown" if name is None else name)
+            self._count(key, status.value)
             return
-        if len(self._pending) >= MAX_PENDING:
-            self._pending.pop(0)
+        pending = self._pending
+        if len(pending) >= MAX_PENDING:
+            pending.pop(0)
             self._count("rcu", "pending_overflow")
-        self._pending.append(res)
-        if sync and name == "Sync" and res.status in _SYNC_TICKS:
+        pending.append(res)
+        if sync and name == "Sync" and status in _SYNC_TICKS:
             # A Sync with a good CRC is a tick even after lost Syncs (its alive counter
             # then jumps): skipping it would stop the status (SG4). A repeated
             # SyncCounter (a duplicated frame) is not a new tick.
@@ -273,18 +278,25 @@ class Rcu:
 
     def _process(self, now: float) -> None:
         cal = self.cal
-        dt = self.period if self._last_now is None else now - self._last_now
+        last = self._last_now
+        dt = self.period if last is None else now - last
         if not math.isfinite(dt) or dt < 0:
             dt = 0.0
-        dt = min(dt, 0.1)  # after a long gap, rate limits and the filter see at most 100 ms
+        if dt > 0.1:  # after a long gap, rate limits and the filter see at most 100 ms
+            dt = 0.1
         self._last_now = now
         val = self._val
+        mons = val.monitors
 
         # 1-2. RX frames in arrival order, then the cycle-level checks
         val.start_cycle()
+        on_frame = val.on_frame
+        counters = self._counters
         for res in self._pending:
-            kind = val.on_frame(res, now)
-            per = self._counters.setdefault(res.name, {})
+            kind = on_frame(res, now)
+            per = counters.get(res.name)
+            if per is None:
+                per = counters[res.name] = {}
             per["received"] = per.get("received", 0) + 1
             per[kind] = per.get(kind, 0) + 1
         self._pending.clear()
@@ -305,16 +317,18 @@ class Rcu:
             faults |= F_LOW_SPEED
         # yaw moment the brakes actually produce (eq. 10), from BrakeStatus
         if bs_ok:
-            bsv = val.monitors["BrakeStatus"].values
+            bsv = mons["BrakeStatus"].values
             p_l, p_r = bsv["PressureLeft"], bsv["PressureRight"]
         else:
             p_l, p_r = self._demand   # only feeds the filter; FAILSAFE anyway
         sensors_ok = steer_ok and imu_ok and wss_ok
-        imu_v = val.monitors["Imu"].values
-        delta = val.monitors["Steering"].values.get("SteerAngle", 0.0)
+        imu = mons["Imu"]
+        imu_v = imu.values
+        delta = mons["Steering"].values.get("SteerAngle", 0.0)
         r_meas, ay_meas = imu_v.get("YawRate", 0.0), imu_v.get("AccelLat", 0.0)
+        ri = self._ri
         # the filter's input: 380 P per wheel, but no more than the tyre can transmit
-        m_brake = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(ay_meas), self._rear_load,
+        m_brake = self._alloc.tyre_limited_moment(p_l, p_r, ri.from_accel(ay_meas), self._rear_load,
                                                   cal.estimator.tyre_friction)
         dm = self._model.zoh(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
 
@@ -335,14 +349,14 @@ class Rcu:
 
         # 3. estimate
         if sensors_ok and dt > 0:
-            z = (r_meas, ay_meas) if val.monitors["Imu"].fresh else None
+            z = (r_meas, ay_meas) if imu.fresh else None
             est = self._est.step(dt, v, delta, m_brake, z, active=speed_ok, dm=dm)
         elif sensors_ok:
             est = self._est.current()
         else:
             est = self._est.invalidate()
-        self._filter_state = est.state
-        if est.state is FilterState.DIVERGED:
+        est_state = self._filter_state = est.state
+        if est_state is _DIVERGED:
             self._diverged_until = now + cal.supervisor.recovery_time
             reasons.append("filter diverged (reset)")
         estimator_suspect = now < self._diverged_until
@@ -350,9 +364,9 @@ class Rcu:
         # 4. rollover index
         if sensors_ok:
             ax = imu_v.get("AccelLong", 0.0) if self._ri_ax else 0.0
-            ri_meas = self._ri.from_accel(ay_meas, ax)
-            if est.state is FilterState.RUNNING:
-                ri_mod = self._ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, delta, v), ax)
+            ri_meas = ri.from_accel(ay_meas, ax)
+            if est_state is _RUNNING:
+                ri_mod = ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, delta, v), ax)
             else:
                 ri_mod = ri_meas
             ri_ctl = fuse(ri_mod, ri_meas)
@@ -382,10 +396,16 @@ class Rcu:
                              reason="; ".join(reasons) if reasons else "")
         if dec.control and sensors_ok and bs_ok:
             e = self._estimate
-            wv = val.monitors["WheelSpeeds"].values
-            v_ref = max(wv.get("WheelSpeedFront", v), 1.0)   # the unbraked front wheel
-            slip_l = min(max((v_ref - wv.get("WheelSpeedRearLeft", v_ref)) / v_ref, 0.0), 1.0)
-            slip_r = min(max((v_ref - wv.get("WheelSpeedRearRight", v_ref)) / v_ref, 0.0), 1.0)
+            wv = mons["WheelSpeeds"].values
+            # slips clamped to [0, 1]: min(max(x, 0.0), 1.0) the builtins' way (first on ties)
+            v_ref = wv.get("WheelSpeedFront", v)    # the unbraked front wheel, at least 1 m/s
+            v_ref = 1.0 if 1.0 > v_ref else v_ref
+            slip_l = (v_ref - wv.get("WheelSpeedRearLeft", v_ref)) / v_ref
+            slip_l = 0.0 if 0.0 > slip_l else slip_l
+            slip_l = 1.0 if 1.0 < slip_l else slip_l
+            slip_r = (v_ref - wv.get("WheelSpeedRearRight", v_ref)) / v_ref
+            slip_r = 0.0 if 0.0 > slip_r else slip_r
+            slip_r = 1.0 if 1.0 < slip_r else slip_r
             if dec.use_measured:
                 inp = LawInput(r_meas, e.ri_measured, v, slip_l, slip_r)
             else:
@@ -412,9 +432,10 @@ class Rcu:
             ("RcuEstimate", {"BetaEst": e.beta, "YawRateEst": e.yaw_rate, "RiModel": e.ri_model,
                              "RiMeasured": e.ri_measured}),
         )
+        send, encode = self._bus.send, self._enc.encode
         for name, values in frames:
             try:
-                self._bus.send(self._enc.encode(name, values, timestamp=now))
+                send(encode(name, values, timestamp=now))
             except Exception as exc:  # e.g. can.CanOperationError on a full TX queue
                 self._count("tx", "send_error")
                 self.last_error = f"tx {name}: {type(exc).__name__}: {exc}"

@@ -72,14 +72,14 @@ class Supervisor:
         if mode is not self.mode:
             self.transitions.append((now, self.mode.name, mode.name, reason))
             del self.transitions[:-200]
-            if mode is Mode.FAILSAFE:
+            if mode is _FAILSAFE:
                 self.valid_time = 0.0
             self.mode = mode
             self.last_reason = reason
 
     def force_failsafe(self, now: float, reason: str) -> None:
         """Internal error: FAILSAFE now, and the full recovery run before leaving it."""
-        self._go(now, Mode.FAILSAFE, reason)
+        self._go(now, _FAILSAFE, reason)
         self.valid_time = 0.0
 
     def step(self, now: float, dt: float, *, critical: bool, all_seen: bool, degraded: bool,
@@ -88,12 +88,12 @@ class Supervisor:
         if self.t_start is None:
             self.t_start = now
         healthy = all_seen and not critical
-        if self.mode is Mode.INIT:
+        if self.mode is _INIT:
             if healthy:
                 self._go(now, self._normal(degraded, speed_ok), "inputs valid")
             elif now - self.t_start >= sp.init_timeout - 1e-9:
-                self._go(now, Mode.FAILSAFE, reason or "inputs not valid within init_timeout")
-        elif self.mode is Mode.FAILSAFE:
+                self._go(now, _FAILSAFE, reason or "inputs not valid within init_timeout")
+        elif self.mode is _FAILSAFE:
             if healthy:
                 self.valid_time += dt
                 if self.valid_time >= sp.recovery_time - 1e-9:
@@ -102,16 +102,21 @@ class Supervisor:
                 self.valid_time = 0.0
         else:
             if not healthy:
-                self._go(now, Mode.FAILSAFE, reason or "required input lost")
+                self._go(now, _FAILSAFE, reason or "required input lost")
             else:
                 self._go(now, self._normal(degraded, speed_ok), reason)
         m = self.mode
-        control = m in (Mode.ACTIVE, Mode.DEGRADED) and speed_ok
-        scale = sp.degraded_pressure_scale if m is Mode.DEGRADED else 1.0
-        return Decision(m, control, bool(use_measured and m is Mode.DEGRADED), scale)
+        control = m in _CONTROL_MODES and speed_ok
+        scale = sp.degraded_pressure_scale if m is _DEGRADED else 1.0
+        return Decision(m, control, bool(use_measured and m is _DEGRADED), scale)
 
     @staticmethod
     def _normal(degraded: bool, speed_ok: bool) -> Mode:
         if degraded:
-            return Mode.DEGRADED
-        return Mode.ACTIVE if speed_ok else Mode.STANDBY
+            return _DEGRADED
+        return _ACTIVE if speed_ok else _STANDBY
+
+
+# the members as module constants: an attribute lookup on an Enum class is slow
+_INIT, _STANDBY, _ACTIVE, _DEGRADED, _FAILSAFE = Mode.INIT, Mode.STANDBY, Mode.ACTIVE, Mode.DEGRADED, Mode.FAILSAFE
+_CONTROL_MODES = (Mode.ACTIVE, Mode.DEGRADED)
