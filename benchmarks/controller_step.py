@@ -7,7 +7,18 @@ RcuStatus, RcuEstimate) -- ``Rcu.cycle(now)`` exactly as ``trike controller`` ru
 The sensor node's own sends are outside the timed region. The garbage collector is
 disabled as in ``run_controller`` (openpilot practice). Times are the thread's CPU
 time (``time.thread_time_ns``), so other processes on the machine do not inflate
-them; wall time is shown beside. Then the stages alone.
+them; wall time is shown beside.
+
+Variants, run side by side in one process (interleaved in rounds, so a change of
+machine load hits all of them alike):
+
+- bus: ``virtual`` (python-can's, as deployed in the sim/HIL; its send deep-copies each
+  frame) and ``memory`` (a zero-cost driver: the RCU's own CPU time);
+- codec: ``fast`` (dbc.codec's generated shift-and-mask path, the default) and
+  ``cantools`` (``fast=False``: the cantools reference path the codec had before).
+
+Then the in-cycle breakdown (stages timed inside real cycles; the timers' own cost
+is calibrated and subtracted) and the stages alone (median of batches, best of 5).
 
     .venv/bin/python benchmarks/controller_step.py [--cycles 10000] [--law paper] [--json]
 """
@@ -37,6 +48,8 @@ from firmware_py.state_estimator import StateEstimator  # noqa: E402
 
 BUDGET_US = {"100 Hz": 10_000.0, "1 kHz": 1_000.0}
 TARGET_P99_US = 200.0
+VARIANTS = (("virtual", "fast"), ("memory", "fast"), ("virtual", "cantools"), ("memory", "cantools"))
+tt = time.thread_time_ns
 
 
 def pct(xs: list[float], p: float) -> float:
@@ -78,32 +91,40 @@ class _MemoryNode:
         pass
 
 
-def full_cycle(n: int, law: str, driver: str = "virtual") -> dict:
-    contract = load_contract()
-    cal = load_calibration()
-    ch = f"bench-step-{time.monotonic_ns()}"
-    if driver == "virtual":
-        rcu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-        node = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
-    else:
-        rcu_bus = _MemoryBus()
-        node = _MemoryNode(rcu_bus)
-    rcu = Rcu(rcu_bus, cal, law=law, rate_hz=100.0, contract=contract)
-    enc = FrameEncoder(contract)
-    gain = BicycleModel(cal.vehicle).steady_state_yaw_rate(1.0, 13.9)
-    times: list[float] = []     # thread CPU time, µs
-    walls: list[float] = []     # wall time, µs (includes preemption by other processes)
-    warm = 200
-    gc_was = gc.isenabled()
-    gc.disable()
-    try:
-        for k in range(n + warm):
+class Bench:
+    """One RCU on one bus with one codec path, and the sensor node that feeds it."""
+
+    def __init__(self, driver: str, codec: str, law: str) -> None:
+        contract = load_contract()
+        self.cal = cal = load_calibration()
+        if driver == "virtual":
+            ch = f"bench-step-{driver}-{codec}-{time.monotonic_ns()}"
+            self.rcu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+            self.node = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+        else:
+            self.rcu_bus = _MemoryBus()
+            self.node = _MemoryNode(self.rcu_bus)
+        self.rcu = Rcu(self.rcu_bus, cal, law=law, rate_hz=100.0, contract=contract)
+        if codec == "cantools":   # the reference path of the same codec (what the RCU used before)
+            self.rcu._enc = FrameEncoder(contract, fast=False)
+            self.rcu._dec = FrameDecoder(contract, consumed=CONSUMED, fast=False)
+        self.enc = FrameEncoder(contract)
+        self.gain = BicycleModel(cal.vehicle).steady_state_yaw_rate(1.0, 13.9)
+        self.k = 0
+        self.cpu: list[float] = []    # thread CPU time per cycle, µs
+        self.wall: list[float] = []   # wall time per cycle, µs (includes preemption)
+
+    def run(self, n: int, record: bool = True) -> None:
+        rcu, node, enc = self.rcu, self.node, self.enc
+        for _ in range(n):
+            k = self.k
+            self.k += 1
             t = k * 0.01
             r = 0.2 * math.sin(2 * math.pi * 0.3 * t)
             v = 13.9
             left, right = rcu.last_demand
             frames = [
-                enc.encode("Steering", {"SteerAngle": r / gain, "SteerRate": 0.0}, timestamp=t),
+                enc.encode("Steering", {"SteerAngle": r / self.gain, "SteerRate": 0.0}, timestamp=t),
                 enc.encode("Imu", {"YawRate": r, "AccelLat": v * r}, timestamp=t),
                 enc.encode("WheelSpeeds", {"WheelSpeedFront": v, "WheelSpeedRearLeft": v,
                                            "WheelSpeedRearRight": v}, timestamp=t),
@@ -112,58 +133,206 @@ def full_cycle(n: int, law: str, driver: str = "virtual") -> dict:
             ]
             for m in frames:
                 node.send(m)
-            c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+            c0, w0 = tt(), time.perf_counter_ns()
             rcu.cycle(t)
-            w1, c1 = time.perf_counter_ns(), time.thread_time_ns()
-            dt, dw = (c1 - c0) / 1e3, (w1 - w0) / 1e3
+            w1, c1 = time.perf_counter_ns(), tt()
             got = 0
             while node.recv(timeout=0) is not None:
                 got += 1
             assert got == 3, got
-            if k >= warm:
-                times.append(dt)
-                walls.append(dw)
+            if record:
+                self.cpu.append((c1 - c0) / 1e3)
+                self.wall.append((w1 - w0) / 1e3)
+
+    def check(self) -> None:
+        assert self.rcu.mode.name == "ACTIVE", (self.rcu.mode, self.rcu.reasons)
+        assert self.rcu.frames_rejected == 0
+
+    def close(self) -> None:
+        self.rcu_bus.shutdown()
+        self.node.shutdown()
+
+
+def _summary(xs: list[float]) -> dict:
+    return {"n": len(xs), "p50": pct(xs, 0.5), "p99": pct(xs, 0.99), "max": max(xs), "mean": statistics.fmean(xs)}
+
+
+def full_cycles(n: int, law: str, variants=VARIANTS, rounds: int = 20) -> dict[str, dict]:
+    """``n`` recorded cycles per variant, the variants interleaved in ``rounds`` rounds."""
+    benches = {v: Bench(*v, law) for v in variants}
+    gc_was = gc.isenabled()
+    gc.disable()
+    try:
+        for b in benches.values():
+            b.run(200, record=False)       # warm-up: filter converged, mode ACTIVE, caches warm
+        per = [n // rounds + (1 if i < n % rounds else 0) for i in range(rounds)]
+        for m in per:
+            for b in benches.values():
+                b.run(m)
     finally:
         if gc_was:
             gc.enable()
-        rcu_bus.shutdown()
-        node.shutdown()
-    assert rcu.mode.name == "ACTIVE", (rcu.mode, rcu.reasons)
-    assert rcu.frames_rejected == 0
-    return {"n": len(times), "p50": pct(times, 0.5), "p99": pct(times, 0.99), "max": max(times),
-            "mean": statistics.fmean(times),
-            "wall": {"p50": pct(walls, 0.5), "p99": pct(walls, 0.99), "max": max(walls)}}
+    out = {}
+    for (driver, codec), b in benches.items():
+        b.check()
+        out[f"{driver}/{codec}"] = dict(_summary(b.cpu), wall=_summary(b.wall))
+        b.close()
+    return out
 
 
-def stage(fn, n: int = 5000) -> float:
-    """Median thread-CPU µs of ``fn()`` over n calls, batches of 50."""
+def _timer_cost() -> float:
+    """CPU µs a timed call reports for a function that does nothing: the timer and the
+    wrapper's call into the function (subtracted from each timed call)."""
+    acc = [0, 0]
+
+    def noop(*a, **kw):
+        return None
+
+    def timed(*a, _f=noop, **kw):
+        t0 = tt()
+        try:
+            return _f(*a, **kw)
+        finally:
+            acc[0] += tt() - t0
+            acc[1] += 1
+    best = math.inf
+    for _ in range(5):
+        acc[0] = acc[1] = 0
+        for _ in range(5000):
+            timed(1, 2)
+        best = min(best, acc[0] / acc[1] / 1e3)
+    return best
+
+
+# stage -> the calls it times, as (path from the Rcu, method)
+_STAGES = {
+    "rx": [("", "_drain")],
+    "recv": [("_bus", "recv")],
+    "decode": [("_dec", "decode")],
+    "on_frame": [("_val", "on_frame")],
+    "evaluate": [("_val", "evaluate")],
+    "plausibility": [("_val", "plausibility")],
+    "zoh": [("_model", "zoh")],
+    "estimator": [("_est", "step")],
+    "filterpy": [("_est.kf", "predict"), ("_est.kf", "update")],
+    "process": [("", "_process")],
+    "tx": [("", "_transmit")],
+    "encode": [("_enc", "encode")],
+    "send": [("_bus", "send")],
+}
+
+
+def in_cycle_breakdown(n: int, law: str, driver: str = "virtual") -> tuple[list[tuple[str, float]], float]:
+    """Mean thread-CPU µs per cycle of each stage, timed inside real cycles (fast codec).
+    One stage is timed per pass (timers perturb what runs around them), each over ``n``
+    cycles; the timer's own calibrated cost is subtracted."""
+    b = Bench(driver, "fast", law)
+    rcu = b.rcu
+    cost = _timer_cost()
+    gc_was = gc.isenabled()
+    gc.disable()
+    per: dict[str, float] = {}
+    try:
+        b.run(300, record=False)
+        b.cpu.clear()
+        b.run(n)
+        whole = statistics.fmean(b.cpu)
+        for label, calls in _STAGES.items():
+            acc = [0, 0]
+            undo = []
+            for path, attr in calls:
+                obj = rcu
+                for part in filter(None, path.split(".")):
+                    obj = getattr(obj, part)
+                f = getattr(obj, attr)
+
+                def timed(*a, _f=f, **kw):
+                    t0 = tt()
+                    try:
+                        return _f(*a, **kw)
+                    finally:
+                        acc[0] += tt() - t0
+                        acc[1] += 1
+                setattr(obj, attr, timed)
+                undo.append((obj, attr))
+            b.run(100, record=False)
+            acc[0] = acc[1] = 0
+            b.run(n, record=False)
+            for obj, attr in undo:
+                delattr(obj, attr)     # back to the class's method
+            per[label] = (acc[0] / 1e3 - acc[1] * cost) / n
+    finally:
+        if gc_was:
+            gc.enable()
+    b.check()
+    b.close()
+    top = ("rx", "process", "tx")
+    proc_rest = per["process"] - sum(per[k] for k in ("on_frame", "evaluate", "plausibility", "zoh", "estimator"))
+    rows = [
+        ("RX: drain (bus recv x6, decode x5, bookkeeping)", per["rx"]),
+        ("  bus recv x6 (python-can)", per["recv"]),
+        ("  decode + E2E check x5", per["decode"]),
+        ("validation: frames x5 (E2E, content, rate)", per["on_frame"]),
+        ("validation: cycle (timeouts, stuck, brake faults)", per["evaluate"]),
+        ("validation: yaw-rate plausibility", per["plausibility"]),
+        ("ZOH discretisation (closed form)", per["zoh"]),
+        ("state estimator step", per["estimator"]),
+        ("  filterpy predict + update", per["filterpy"]),
+        ("RI, supervisor, law, allocation, bookkeeping", proc_rest),
+        ("TX: encode x3 + bus send x3", per["tx"]),
+        ("  encode + E2E protect x3", per["encode"]),
+        ("  bus send x3 (python-can)", per["send"]),
+        ("cycle overhead (not in RX, process, TX)", whole - sum(per[k] for k in top)),
+        ("whole cycle (mean, untimed)", whole),
+    ]
+    return rows, cost
+
+
+def stage(fn, n: int = 5000, repeats: int = 5) -> float:
+    """Thread-CPU µs per call of ``fn()``: median over batches of 50, best of ``repeats``."""
     for _ in range(200):
         fn()
-    out = []
-    for _ in range(n // 50):
-        t0 = time.thread_time_ns()
-        for _ in range(50):
-            fn()
-        out.append((time.thread_time_ns() - t0) / 50 / 1e3)
-    return statistics.median(out)
+    best = math.inf
+    for _ in range(repeats):
+        out = []
+        for _ in range(n // 50 // repeats or 1):
+            t0 = tt()
+            for _ in range(50):
+                fn()
+            out.append((tt() - t0) / 50 / 1e3)
+        best = min(best, statistics.median(out))
+    return best
 
 
 def stages() -> list[tuple[str, float]]:
     contract = load_contract()
     cal = load_calibration()
-    enc = FrameEncoder(contract)
     model = BicycleModel(cal.vehicle)
     est = StateEstimator(cal)
     est.step(0.01, 13.9, 0.01, 0.0, (0.1, 1.4), active=True)
-    imu = enc.encode("Imu", {"YawRate": 0.1, "AccelLat": 1.4})
-    dec = FrameDecoder(contract, consumed=CONSUMED, max_counter_jump=16)
     ch = f"bench-stage-{time.monotonic_ns()}"
     a = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
     b = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+    rows = []
+    for codec in ("fast", "cantools"):
+        fast = codec == "fast"
+        enc = FrameEncoder(contract, fast=fast)
+        dec = FrameDecoder(contract, consumed=CONSUMED, max_counter_jump=16, fast=fast)
+        imus = [enc.encode("Imu", {"YawRate": 0.1 + 0.01 * i, "AccelLat": 1.4}) for i in range(16)]
+        it = iter(range(1 << 62))
+        rows.append((f"decode + E2E check, 1 frame ({codec})", stage(lambda: dec.decode(imus[next(it) & 15]))))
+        rows.append((f"encode + E2E protect, 1 frame ({codec})",
+                     stage(lambda: enc.encode("RcuStatus", {"RcuMode": 2, "RiControl": 0.1, "RcuFaults": 0,
+                                                            "DeadlineMisses": 0, "FilterState": 0,
+                                                            "ControlLaw": 1}))))
+    imu = imus[0]
 
     def send_recv():
         a.send(imu)
         b.recv(timeout=0)
+
+    rows.append(("virtual bus send + recv, 1 frame (python-can)", stage(send_recv)))
+    rows.append(("virtual bus recv of an empty queue", stage(lambda: b.recv(timeout=0))))
 
     dm = model.discretize(13.9, 0.01)
     Q = est.process_noise(dm, 13.9)
@@ -175,11 +344,9 @@ def stages() -> list[tuple[str, float]]:
         kf.predict(u=est._u, B=dm.Gamma, F=dm.Phi, Q=Q)
         kf.update(z, R=est._R, H=H)
 
-    rows = [
-        ("decode + E2E check, 1 frame", stage(lambda: dec.decode(imu))),
-        ("encode + E2E protect, 1 frame", stage(lambda: enc.encode("RcuStatus", {"RiControl": 0.1}))),
-        ("virtual bus send + recv, 1 frame", stage(send_recv)),
-        ("ZOH discretisation, closed form", stage(lambda: model.discretize(13.9, 0.01))),
+    rows += [
+        ("ZOH discretisation, closed form, scalars (zoh)", stage(lambda: model.zoh(13.9, 0.01))),
+        ("ZOH discretisation, closed form, arrays", stage(lambda: model.discretize(13.9, 0.01))),
         ("ZOH discretisation, scipy expm (reference)", stage(lambda: model.discretize_expm(13.9, 0.01), 1000)),
         ("filterpy predict + update alone", stage(filterpy_only)),
         ("state estimator step (incl. ZOH, Q, NIS)", stage(lambda: est.step(0.01, 13.9, 0.01, 0.0, (0.1, 1.4),
@@ -199,35 +366,44 @@ def _load() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--cycles", type=int, default=10_000)
+    p.add_argument("--cycles", type=int, default=10_000, help="recorded cycles per variant")
     p.add_argument("--law", choices=("paper", "threshold", "off"), default="paper")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    res = full_cycle(args.cycles, args.law)
-    mem = full_cycle(args.cycles, args.law, driver="memory")
+    load_before = _load()
+    res = full_cycles(args.cycles, args.law)
+    breakdown, timer_cost = in_cycle_breakdown(max(args.cycles // 4, 500), args.law)
     st = stages()
+    main_v = res["virtual/fast"]
     if args.json:
-        print(json.dumps({"full_cycle_us": res, "full_cycle_memory_bus_us": mem, "stages_us": dict(st),
-                          "budget_us": BUDGET_US, "target_p99_us": TARGET_P99_US}))
+        print(json.dumps({"full_cycle_us": main_v, "variants_us": res, "in_cycle_breakdown_us": dict(breakdown),
+                          "stages_us": dict(st), "budget_us": BUDGET_US, "target_p99_us": TARGET_P99_US,
+                          "timer_cost_us": timer_cost, "load": [load_before, _load()]}))
         return 0
-    print(f"RCU full cycle (law={args.law}, {res['n']} cycles, gc off): RX 5 frames .. TX 3 frames")
-    print(f"{'':<10}{'p50 us':>10}{'p99 us':>10}{'max us':>10}")
-    print(f"{'CPU':<10}{res['p50']:>10.1f}{res['p99']:>10.1f}{res['max']:>10.1f}   (thread CPU time)")
-    w = res["wall"]
-    print(f"{'wall':<10}{w['p50']:>10.1f}{w['p99']:>10.1f}{w['max']:>10.1f}   (includes preemption; load "
-          f"{_load()})")
+    print(f"RCU full cycle (law={args.law}, {main_v['n']} cycles per variant, variants interleaved, gc off): "
+          f"RX 5 frames .. TX 3 frames")
+    print(f"{'bus':<9}{'codec':<10}{'p50 us':>9}{'p99 us':>9}{'max us':>9}{'mean us':>9}   (thread CPU time)")
+    for name, r in res.items():
+        bus, codec = name.split("/")
+        print(f"{bus:<9}{codec:<10}{r['p50']:>9.1f}{r['p99']:>9.1f}{r['max']:>9.1f}{r['mean']:>9.1f}")
+    w = main_v["wall"]
+    print(f"wall time, virtual/fast: p50 {w['p50']:.1f}  p99 {w['p99']:.1f}  max {w['max']:.1f} us "
+          f"(includes preemption; load {load_before} -> {_load()})")
     print()
-    print(f"{'budget':<10}{'period us':>10}{'p50 %':>10}{'p99 %':>10}{'max %':>10}")
+    print(f"{'budget':<10}{'period us':>10}{'p50 %':>10}{'p99 %':>10}{'max %':>10}   (virtual/fast)")
     for name, b in BUDGET_US.items():
-        print(f"{name:<10}{b:>10.0f}{100 * res['p50'] / b:>10.1f}{100 * res['p99'] / b:>10.1f}"
-              f"{100 * res['max'] / b:>10.1f}")
-    verdict = "meets" if res["p99"] <= TARGET_P99_US else "MISSES"
-    print(f"\np99 {res['p99']:.1f} us {verdict} the {TARGET_P99_US:.0f} us target")
-    print(f"same cycle on a zero-cost bus driver (no virtual-bus copy/queue): CPU p50 {mem['p50']:.1f} "
-          f"p99 {mem['p99']:.1f} max {mem['max']:.1f} us")
-    print("\nstages (median us per call):")
+        print(f"{name:<10}{b:>10.0f}{100 * main_v['p50'] / b:>10.1f}{100 * main_v['p99'] / b:>10.1f}"
+              f"{100 * main_v['max'] / b:>10.1f}")
+    verdict = "meets" if main_v["p99"] <= TARGET_P99_US else "MISSES"
+    print(f"\np99 {main_v['p99']:.1f} us {verdict} the {TARGET_P99_US:.0f} us target "
+          f"(zero-cost bus: p99 {res['memory/fast']['p99']:.1f} us)")
+    print(f"\nin-cycle breakdown, virtual bus, fast codec (mean thread-CPU us per cycle, one stage timed "
+          f"per pass, {timer_cost:.2f} us per timed call subtracted):")
+    for name, us in breakdown:
+        print(f"  {name:<52}{us:>8.1f}")
+    print("\nstages alone (median us per call, best of 5):")
     for name, us in st:
-        print(f"  {name:<46}{us:>8.1f}")
+        print(f"  {name:<52}{us:>8.1f}")
     return 0
 
 

@@ -9,6 +9,7 @@ decided here, once, at the edge: the rest of a node trusts ``DecodedFrame.ok``.
 from __future__ import annotations
 
 import enum
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -20,7 +21,7 @@ from cantools.database.conversion import (BaseConversion, IdentityConversion, Li
                                           NamedSignalConversion)
 
 from . import DBC_PATH
-from .e2e import COUNTER_MODULO, Profile2, counter_delta, crc_ok, protect
+from .e2e import COUNTER_MODULO, Profile2, crc_ok, protect
 
 E2E_SIGNALS = ("CRC", "Counter")
 ERROR_FLAG = 0x20000000  # SocketCAN CAN_ERR_FLAG as it appears in candump IDs
@@ -164,8 +165,9 @@ class FastMessageCodec:
         self.spec = spec
         self.e2e = _profile2(spec.data_ids)   # E2E of the message, prepared (None: unprotected)
         ns: dict = {}
-        src = [_gen_decode("decode_raw", fields, "raw", ns), _gen_decode("decode_float", fields, "float", ns),
-               _gen_decode("decode_checked", fields, "checked", ns)]
+        n = spec.length
+        src = [_gen_decode("decode_raw", fields, "raw", ns, n), _gen_decode("decode_float", fields, "float", ns, n),
+               _gen_decode("decode_checked", fields, "checked", ns, n)]
         if enc is not None:
             src.append(_gen_encode(enc, base, spec.length, ns))
         self.source = "\n\n".join(src)
@@ -278,15 +280,60 @@ class _Field:
         return 0 <= raw <= self.mask
 
 
-def _gen_decode(fname: str, fields: list[_Field], mode: str, ns: dict) -> str:
-    words = sorted({f.word for f in fields})
-    out = [f"def {fname}(data, _from=int.from_bytes):"]
+_STRUCT_CODES = {8: "b", 16: "h", 32: "i", 64: "q"}
+
+
+def _gen_decode(fname: str, fields: list[_Field], mode: str, ns: dict, length: int) -> str:
+    """Source of one decode function. Little-endian fields on whole bytes (8/16/32/64 bits
+    at a byte boundary) and fields inside one byte come out of one ``struct`` unpack of
+    the payload; the others are shifted out of the payload read as an integer."""
+    aligned: dict[int, int] = {}          # byte offset -> field index, for whole-byte fields
+    for i, f in enumerate(fields):
+        if f.word == 0 and f.shift % 8 == 0 and f.n in _STRUCT_CODES:
+            aligned[f.shift // 8] = i
+    covered = {off + k for off, i in aligned.items() for k in range(fields[i].n // 8)}
+    in_byte: dict[int, int] = {}          # field index -> byte offset, for fields inside one byte
+    for i, f in enumerate(fields):
+        if (i not in aligned.values() and f.word == 0 and f.shift // 8 == (f.shift + f.n - 1) // 8
+                and f.shift // 8 not in covered):
+            in_byte[i] = f.shift // 8
+    bytes_needed = set(in_byte.values())
+    fmt, names, off = "<", [], 0
+    while off < length:
+        if off in aligned:
+            f = fields[aligned[off]]
+            code = _STRUCT_CODES[f.n]
+            fmt += code if f.signed else code.upper()
+            names.append(f"v{aligned[off]}")
+            off += f.n // 8
+        elif off in bytes_needed:
+            fmt += "B"
+            names.append(f"b{off}")
+            off += 1
+        else:
+            fmt += "x"
+            off += 1
+    words = sorted({f.word for i, f in enumerate(fields) if i not in in_byte and i not in aligned.values()})
+    out = []
+    if names:
+        ns["_Struct"] = struct.Struct
+        out.append(f"_unpack_{fname} = _Struct({fmt!r}).unpack")
+        out.append(f"def {fname}(data, _from=int.from_bytes, _unpack=_unpack_{fname}):")
+        out.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = _unpack(data)")
+    else:
+        out.append(f"def {fname}(data, _from=int.from_bytes):")
     for w in words:
         out.append(f"    w{w} = _from(data, {'big' if w else 'little'!r})")
     items, checks = [], []
     for i, f in enumerate(fields):
-        out.append(f"    v{i} = (w{f.word} >> {f.shift}) & {f.mask}" if f.shift else f"    v{i} = w{f.word} & {f.mask}")
-        if f.signed:
+        if i in in_byte:
+            k = f.shift % 8
+            src = f"b{in_byte[i]}"
+            out.append(f"    v{i} = ({src} >> {k}) & {f.mask}" if k else
+                       (f"    v{i} = {src} & {f.mask}" if f.n < 8 else f"    v{i} = {src}"))
+        elif i not in aligned.values():
+            out.append(f"    v{i} = (w{f.word} >> {f.shift}) & {f.mask}" if f.shift else f"    v{i} = w{f.word} & {f.mask}")
+        if f.signed and i not in aligned.values():   # struct sign-extends the whole-byte ones
             out.append(f"    if v{i} & {1 << (f.n - 1)}:")
             out.append(f"        v{i} -= {1 << f.n}")
         if not f.identity:   # Identity returns the raw int itself; else cantools' raw * scale + offset
@@ -492,7 +539,7 @@ class FrameDecoder:
             prev = last.get(fid)
             last[fid] = counter
             if prev is not None:
-                d = counter_delta(prev, counter)
+                d = (counter - prev) % COUNTER_MODULO     # e2e.counter_delta(prev, counter)
                 if d == 0:
                     status, detail = _COUNTER_REPEATED, f"{name}: counter {counter} repeated"
                 elif d > 1:

@@ -127,12 +127,13 @@ class E2EReceiver:
     def on_frame(self, good: "bool | object", now: float) -> E2EState:
         """Account for one received frame: ``good`` is a bool or a ``DecodedFrame``
         (good when its status is OK)."""
-        if not isinstance(good, bool):
+        if good is not True and good is not False:   # not a bool
             good = bool(getattr(good, "ok"))
         if good:
             self.last_good = now
             self.good_run += 1
-            self.error_tally = max(0, self.error_tally - 1)
+            tally = self.error_tally - 1
+            self.error_tally = tally if tally > 0 else 0     # max(0, tally)
             if self.state is _VALID or self.good_run >= self.n_valid:
                 self.state = _VALID
             else:

@@ -197,7 +197,9 @@ def test_generated_code_is_checked_against_cantools(monkeypatch):
     import dbc.codec as codec
     real = codec._gen_decode
 
-    def off_by_one(fname, fields, mode, ns):
-        return real(fname, fields, mode, ns).replace(" >> 16)", " >> 17)")
-    monkeypatch.setattr(codec, "_gen_decode", off_by_one)
+    def wrong_scale(fname, fields, mode, ns, length):
+        src = real(fname, fields, mode, ns, length)
+        assert " * _s3 + _o3" in src    # YawRate
+        return src.replace(" * _s3 + _o3", " * _s3 * 1.0001 + _o3")
+    monkeypatch.setattr(codec, "_gen_decode", wrong_scale)
     assert FastMessageCodec.build(C["Imu"]) is None
