@@ -431,7 +431,9 @@ class FrameEncoder:
         """Frame for ``name`` with ``values`` (physical units). Missing signals are 0,
         values beyond the DBC range saturate at its limit. ``counter`` overrides the
         alive counter (for fault injection); otherwise it advances by one per call."""
-        spec = self.contract[name]
+        spec = self.contract.by_name.get(name)
+        if spec is None:
+            spec = self.contract[name]   # raises the clear KeyError
         fc = self._fast.get(name)
         if fc is not None and fc.spec is not spec:
             fc = None

@@ -77,6 +77,7 @@ class StateEstimator:
         self._sd2 = s.steer_angle ** 2
         self._D = p.C_alpha_f / p.m
         self._R = np.diag([s.yaw_rate ** 2, s.accel_lat ** 2 + self._D ** 2 * self._sd2])
+        self.kf.R = self._R                 # update() uses kf.R when given none
         self._m, self._J = p.m, p.J
         self._hb = -(p.C_alpha_f + p.C_alpha_r) / p.m                    # eq. (28), beta column
         self._cd_m = (p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f) / p.m   # times 1/v: psi_dot column
@@ -187,13 +188,13 @@ class StateEstimator:
         F[0], F[1], F[2], F[3], B[0], B[1], B[2], B[3] = raw[:8]
         q11, q12, q22 = self._q_entries(raw, T, v)
         Q[0], Q[1], Q[2], Q[3] = q11, q12, q12, q22
-        kf.predict(u=self._u)
+        kf.predict(self._u)               # F, B, Q: kf's own, just written
         nis = math.nan
         if z is not None:
             zz = self._zf                  # preallocated, written in place (filterpy copies z)
             zz[0], zz[1] = z[0], z[1] - self._D * delta
             self._Hf[3] = self._cd_m / v   # H[1, 0] = H_beta does not depend on v
-            kf.update(self._z, R=self._R, H=self._H)
+            kf.update(self._z, None, self._H)   # R: kf.R (= self._R)
             (y1,), (y2,) = kf.y.tolist()
             (i11, i12), (i21, i22) = kf.SI.tolist()
             nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i21 * y1 + i22 * y2)
