@@ -5,6 +5,13 @@ counter and CRC applied, values saturated to the DBC range like a real sensor's
 output). ``FrameDecoder.decode(msg)`` returns the signals plus a status that says
 exactly what is wrong; no input, however malformed, raises out of it. Validity is
 decided here, once, at the edge: the rest of a node trusts ``DecodedFrame.ok``.
+
+Speed: signals are packed and unpacked by :class:`FastMessageCodec`, straight-line code
+generated once per message from cantools' own signal definitions and checked against
+cantools before use (about half the cost of going through cantools per frame); the
+messages it does not cover (IEEE floats, multiplexing) and any value cantools would
+refuse go through cantools. ``fast=False`` on the encoder or decoder keeps every frame
+on the cantools path (the reference: the same frames, statuses and details).
 """
 from __future__ import annotations
 
