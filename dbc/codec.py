@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import enum
 import struct
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -406,11 +407,16 @@ _COMPILED: dict[tuple, tuple | None] = {}   # generated functions by (source, co
 _UNSEEN = object()
 
 
+_BUILT: "weakref.WeakKeyDictionary[Contract, dict]" = weakref.WeakKeyDictionary()   # per contract: name -> (spec, codec)
+
+
 def _fast_codecs(contract: Contract, fast: bool) -> dict[str, FastMessageCodec]:
     """The fast codecs of the contract's messages (built once per contract and message)."""
     if not fast:
         return {}
-    cache = contract.__dict__.setdefault("_fast_codecs", {})
+    cache = _BUILT.get(contract)
+    if cache is None:
+        cache = _BUILT[contract] = {}
     out = {}
     for name, spec in contract.by_name.items():
         built = cache.get(name)
