@@ -282,7 +282,7 @@ def in_cycle_breakdown(n: int, law: str, driver: str = "virtual") -> tuple[list[
         ("TX: encode x3 + bus send x3", per["tx"]),
         ("  encode + E2E protect x3", per["encode"]),
         ("  bus send x3 (python-can)", per["send"]),
-        ("cycle overhead (not in RX, process, TX)", whole - sum(per[k] for k in top)),
+        ("not attributed (whole - RX - process - TX; timer noise)", whole - sum(per[k] for k in top)),
         ("whole cycle (mean, untimed)", whole),
     ]
     return rows, cost
