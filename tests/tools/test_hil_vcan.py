@@ -125,15 +125,18 @@ def test_can_utils_witness(tmp_path):
     assert a["e2e_errors"]["by_message"]["BrakeCmd"]["crc_errors"] == 3   # exactly our injected frames
     assert a["unparsed_lines"]["count"] == 0
 
-    # canplayer replays the recorded log onto vcan0; a second candump sees it
+    # canplayer replays the recorded log onto vcan0 at its recorded timing (with -t it
+    # floods faster than a reader in the emulated VM drains); a second candump sees it
     replayed = tmp_path / "replayed.log"
     with open(replayed, "wb") as f:
         witness = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.DEVNULL)
         time.sleep(1.0)
-        subprocess.run(["canplayer", "-I", str(dump), "-t"], check=True, timeout=600)
+        subprocess.run(["canplayer", "-I", str(dump)], check=True, timeout=900)
         time.sleep(1.0)
         witness.terminate()
         witness.wait(timeout=10)
-    n_rec = len(dump.read_text().splitlines())
-    n_rep = len(replayed.read_text().splitlines())
-    assert n_rep == n_rec, (n_rep, n_rec)
+
+    def frames(path):
+        return [line.split()[2] for line in path.read_text().splitlines() if line.strip()]
+    rec, rep = frames(dump), frames(replayed)
+    assert rep == rec, (len(rep), len(rec))
