@@ -12,7 +12,6 @@ import json
 import os
 import signal
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from dbc.bus import open_bus
 
 from .closed_loop import SimConfig, rejected_frames, run_closed_loop
 from .process_group import ProcessGroup, child_env, python_module_argv
+from .recorder import Recorder
 from .run_summary import summarize
 from .sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
 
@@ -50,32 +50,6 @@ virtual bus cannot cross processes); on socketcan they are separate OS processes
     h.add_argument("--log", type=Path, default=None, help="candump -L log of every frame on the bus")
     h.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds (default 600)")
     h.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-
-
-class Recorder:
-    """Receives every frame on the bus in a thread (the bench's logger)."""
-
-    def __init__(self, bus: can.BusABC) -> None:
-        self.bus = bus
-        self.frames: list[can.Message] = []
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            m = self.bus.recv(timeout=0.05)
-            if m is not None:
-                self.frames.append(m)
-
-    def start(self) -> "Recorder":
-        self._thread.start()
-        return self
-
-    def stop(self, settle: float = 0.2) -> list[can.Message]:
-        time.sleep(settle)  # frames still in flight
-        self._stop.set()
-        self._thread.join(timeout=5)
-        return self.frames
 
 
 def latency_stats(frames: list[can.Message], sensor_id: int = 0x110, cmd_id: int = 0x0A0) -> dict:

@@ -36,6 +36,8 @@ import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
 
+from .recorder import Recorder
+
 PR_SET_TIMERSLACK = 29
 PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
 QUANTILES = (("p50", 50.0), ("p99", 99.0), ("p99.9", 99.9), ("max", 100.0))
@@ -152,45 +154,6 @@ def controller_loop(rcu, rate_hz: float, duration: float, stop: threading.Event,
             gc.enable()
             gc.unfreeze()
     return res
-
-
-class Recorder:
-    """Every frame on the bus, in a thread (timestamps as the bus gives them)."""
-
-    def __init__(self, bus: can.BusABC) -> None:
-        self.bus = bus
-        self.frames: list[can.Message] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, name="timing-recorder", daemon=True)
-
-    def _run(self) -> None:
-        recv, out = self.bus.recv, self.frames
-        while not self._stop.is_set():
-            m = recv(timeout=0.05)
-            if m is not None:
-                out.append(m)
-
-    def start(self) -> "Recorder":
-        self._t.start()
-        return self
-
-    def wait_for(self, frame_id: int, timeout: float) -> bool:
-        """True once a frame with ``frame_id`` has been recorded (polls, gives up after ``timeout`` s)."""
-        end = time.monotonic() + timeout
-        seen = 0
-        while time.monotonic() < end:
-            frames = self.frames
-            if any(m.arbitration_id == frame_id and not m.is_error_frame for m in frames[seen:]):
-                return True
-            seen = len(frames)
-            time.sleep(0.01)
-        return False
-
-    def stop(self) -> list[can.Message]:
-        time.sleep(0.1)
-        self._stop.set()
-        self._t.join(timeout=5)
-        return self.frames
 
 
 def bus_timing(frames: list[can.Message], period: float, starts: list[float] | None = None) -> dict[str, Any]:
