@@ -1,11 +1,11 @@
 """Log decoding throughput: python-can ``LogReader`` + cantools ``decode_message`` on every
 frame, against the numpy candump parser + vectorised decode of every signal
-(``tools.fast_decode``), side by side on the same 1 M-frame ``candump -L`` log.
+(``tools.logs.fast_decode``), side by side on the same 1 M-frame ``candump -L`` log.
 
 The log has the message mix of a ``trike sim`` run (11 DBC messages per 10 ms tick, E2E
-protected, a sine-steer manoeuvre; :func:`tools.logsynth.write_synth_candump`). Both sides
+protected, a sine-steer manoeuvre; :func:`tools.logs.logsynth.write_synth_candump`). Both sides
 produce every signal value of every frame; the fast side is also checked against cantools
-on a sample of frames. Also times ``tools.analyze.analyze_log`` on the same log (the whole
+on a sample of frames. Also times ``tools.logs.analyze.analyze_log`` on the same log (the whole
 report: timing, E2E CRC and counters, bus load, rollover view).
 
     .venv/bin/python benchmarks/analyze.py [--frames N] [--baseline-frames M] [--keep]
@@ -31,8 +31,8 @@ import cantools  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dbc import DBC_PATH  # noqa: E402
-from tools.fast_decode import SignalDecoder, iter_candump_chunks  # noqa: E402
-from tools.logsynth import write_synth_candump  # noqa: E402
+from tools.logs.fast_decode import SignalDecoder, iter_candump_chunks  # noqa: E402
+from tools.logs.logsynth import write_synth_candump  # noqa: E402
 
 GOAL = 20.0
 
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
     checked = check_sample(db, last)
     nb, tb, cb = baseline(path, db, args.baseline_frames)
 
-    from tools.analyze import analyze_log
+    from tools.logs.analyze import analyze_log
     t = time.perf_counter()
     rep = analyze_log(path)
     ta = time.perf_counter() - t

@@ -1,6 +1,6 @@
 """Long fuzz run of the RCU's receive path: >= 100 000 frames through a real virtual bus.
 
-Two phases, half the frames each (tools/rx_fuzz.py has the generators):
+Two phases, half the frames each (tools/safety/rx_fuzz.py has the generators):
 
 1. random frames only (any ID, flags, DLC, payload), 25 per cycle: the RCU must never
    demand pressure;
@@ -26,7 +26,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from dbc.codec import load_contract  # noqa: E402
-from tools.rx_fuzz import (INVALID_MUTATIONS, RxBench, counter_balance, junk_frame, mutate_invalid,  # noqa: E402
+from tools.safety.rx_fuzz import (INVALID_MUTATIONS, RxBench, counter_balance, junk_frame, mutate_invalid,  # noqa: E402
                            out_of_range, random_frame)
 
 

@@ -6,7 +6,7 @@
   VM, ``TRIKE_IN_VCAN_VM=1``)  -> the tests run directly;
 * else, if the trike vcan VM can work here (QEMU installed, or
   installable as root) -> every collected vcan test is replaced by a proxy;
-  the first proxy to run boots ONE VM (``tools.vcan_vm.run_in_vm``) that runs
+  the first proxy to run boots ONE VM (``tools.bench.vcan_vm.run_in_vm``) that runs
   all of them with pytest, and each proxy reports its test's outcome from
   the VM (pass / fail with the VM's traceback / skip / xfail);
 * else -> skipped with the reason, or failed if ``REQUIRE_VCAN=1``.
@@ -29,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from tools import vcan_vm
+from tools.bench import vcan_vm
 
 RESULTS_ENV = "TRIKE_VCAN_VM_RESULTS"
 IN_VM = os.environ.get("TRIKE_IN_VCAN_VM") == "1"

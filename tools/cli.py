@@ -12,17 +12,17 @@ import sys
 
 # name -> (module, summary). Order = order in `trike --help`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("tools.demo", "the paper's experiment (Section V): off / paper / threshold on the virtual bus"),
-    "sim": ("tools.sim", "one closed-loop run in simulated time, every knob exposed"),
+    "demo": ("tools.bench.demo", "the paper's experiment (Section V): off / paper / threshold on the virtual bus"),
+    "sim": ("tools.bench.sim", "one closed-loop run in simulated time, every knob exposed"),
     "plant": ("plant_sim.cli", "run the plant (vehicle, sensors, brake unit) as a CAN node"),
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
-    "hil": ("tools.hil", "plant and controller as separate processes on a bus, logged"),
-    "analyze": ("tools.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
-    "replay": ("tools.replay", "replay a log's sensor frames through the firmware and diff its commands"),
-    "timing": ("tools.timing", "measure loop timing, jitter and latency in real time"),
-    "faults": ("tools.faults", "fault-injection campaign against the safety goals"),
+    "hil": ("tools.bench.hil", "plant and controller as separate processes on a bus, logged"),
+    "analyze": ("tools.logs.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
+    "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
+    "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
+    "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),
     "stability": ("firmware_py.stability_cli", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
-    "vcan-vm": ("tools.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
+    "vcan-vm": ("tools.bench.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
 }
 
 

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 from dbc.codec import load_contract
 from firmware_py.supervisor import Mode
-from tools.rx_fuzz import (INVALID_MUTATIONS, REQUIRED, RxBench, counter_balance, junk_frame, mutate_invalid,
+from tools.safety.rx_fuzz import (INVALID_MUTATIONS, REQUIRED, RxBench, counter_balance, junk_frame, mutate_invalid,
                            out_of_range, random_frame)
 
 C = load_contract()

@@ -23,8 +23,8 @@ from typing import Iterable, Sequence
 
 from dbc.codec import Contract, FrameDecoder
 
-from .fault_injection import FaultInjector, FaultKind
-from .fault_scenarios import Case
+from tools.safety.fault_injection import FaultInjector, FaultKind
+from tools.safety.fault_scenarios import Case
 
 REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
 RCU_CONSUMES = ("Sync",) + REQUIRED

@@ -36,7 +36,7 @@ import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
 
-from .recorder import Recorder
+from tools.bench.recorder import Recorder
 
 PR_SET_TIMERSLACK = 29
 PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
@@ -233,7 +233,7 @@ class CpuHogs:
     """N busy-looping processes beside the measurement (killed with us, PDEATHSIG)."""
 
     def __init__(self, n: int) -> None:
-        from .process_group import ProcessGroup
+        from tools.bench.process_group import ProcessGroup
 
         self.n = n
         self.group = ProcessGroup()
@@ -282,7 +282,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                                                 args=(plant_bus, spec, stop, plant_report))
                 plant_thread.start()
             else:
-                from .process_group import ProcessGroup, child_env, python_module_argv
+                from tools.bench.process_group import ProcessGroup, child_env, python_module_argv
                 group = ProcessGroup()
                 group.start("plant", python_module_argv(
                     "tools.cli", "plant", "--interface", spec.interface, "--channel", spec.channel,
@@ -349,7 +349,7 @@ def _plant_thread(bus: can.BusABC, spec: RunSpec, stop: threading.Event, out: di
 
 
 def _plant_process_report(group) -> dict:
-    from .hil import _json_of
+    from tools.bench.hil import _json_of
 
     c = group.children.get("plant")
     if c is None:

@@ -8,7 +8,7 @@ piece of the file plus the lines that could not be parsed), so memory stays boun
 for logs larger than RAM; :func:`read_log(path)` concatenates them for small logs.
 
 ``candump -L`` text (``.log``, ``.candump``, ``.txt``, any of them ``.gz``) is parsed by
-:mod:`tools.fast_decode` (numpy, no per-line Python loop on the common layouts). Accepted
+:mod:`tools.logs.fast_decode` (numpy, no per-line Python loop on the common layouts). Accepted
 line forms, as written by can-utils ``candump -L`` and by python-can's ``CanutilsLogWriter``::
 
     (1700000000.123456) vcan0 123#DEADBEEF          can-utils
@@ -301,7 +301,7 @@ def iter_log_chunks(path: str | os.PathLike, *, chunk_bytes: int = DEFAULT_CHUNK
     if not p.exists():
         raise FileNotFoundError(f"no such log: {p}")
     if fmt == "candump" or (fmt is None and is_candump_path(p)):
-        from tools.fast_decode import iter_candump_chunks
+        from tools.logs.fast_decode import iter_candump_chunks
         yield from iter_candump_chunks(p, chunk_bytes=chunk_bytes, max_issues=max_issues)
     else:
         yield from _iter_logreader_chunks(p, chunk_frames, fmt)

@@ -1,6 +1,6 @@
 """The fault campaign's catalogue: which faults, on which manoeuvres, when.
 
-Every :class:`~tools.fault_injection.FaultKind` has one default scenario here (its
+Every :class:`~tools.safety.fault_injection.FaultKind` has one default scenario here (its
 name is the kind's), and a few kinds have variants that hit another message or the
 brake unit's side (``corrupt_crc@BrakeCmd``, ``spoofed_frame@BrakeCmd`` ...). Onsets
 are placed where the manoeuvre makes the controller matter; the fault's duration
@@ -18,7 +18,7 @@ import zlib
 from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
-from .fault_injection import FaultKind, FaultScenario
+from tools.safety.fault_injection import FaultKind, FaultScenario
 
 
 @dataclass(frozen=True)

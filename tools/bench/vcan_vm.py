@@ -13,7 +13,7 @@ live; its exit status becomes ours.
 Entry points:
 
 * ``trike vcan-vm [--timeout S] [--setup-only] -- CMD ...``
-  (``python -m tools.vcan_vm -- CMD ...`` works too)
+  (``python -m tools.bench.vcan_vm -- CMD ...`` works too)
 * :func:`vcan_available` -- can this kernel do vcan right now?
 * :func:`ensure_vm_assets` -- fetch/build/cache kernel, modules, initramfs
 * :func:`run_in_vm` -- run one command in one VM boot, return its status

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from .closed_loop import SimConfig, run_with_reference
+from tools.bench.closed_loop import SimConfig, run_with_reference
 
 METRIC_ROWS = [
     ("peak_abs_ri_true", "peak |RI| true", "{:.3f}"),
@@ -79,11 +79,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate {cfg.rate_hz} Hz outside 50..1000 Hz")
     res, _ = run_with_reference(cfg)
     if args.log:
-        from .logio import write_candump
+        from tools.logs.logio import write_candump
         args.log.parent.mkdir(parents=True, exist_ok=True)
         write_candump(args.log, res.frames)
     if args.plot:
-        from .figures import plot_run
+        from tools.bench.figures import plot_run
         plot_run(res.series, args.plot, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
     out = dict(res.metrics)
     out["config"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}

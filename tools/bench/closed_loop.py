@@ -22,7 +22,7 @@ import can
 from dbc.bus import open_bus
 from dbc.codec import load_contract
 
-from .run_summary import RunSeries, summarize
+from tools.bench.run_summary import RunSeries, summarize
 
 _channel_ids = itertools.count()
 

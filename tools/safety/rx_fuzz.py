@@ -33,7 +33,7 @@ import can
 from dbc.codec import Contract, DecodeStatus, FrameDecoder, FrameEncoder, load_contract
 from dbc.e2e import crc_ok
 
-from .fault_injection import CAN_ERR_FLAG, FrameEditor
+from tools.safety.fault_injection import CAN_ERR_FLAG, FrameEditor
 
 REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
 RCU_OUT = ("BrakeCmd", "RcuStatus", "RcuEstimate")

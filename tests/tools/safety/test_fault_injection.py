@@ -10,7 +10,7 @@ import pytest
 
 from dbc.codec import DecodeStatus, FrameDecoder, FrameEncoder, load_contract
 from dbc.e2e import crc_ok
-from tools.fault_injection import (CAN_ERR_BUSOFF, CAN_ERR_FLAG, CAN_ERR_RESTARTED, KINDS, FaultInjector,
+from tools.safety.fault_injection import (CAN_ERR_BUSOFF, CAN_ERR_FLAG, CAN_ERR_RESTARTED, KINDS, FaultInjector,
                                    FaultKind, FaultScenario, SteppedClock, load_scenarios)
 
 C = load_contract()

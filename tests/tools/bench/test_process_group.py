@@ -2,7 +2,7 @@
 import sys
 import time
 
-from tools.process_group import ProcessGroup
+from tools.bench.process_group import ProcessGroup
 
 SLEEPER = [sys.executable, "-c", "import time\nwhile True: time.sleep(0.05)"]
 CRASHER = [sys.executable, "-c", "import sys, time\ntime.sleep(0.3)\nprint('boom: lost the bus', file=sys.stderr)\nsys.exit(7)"]

@@ -51,8 +51,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from tools.fast_decode import SignalDecoder
-from tools.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
+from tools.logs.fast_decode import SignalDecoder
+from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
 
 INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
 OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")

@@ -12,8 +12,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from .closed_loop import SimConfig, run_closed_loop
-from .sim import METRIC_ROWS, format_value
+from tools.bench.closed_loop import SimConfig, run_closed_loop
+from tools.bench.sim import METRIC_ROWS, format_value
 
 LAWS = ("off", "paper", "threshold")
 
@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    from .logio import write_candump
+    from tools.logs.logio import write_candump
 
     t0 = time.perf_counter()
     results = {}
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         write_candump(out / f"run_{law}.log", res.frames)
     print(f"\r  3 runs done in {time.perf_counter() - t0:.1f} s" + " " * 30, file=sys.stderr)
 
-    from .figures import plot_demo
+    from tools.bench.figures import plot_demo
     figs = plot_demo({k: r.series for k, r in results.items()}, out, subtitle=f", {base.speed} m/s")
     summary = {"runs": {k: r.metrics for k, r in results.items()},
                "config": {"maneuver": "dlc", "speed": base.speed, "amplitude_deg": base.amplitude_deg,

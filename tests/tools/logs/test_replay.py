@@ -13,12 +13,12 @@ import pytest
 pytest.importorskip("firmware_py.rcu")
 
 from firmware_py.calibration import load_calibration  # noqa: E402
-from tools import replay  # noqa: E402
-from tools.analyze import analyze_log  # noqa: E402
-from tools.logio import write_candump  # noqa: E402
-from tools.replay import replay_log  # noqa: E402
+from tools.logs import replay  # noqa: E402
+from tools.logs.analyze import analyze_log  # noqa: E402
+from tools.logs.logio import write_candump  # noqa: E402
+from tools.logs.replay import replay_log  # noqa: E402
 
-REF = Path(__file__).resolve().parents[1] / "data" / "ref_dlc_paper.log"
+REF = Path(__file__).resolve().parents[2] / "data" / "ref_dlc_paper.log"
 REGEN = ("regenerate on purpose with: .venv/bin/trike sim --maneuver dlc --duration 4 --seed 0 "
          "--law paper --log tests/data/ref_dlc_paper.log (see tests/data/README.md)")
 
@@ -67,7 +67,7 @@ def test_cli_exit_status_and_tolerance_syntax():
 
 
 def test_direct_bus_replays_an_open_loop_recording(tmp_path):
-    from tools.logsynth import record_open_loop
+    from tools.logs.logsynth import record_open_loop
     p = tmp_path / "ol.log"
     write_candump(p, record_open_loop(1.5, law="threshold"))
     rep = replay_log(p, bus="direct")

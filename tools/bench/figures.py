@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from .run_summary import RunSeries  # noqa: E402
+from tools.bench.run_summary import RunSeries  # noqa: E402
 
 DEG = 180.0 / math.pi
 

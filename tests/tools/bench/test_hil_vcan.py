@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.closed_loop import SimConfig, run_closed_loop
+from tools.bench.closed_loop import SimConfig, run_closed_loop
 
 COMPARE = ("peak_abs_ri_true", "peak_abs_ri_est", "ri_rmse", "beta_rmse_rad", "wheel_lift_s", "lift_ay_mps2",
            "rolled_over", "min_speed_mps", "max_brake_bar", "max_brake_demand_bar", "brake_work_bar_s",
@@ -119,7 +119,7 @@ def test_can_utils_witness(tmp_path):
     assert rejected >= 1, steer                        # the spoofed frames broke the counter sequence
 
     # our analyzer reads can-utils' own file
-    from tools.analyze import analyze_log
+    from tools.logs.analyze import analyze_log
     a = analyze_log(dump)
     assert a["messages"]["Sync"]["count"] > 10 and a["messages"]["BrakeCmd"]["count"] > 10
     assert a["e2e_errors"]["by_message"]["BrakeCmd"]["crc_errors"] == 3   # exactly our injected frames

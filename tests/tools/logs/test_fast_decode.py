@@ -12,16 +12,16 @@ import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings, strategies as st
 
-import tools.fast_decode as fd
+import tools.logs.fast_decode as fd
 from dbc import DBC_PATH
 from dbc.codec import load_contract
-from tools.fast_decode import (SignalDecoder, crc8h2f_vec, iter_candump_chunks, parse_candump_bytes,
+from tools.logs.fast_decode import (SignalDecoder, crc8h2f_vec, iter_candump_chunks, parse_candump_bytes,
                                profile2_crc_vec)
-from tools.logio import (FLAG_BRS, FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FLAG_TX, FrameArrays,
+from tools.logs.logio import (FLAG_BRS, FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FLAG_TX, FrameArrays,
                          parse_candump_line, read_log, write_candump)
-from tools.logsynth import synth_messages
+from tools.logs.logsynth import synth_messages
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+DATA = Path(__file__).resolve().parents[2] / "data"
 TEST_DBC = DATA / "test_endianness.dbc"
 
 
@@ -161,7 +161,7 @@ def test_fallback_and_fast_path_agree(monkeypatch):
     msgs = synth_messages(0.5)
     import io
     buf = io.StringIO()
-    from tools.logio import format_candump_line
+    from tools.logs.logio import format_candump_line
     text = "".join(format_candump_line(m) for m in msgs).encode()
     fast = parse_candump_bytes(text).frames
     monkeypatch.setattr(fd, "MIN_GROUP", 10 ** 9)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dbc.codec import FrameEncoder, load_contract
-from tools.timing import (CpuHogs, RealtimeOptions, add_arguments, apply_realtime, bus_timing, machine, percentiles,
+from tools.bench.timing import (CpuHogs, RealtimeOptions, add_arguments, apply_realtime, bus_timing, machine, percentiles,
                           run)
 
 C = load_contract()

@@ -1,9 +1,9 @@
 """``trike faults``: the fault-injection campaign against the safety goals.
 
-Every case is one closed-loop run (``tools.closed_loop.run_closed_loop``: plant,
+Every case is one closed-loop run (``tools.bench.closed_loop.run_closed_loop``: plant,
 brake unit and RCU on python-can's virtual bus, lock-step simulated time) with a
-:class:`~tools.fault_injection.FaultInjector` wrapped around both nodes' buses and
-:class:`~tools.safety_goals.CaseRecorder` as the per-tick hook. For the faults whose
+:class:`~tools.safety.fault_injection.FaultInjector` wrapped around both nodes' buses and
+:class:`~tools.safety.safety_goals.CaseRecorder` as the per-tick hook. For the faults whose
 frames must act like lost ones, a twin run with those frames dropped instead is
 compared bit for bit (SG1). The baseline (no fault) of each manoeuvre is run first:
 SG5, and the reference for the extra brake work of each case.
@@ -25,9 +25,9 @@ from typing import Callable
 
 from dbc.codec import load_contract
 
-from . import fault_scenarios as fs
-from .fault_injection import KINDS, FaultInjector, FaultKind, load_scenarios
-from .safety_goals import CaseOutcome, CaseRecorder, TickRecord, summarise
+from tools.safety import fault_scenarios as fs
+from tools.safety.fault_injection import KINDS, FaultInjector, FaultKind, load_scenarios
+from tools.safety.safety_goals import CaseOutcome, CaseRecorder, TickRecord, summarise
 
 GOALS = {
     "SG1": "no brake pressure demanded from data that failed validation",
@@ -115,7 +115,7 @@ class Bench:
 
 def run_one(case: fs.Case, bench: Bench, mask: bool = False) -> RunEvidence:
     """One closed-loop run of ``case`` (``mask``: its twin)."""
-    from .closed_loop import SimConfig, run_closed_loop
+    from tools.bench.closed_loop import SimConfig, run_closed_loop
 
     contract = load_contract()
     period = 1.0 / bench.rate_hz

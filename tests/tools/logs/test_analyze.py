@@ -13,16 +13,16 @@ import pytest
 
 from dbc.codec import load_contract
 from dbc.e2e import protect
-from tools import analyze
-from tools.analyze import analyze_log, format_report
-from tools.logio import read_log, write_candump
-from tools.logsynth import synth_messages
+from tools.logs import analyze
+from tools.logs.analyze import analyze_log, format_report
+from tools.logs.logio import read_log, write_candump
+from tools.logs.logsynth import synth_messages
 
 C = load_contract()
 T0 = 1_700_000_000.0
 
 
-REF = Path(__file__).resolve().parents[1] / "data" / "ref_dlc_paper.log"
+REF = Path(__file__).resolve().parents[2] / "data" / "ref_dlc_paper.log"
 
 
 def _defect_frames():

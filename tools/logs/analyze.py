@@ -1,8 +1,8 @@
 """``trike analyze LOG``: timing, E2E and bus-load statistics and the rollover view of a CAN log.
 
-The log is read in bounded chunks (:func:`tools.logio.iter_log_chunks`: ``candump -L``
+The log is read in bounded chunks (:func:`tools.logs.logio.iter_log_chunks`: ``candump -L``
 text with the numpy parser, other formats through python-can's ``LogReader``), decoded
-vectorised (:class:`tools.fast_decode.SignalDecoder`) and folded into streaming
+vectorised (:class:`tools.logs.fast_decode.SignalDecoder`) and folded into streaming
 accumulators, so memory stays bounded whatever the log's size (percentiles and figures
 use a bounded, evenly decimated sample once a series exceeds :data:`SAMPLE_CAP` points).
 Times in the report are seconds from the first frame (``start_time_s`` is the absolute
@@ -34,7 +34,7 @@ JSON keys (``--json`` prints one object; :func:`analyze_log` returns the same di
 - ``ri_peak_abs``: peak |RcuStatus.RiControl| (null if absent); ``ri_peak_at_s``
 - ``ri_true_peak_abs``: peak |PlantTruthA.RiTrue| (null if absent)
 - ``ri_offline``: RI recomputed offline by running the firmware on the log's sensor frames
-  (:mod:`tools.replay`): ``{available, peak_abs, max_abs_diff_vs_log, reason}``
+  (:mod:`tools.logs.replay`): ``{available, peak_abs, max_abs_diff_vs_log, reason}``
 - ``ri_intervals``: ``{"0.6": [...], "0.8": [...], "1.0": [...]}`` intervals with
   |RiControl| above each threshold: ``{start_s, end_s, duration_s, peak, open}``
   (``peak`` signed; ``open``: still above at the end of the log)
@@ -67,8 +67,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.fast_decode import SignalDecoder, profile2_crc_vec
-from tools.logio import (FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays, LogChunk,
+from tools.logs.fast_decode import SignalDecoder, profile2_crc_vec
+from tools.logs.logio import (FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays, LogChunk,
                          is_candump_path, iter_log_chunks)
 
 SAMPLE_CAP = 200_000          # points kept per series for percentiles and figures
@@ -261,7 +261,7 @@ def _fault_names(db, msg: str = "RcuStatus", sig: str = "RcuFaults") -> dict[int
 # the analyzer
 
 class LogAnalyzer:
-    """Feed :class:`tools.logio.LogChunk` objects in file order, then call :meth:`report`."""
+    """Feed :class:`tools.logs.logio.LogChunk` objects in file order, then call :meth:`report`."""
 
     def __init__(self, db, bitrate: int | None = None, reestimate=None) -> None:
         self.db = db
@@ -876,7 +876,7 @@ def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, b
     db = load_db(dbc)
     re_obj = None
     if reestimate:
-        from tools.replay import OfflineReestimator
+        from tools.logs.replay import OfflineReestimator
         re_obj = OfflineReestimator.create(calibration=calibration)
     an = LogAnalyzer(db, bitrate, re_obj)
     kw = {}
@@ -966,7 +966,7 @@ def format_report(rep: dict) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = """examples:
   trike analyze run.log                          # table on the terminal
-  trike analyze run.log --json > report.json     # one JSON object (keys: see tools/analyze.py)
+  trike analyze run.log --json > report.json     # one JSON object (keys: see tools/logs/analyze.py)
   trike analyze run.log.gz --out figs/           # + ri_brakes.png and periods.png in figs/
   trike analyze bench.asc --bitrate 250000       # any python-can format: .asc .blf .csv .trc .mf4
   trike analyze run.log --reestimate             # also recompute RI offline with the firmware

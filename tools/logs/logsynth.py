@@ -124,7 +124,7 @@ def record_open_loop(duration_s: float = 6.0, law: str = "paper", calibration=No
     the brake pressures do not react to the commands). Log time = SimTime."""
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
-    from tools.replay import ReplayBus
+    from tools.logs.replay import ReplayBus
 
     contract = load_contract()
     enc = FrameEncoder(contract)

@@ -21,11 +21,11 @@ import numpy as np
 
 from dbc.bus import open_bus
 
-from .closed_loop import SimConfig, rejected_frames, run_closed_loop
-from .process_group import ProcessGroup, child_env, python_module_argv
-from .recorder import Recorder
-from .run_summary import summarize
-from .sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
+from tools.bench.closed_loop import SimConfig, rejected_frames, run_closed_loop
+from tools.bench.process_group import ProcessGroup, child_env, python_module_argv
+from tools.bench.recorder import Recorder
+from tools.bench.run_summary import summarize
+from tools.bench.sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -130,7 +130,7 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
     from firmware_py.rcu import run_controller
     from plant_sim.node import run_plant
 
-    from .closed_loop import PLANT_CONSUMES, RCU_CONSUMES, load_contract
+    from tools.bench.closed_loop import PLANT_CONSUMES, RCU_CONSUMES, load_contract
     contract = load_contract()
     kw = dict(interface="virtual", channel=channel, receive_own_messages=False)
     recorder = Recorder(open_bus(**kw)).start()
@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     frames = rep.pop("frames")
     if args.log:
-        from .logio import write_candump
+        from tools.logs.logio import write_candump
         args.log.parent.mkdir(parents=True, exist_ok=True)
         write_candump(args.log, frames, channel=channel)
     ref = run_closed_loop(SimConfig(**{**vars(cfg), "law": "off"})) if cfg.law != "off" else None

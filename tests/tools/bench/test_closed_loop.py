@@ -6,8 +6,8 @@ from dataclasses import replace
 
 import pytest
 
-from tools.closed_loop import SimConfig, run_closed_loop
-from tools.logio import format_candump_line
+from tools.bench.closed_loop import SimConfig, run_closed_loop
+from tools.logs.logio import format_candump_line
 
 DEMO = SimConfig(maneuver="dlc", speed=13.9, seed=0)
 COMPARE = ("peak_abs_ri_true", "peak_abs_ri_est", "ri_rmse", "beta_rmse_rad", "wheel_lift_s", "rolled_over",

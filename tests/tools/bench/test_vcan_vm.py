@@ -1,4 +1,4 @@
-"""The vcan harness: ``tools.vcan_vm`` and the ``vcan`` machinery in tests/conftest.py.
+"""The vcan harness: ``tools.bench.vcan_vm`` and the ``vcan`` machinery in tests/conftest.py.
 
 The ``vcan`` tests run wherever vcan0 works: directly on a kernel with
 vcan, else inside the trike vcan VM (one boot for all of them).  The
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from tools import vcan_vm
+from tools.bench import vcan_vm
 
 
 def _need_tools(*tools: str) -> None:
@@ -262,7 +262,7 @@ def test_vcan_available_is_false_for_a_missing_interface():
 _FAKE_VM_PLUGIN = '''
 import os, subprocess, sys
 from pathlib import Path
-from tools import vcan_vm
+from tools.bench import vcan_vm
 
 calls = Path(os.environ["FAKE_VM_CALLS"])
 vcan_vm.vcan_available = lambda *a, **k: False
@@ -322,7 +322,7 @@ def _run_fake_session(tmp_path: Path, *args: str, possible: bool = True, require
     import xml.etree.ElementTree as ET
 
     (tmp_path / "tests").mkdir(exist_ok=True)
-    shutil.copy(Path(__file__).parents[1] / "conftest.py", tmp_path / "tests" / "conftest.py")
+    shutil.copy(Path(__file__).parents[2] / "conftest.py", tmp_path / "tests" / "conftest.py")
     (tmp_path / "tests" / "test_fake.py").write_text(_FAKE_TESTS)
     (tmp_path / "fakevm.py").write_text(_FAKE_VM_PLUGIN)
     (tmp_path / "pytest.ini").write_text("[pytest]\nmarkers =\n    vcan: needs vcan0\n")

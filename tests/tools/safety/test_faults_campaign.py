@@ -14,10 +14,10 @@ import pytest
 
 from dbc.codec import FrameDecoder
 from dbc.e2e import protect
-from tools import fault_scenarios as fs
-from tools.fault_injection import FaultKind
-from tools.faults import Bench, add_arguments, listing, run, run_campaign, select_cases
-from tools.safety_goals import (ACTIVE, FAILSAFE, REQUIRED, TickRecord, check_sg1, check_sg2, check_sg3, check_sg4,
+from tools.safety import fault_scenarios as fs
+from tools.safety.fault_injection import FaultKind
+from tools.safety.faults import Bench, add_arguments, listing, run, run_campaign, select_cases
+from tools.safety.safety_goals import (ACTIVE, FAILSAFE, REQUIRED, TickRecord, check_sg1, check_sg2, check_sg3, check_sg4,
                                 check_sg5)
 
 PERIOD = 0.01

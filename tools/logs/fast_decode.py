@@ -5,7 +5,7 @@ Parsing (:func:`parse_candump_bytes`, :func:`iter_candump_chunks`)
 A chunk of text (4 MiB by default, cut at a newline, so memory stays bounded for logs
 larger than RAM; gzip is decompressed on the fly) becomes one ``uint8`` array. Lines are
 found with one vectorised newline search and grouped by length. In a group, the first
-line is parsed by the reference per-line parser (:func:`tools.logio.parse_candump_line`)
+line is parsed by the reference per-line parser (:func:`tools.logs.logio.parse_candump_line`)
 to learn its *layout* (columns of the seconds, fraction, interface, ID, data, R/T
 suffix); then every line of the group is checked against that layout column-wise (fixed
 characters, decimal digits, hex digits) and converted with lookup tables and
@@ -43,7 +43,7 @@ from typing import Iterator
 
 import numpy as np
 
-from tools.logio import (DATA_WIDTH, FLAG_BRS, FLAG_ERR, FLAG_ESI, FLAG_EXT, FLAG_FD, FLAG_RTR,
+from tools.logs.logio import (DATA_WIDTH, FLAG_BRS, FLAG_ERR, FLAG_ESI, FLAG_EXT, FLAG_FD, FLAG_RTR,
                          FLAG_TRUNC, FLAG_TX, CAN_ERR_FLAG, FrameArrays, LineError, LogChunk,
                          ParseIssue, _LINE_RE, _Builder, issue_for, open_binary,
                          parse_candump_line)

@@ -1,0 +1,1 @@
+"""Log handling: reading candump/ASC/BLF logs, batch decoding, analysis and replay."""

@@ -1,0 +1,1 @@
+"""The safety campaign: fault injection, scenarios, safety-goal oracle and receive fuzzing."""
