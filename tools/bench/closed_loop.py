@@ -43,6 +43,7 @@ class SimConfig:
     law: str = "paper"
     rate_hz: float = 100.0
     seed: int = 0
+    mu: float | None = None                # None: the vehicle file's [tire] mu; else road friction override
 
 
 @dataclass
@@ -64,6 +65,8 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
     from plant_sim.params import load_vehicle
 
     vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
+    if cfg.mu is not None:
+        vehicle = vehicle.with_changes(tire={"mu": cfg.mu})
     maneuver = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed,
                              duration=cfg.duration)
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()

@@ -1,0 +1,128 @@
+"""One case of a sweep (one closed-loop run) and its identity.
+
+A case's key is a SHA-256 over its full configuration - every input of the run,
+with the vehicle and the calibration by their loaded CONTENT (so an edited file,
+or a file reached through a calibration's ``base``, is a different case) - and the
+project version (package version + git commit + a digest of uncommitted changes),
+so a result is reused by ``--resume`` only when the very same code would compute it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from tools.bench.closed_loop import SimConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass(frozen=True)
+class Case:
+    """Inputs of one run. Strings for vehicle/calibration as the spec gave them."""
+
+    maneuver: str
+    speed_mps: float
+    amplitude_deg: float
+    law: str
+    vehicle: str = "paper_table1"
+    calibration: str = "paper_table1"
+    mu: float | None = None          # None: the vehicle file's own [tire] mu
+    seed: int = 0
+    duration_s: float | None = None  # None: the manoeuvre's default
+    rate_hz: float = 100.0
+
+    def sim_config(self) -> SimConfig:
+        return SimConfig(maneuver=self.maneuver, speed=self.speed_mps, amplitude_deg=self.amplitude_deg,
+                         duration=self.duration_s, vehicle=Path(self.vehicle), calibration=Path(self.calibration),
+                         law=self.law, rate_hz=self.rate_hz, seed=self.seed, mu=self.mu)
+
+    def with_law(self, law: str) -> "Case":
+        return dataclasses.replace(self, law=law)
+
+    def open_loop_twin(self) -> tuple:
+        """What an ``off`` run must share with this case to be its open-loop comparison."""
+        return (self.maneuver, self.speed_mps, self.amplitude_deg, self.vehicle, self.mu, self.seed,
+                self.duration_s, self.rate_hz)
+
+    def inputs(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@functools.lru_cache(maxsize=1)
+def project_version() -> str:
+    """``<package version>[+g<commit>[.d<diff digest>]]``: changes whenever the code could."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        v = version("trike")
+    except PackageNotFoundError:
+        v = "0+unknown"
+    try:
+        run = functools.partial(subprocess.run, cwd=REPO_ROOT, capture_output=True, check=True, timeout=20)
+        head = run(["git", "rev-parse", "--short=12", "HEAD"]).stdout.decode().strip()
+        diff = run(["git", "diff", "HEAD", "--", "dbc", "firmware_py", "plant_sim", "tools"]).stdout
+    except (OSError, subprocess.SubprocessError):
+        return v
+    v += f"+g{head}"
+    if diff:
+        v += ".d" + hashlib.sha256(diff).hexdigest()[:10]
+    return v
+
+
+def _content(obj) -> object:
+    d = dataclasses.asdict(obj)
+    d.pop("source", None)
+    return d
+
+
+@functools.lru_cache(maxsize=256)
+def vehicle_fingerprint(vehicle: str, mu: float | None) -> str:
+    from plant_sim.params import load_vehicle
+    cfg = load_vehicle(vehicle)
+    if mu is not None:
+        cfg = cfg.with_changes(tire={"mu": mu})
+    return _digest(_content(cfg))
+
+
+@functools.lru_cache(maxsize=256)
+def calibration_fingerprint(calibration: str) -> str:
+    from firmware_py.calibration import load_calibration
+    return _digest(_content(load_calibration(calibration)))
+
+
+@functools.lru_cache(maxsize=256)
+def maneuver_fingerprint(maneuver: str) -> str:
+    if maneuver.startswith("csv:"):
+        return maneuver + ":" + hashlib.sha256(Path(maneuver[4:]).read_bytes()).hexdigest()
+    return maneuver
+
+
+def _digest(obj: object) -> str:
+    text = json.dumps(obj, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def case_key(case: Case, version: str | None = None) -> str:
+    """The case's identity: 24 hex digits of SHA-256 over its full configuration and the version."""
+    ident = {
+        "maneuver": maneuver_fingerprint(case.maneuver),
+        "speed_mps": case.speed_mps, "amplitude_deg": case.amplitude_deg, "law": case.law,
+        "vehicle": vehicle_fingerprint(case.vehicle, case.mu),
+        "calibration": calibration_fingerprint(case.calibration),
+        "seed": case.seed, "duration_s": case.duration_s, "rate_hz": case.rate_hz,
+        "version": version if version is not None else project_version(),
+    }
+    return _digest(ident)[:24]
+
+
+def outcome_level(row: dict) -> int | None:
+    """0 all wheels down, 1 a wheel lifted (no rollover), 2 rolled over; None for an error row."""
+    if row.get("status") != "ok":
+        return None
+    if row.get("rolled_over"):
+        return 2
+    return 1 if (row.get("wheel_lift_s") or 0.0) > 0.0 else 0

@@ -1,0 +1,100 @@
+"""``trike sweep``: many closed-loop runs on a Dask cluster, resumable, with the envelope."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tools.sweep.spec import KEYS, SpecError, SweepSpec, build_spec, load_spec
+
+EPILOG = """examples:
+  trike sweep sweeps/envelope.toml --out out/envelope           # the envelope, embedded cluster
+  trike sweep --maneuvers dlc,fishhook --speeds 8,13.9,20 --amplitudes 2:5:0.5 --laws off,paper
+  trike sweep --maneuvers dlc --speeds 13.9 --laws off,threshold --boundary --json
+  trike sweep sweeps/envelope.toml --out out/envelope --resume  # after Ctrl-C or a crash
+  dask scheduler &  dask worker tcp://127.0.0.1:8786 &  trike sweep SPEC --scheduler tcp://127.0.0.1:8786
+
+Spec keys (TOML; the flags take comma lists or start:stop:step): maneuvers, speeds [m/s],
+amplitudes [deg], laws, vehicles, calibrations, seeds, mu, duration [s], boundary, bracket [deg],
+tolerance [deg], coarse_points. See tools/sweep/spec.py.
+
+Outputs in --out: parts/ (one Parquet row per finished case, written at once), results.parquet,
+sweep.json, boundary.png (boundary mode), heatmap_speed_loss.png, heatmap_brake_work.png.
+--json prints the sweep.json object: keys cases, boundary, ratios, never_worse_violations, errors, ..."""
+
+FLAG_KEYS = {"maneuvers": "dlc,fishhook", "speeds": "8,13.9,20", "amplitudes": "2:5:0.5",
+             "laws": "off,paper", "vehicles": "FILE,...", "calibrations": "FILE,...", "seeds": "0,1",
+             "mu": "0.9,0.5", "duration": "S", "bracket": "LO,HI", "tolerance": "DEG",
+             "coarse_points": "N"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.epilog = EPILOG
+    parser.add_argument("spec", nargs="?", type=Path, help="sweep spec TOML (flags below override its keys)")
+    g = parser.add_argument_group("spec keys as flags")
+    for key, meta in FLAG_KEYS.items():
+        g.add_argument("--" + key.replace("_", "-"), dest=key, metavar=meta, default=None)
+    g.add_argument("--boundary", action="store_const", const=True, default=None,
+                   help="search lift- and rollover-onset amplitudes by bisection")
+    e = parser.add_argument_group("engine and output")
+    e.add_argument("--scheduler", default=None,
+                   help="Dask scheduler ADDRESS (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
+    e.add_argument("--workers", type=int, default=None, help="embedded cluster size (default: one per core)")
+    e.add_argument("--out", type=Path, default=Path("out/sweep"), help="output directory (default out/sweep)")
+    e.add_argument("--resume", action="store_true", help="skip cases already in --out")
+    e.add_argument("--json", action="store_true", help="print the sweep.json object on stdout")
+    e.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def spec_from_args(args: argparse.Namespace) -> SweepSpec:
+    base = load_spec(args.spec) if args.spec else SweepSpec()
+    flags = {k: getattr(args, k) for k in KEYS if getattr(args, k, None) is not None}
+    if not flags:
+        return base
+    return build_spec(flags, source="<flags>", base=base)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tools.sweep.store import ResultStore
+    spec = spec_from_args(args)             # SpecError (a ValueError): one line, exit 2, nothing written
+    if args.workers is not None and args.workers < 1:
+        raise SpecError(f"--workers {args.workers}: need at least 1")
+    store = ResultStore(args.out)
+    if store.keys and not args.resume:
+        raise SpecError(f"--out {args.out} already holds {len(store.keys)} results: "
+                        "add --resume to continue that sweep, or choose another --out")
+    from tools.sweep.session import run_session
+    try:
+        result = run_session(spec, store, scheduler=args.scheduler, workers=args.workers, quiet=args.quiet)
+    except ConnectionError as exc:
+        print(f"trike sweep: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"trike sweep: interrupted: {len(ResultStore(args.out).keys)} finished cases are in "
+              f"{store.parts}; run the same command with --resume to go on", file=sys.stderr)
+        return 130
+    if args.json:
+        json.dump(result, sys.stdout)
+        print()
+    else:
+        _print_summary(result)
+    return 0 if result["complete"] else 1
+
+
+def _print_summary(res: dict) -> None:
+    print(f"trike sweep: {res['cases']} cases ({res['cases_run']} run now, {res['cases_reused']} from the store) "
+          f"on {res['cluster']}")
+    if res["boundary"]:
+        from tools.sweep.report import boundary_table
+        print(boundary_table(res["boundary"], res["ratios"]))
+    print(f"  never worse than open loop: {len(res['never_worse_violations'])} violations")
+    for v in res["never_worse_violations"][:20]:
+        print(f"    {v['maneuver']} {v['speed_mps']:g} m/s {v['amplitude_deg']:g} deg {v['law']}: "
+              f"open loop {v['open_loop']}, closed loop {v['closed_loop']}")
+    if res["errors"]:
+        print(f"  error rows: {len(res['errors'])} (first: {res['errors'][0]['error']})")
+    for f in res["engine_failures"]:
+        print(f"  lost to the engine (not stored; --resume reruns them): {f}")
+    for name, p in res["outputs"].items():
+        print(f"  {name}: {p}")

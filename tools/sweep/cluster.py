@@ -1,0 +1,52 @@
+"""Where a sweep's cases run: a Dask cluster.
+
+Default: an embedded ``LocalCluster`` of worker processes, one per core, one thread
+each (the closed loop is pure-Python, CPU-bound: threads would share the GIL), no
+dashboard. ``--scheduler ADDRESS`` or ``DASK_SCHEDULER_ADDRESS`` connects to an
+existing cluster instead (``dask scheduler`` / ``dask worker ADDRESS``); its workers
+must run this project's code (same venv, or the same version installed).
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from typing import Iterator
+
+SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+
+
+def machine_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def open_client(scheduler: str | None = None, workers: int | None = None,
+                connect_timeout: float = 20.0) -> Iterator[tuple[object, str]]:
+    """A ``distributed.Client`` and a one-line description of the cluster."""
+    from distributed import Client, LocalCluster
+
+    address = scheduler or os.environ.get(SCHEDULER_ENV) or None
+    if address:
+        try:
+            client = Client(address, timeout=connect_timeout)
+        except (OSError, TimeoutError) as exc:
+            raise ConnectionError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+        try:
+            n = len(client.scheduler_info().get("workers", {}))
+            yield client, f"scheduler {address} ({n} workers)"
+        finally:
+            client.close()
+        return
+    n = workers or machine_cores()
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    client = Client(cluster)
+    try:
+        yield client, f"embedded LocalCluster ({n} worker processes x 1 thread)"
+    finally:
+        client.close()
+        cluster.close()
