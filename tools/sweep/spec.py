@@ -256,9 +256,13 @@ def _check_files(spec: SweepSpec) -> None:
             load_calibration(c)
         except (ValueError, FileNotFoundError) as exc:
             raise SpecError(f"calibrations: {exc}") from None
+    from plant_sim.maneuvers import load_csv_profile
     for m in spec.maneuvers:
-        if m.startswith("csv:") and not Path(m[4:]).is_file():
-            raise SpecError(f"maneuvers: steering profile {m[4:]!r} not found")
+        if m.startswith("csv:"):
+            try:
+                load_csv_profile(m[4:])
+            except (ValueError, FileNotFoundError) as exc:
+                raise SpecError(f"maneuvers: {exc}") from None
 
 
 def effective_laws(spec: SweepSpec) -> tuple[str, ...]:

@@ -1,0 +1,77 @@
+"""The engine on a real (in-process) Dask cluster: rows equal `trike sim`'s, errors become
+rows, --resume runs nothing twice, boundary mode gives the table."""
+
+import pytest
+from distributed import Client, LocalCluster
+
+from tools.bench.closed_loop import run_with_reference
+from tools.sweep import task
+from tools.sweep.case import Case
+from tools.sweep.session import run_session
+from tools.sweep.spec import build_spec
+from tools.sweep.store import ResultStore
+
+
+@pytest.fixture(scope="module")
+def client():
+    # threads in this process, so monkeypatching reaches the workers; the scheduler and
+    # the worker protocol are Dask's own
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
+        with Client(cl) as c:
+            yield c
+
+
+def test_rows_match_trike_sim_and_a_raising_case_is_an_error_row(client, tmp_path, monkeypatch):
+    real = task._run_one
+
+    def flaky(case, reference):
+        if case.law == "threshold" and case.amplitude_deg == 3.0:
+            raise RuntimeError("injected failure")
+        return real(case, reference)
+    monkeypatch.setattr(task, "_run_one", flaky)
+    spec = build_spec({"maneuvers": "dlc", "speeds": "13.9", "amplitudes": "3.0,3.5", "laws": "off,threshold",
+                       "duration": "2.5"})
+    store = ResultStore(tmp_path)
+    res = run_session(spec, store, client=client, quiet=True)
+    assert res["cases"] == 4 and res["cases_run"] == 4 and res["complete"]
+    assert [e["error"] for e in res["errors"]] == ["RuntimeError: injected failure"]
+    rows = {(r["law"], r["amplitude_deg"]): r for r in ResultStore(tmp_path).read_rows()}
+    assert rows[("threshold", 3.0)]["status"] == "error"
+    # every summary key of `trike sim --json`, with the same values (same config, same seed)
+    cfg = Case("dlc", 13.9, 3.5, "threshold", duration_s=2.5).sim_config()
+    sim, _ = run_with_reference(cfg)
+    for k, v in sim.metrics.items():
+        assert rows[("threshold", 3.5)][k] == v, k
+    assert (tmp_path / "sweep.json").is_file() and (tmp_path / "heatmap_brake_work.png").is_file()
+
+    monkeypatch.setattr(task, "_run_one", real)
+    again = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
+    assert again["cases_run"] == 0 and again["cases_reused"] == 4      # error rows are results too
+    assert len(list((tmp_path / "parts").glob("*.parquet"))) == 4
+
+
+def test_boundary_mode_on_a_narrow_bracket(client, tmp_path):
+    spec = build_spec({"maneuvers": "step-steer", "speeds": "13.9", "laws": "off", "boundary": "true",
+                       "bracket": "2.5,3.3", "coarse_points": "5", "tolerance": "0.05", "duration": "2.5"})
+    res = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
+    (b,) = res["boundary"]
+    assert set(b) >= {"maneuver", "speed_mps", "law", "vehicle", "mu", "seed", "lift_onset_deg",
+                      "rollover_onset_deg"}
+    # plant_sim.maneuvers documents step-steer at 13.9 m/s: 2.7 no lift, 2.9 lift, 3.1 rolls over
+    assert 2.7 < b["lift_onset_deg"] <= 2.9 and 2.9 < b["rollover_onset_deg"] <= 3.1
+    lo, hi = b["lift_bracket_deg"]
+    assert hi - lo <= 0.05 + 1e-9
+    assert res["cases"] == b["probes"] and (tmp_path / "boundary.png").is_file()
+    # resumed: the same search replays from the store without a single run
+    again = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
+    assert again["cases_run"] == 0 and again["boundary"] == res["boundary"]
+
+
+def test_mu_override_reaches_the_plant(client, tmp_path):
+    spec = build_spec({"maneuvers": "step-steer", "speeds": "13.9", "amplitudes": "3.1", "laws": "off",
+                       "mu": "0.9,0.3", "duration": "2.5"})
+    res = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
+    rows = {r["mu"]: r for r in ResultStore(tmp_path).read_rows()}
+    assert res["cases"] == 2
+    assert rows[0.9]["rolled_over"] and not rows[0.3]["rolled_over"]   # 0.3 g of grip cannot reach 0.53 g
+    assert rows[0.3]["lift_ay_mps2"] is None

@@ -1,0 +1,65 @@
+"""Results store (one atomic Parquet part per case) and the never-worse-than-open-loop check."""
+import pyarrow as pa
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+
+from tools.sweep.report import never_worse_violations, onset_ratios
+from tools.sweep.store import ResultStore, clean_temporaries
+
+
+def _row(key, law="off", amp=3.0, lift=0.0, rolled=False, status="ok", **kw):
+    r = {"case_key": key, "version": "v", "maneuver": "dlc", "speed_mps": 13.9, "amplitude_deg": amp,
+         "law": law, "vehicle": "paper_table1", "calibration": "paper_table1", "mu": None, "seed": 0,
+         "duration_s": None, "rate_hz": 100.0, "status": status}
+    if status == "ok":
+        r.update(wheel_lift_s=lift, rolled_over=rolled, min_speed_mps=13.0, lift_ay_mps2=None, frames=10)
+    else:
+        r["error"] = "ValueError: boom"
+    r.update(kw)
+    return r
+
+
+def test_append_is_per_case_keyed_and_never_duplicates(tmp_path):
+    st = ResultStore(tmp_path)
+    st.create()
+    assert st.append(_row("a")) and st.append(_row("b", status="error"))
+    assert not st.append(_row("a", amp=9.9))          # same key: not written again
+    again = ResultStore(tmp_path)                     # what --resume sees
+    assert again.keys == {"a", "b"}
+    rows = {r["case_key"]: r for r in again.read_rows()}
+    assert rows["a"]["amplitude_deg"] == 3.0 and rows["b"]["error"] == "ValueError: boom"
+    # the parts are one Parquet dataset with unified columns (error rows lack the metrics)
+    parts = sorted(st.parts.glob("*.parquet"))
+    schema = pa.unify_schemas([ds.dataset(p).schema for p in parts])
+    table = ds.dataset(parts, schema=schema).to_table()
+    assert table.num_rows == 2 and "wheel_lift_s" in table.column_names
+    assert pq.read_table(st.write_results(again.read_rows())).num_rows == 2
+
+
+def test_a_killed_write_leaves_no_row_and_is_cleaned(tmp_path):
+    st = ResultStore(tmp_path)
+    st.create()
+    (st.parts / ".dead.123.tmp").write_bytes(b"PAR1 half a file")
+    assert ResultStore(tmp_path).keys == set()
+    clean_temporaries(st)
+    assert list(st.parts.iterdir()) == []
+
+
+def test_never_worse_flags_lift_from_no_lift_and_rollover_from_lift():
+    rows = [_row("o1", amp=3.0), _row("p1", "paper", 3.0, lift=0.5),            # no lift -> lift: violation
+            _row("o2", amp=3.5, lift=1.0), _row("p2", "paper", 3.5, lift=1.0, rolled=True),  # lift -> rollover
+            _row("o3", amp=4.0, lift=1.0, rolled=True), _row("p3", "paper", 4.0, lift=1.0, rolled=True),
+            _row("o4", amp=2.0), _row("p4", "paper", 2.0),
+            _row("o5", amp=3.2, lift=1.0), _row("p5", "paper", 3.2)]            # better: not a violation
+    v = never_worse_violations(rows)
+    assert [(x["amplitude_deg"], x["open_loop"], x["closed_loop"]) for x in v] == [
+        (3.0, "no lift", "lift"), (3.5, "lift", "rollover")]
+
+
+def test_ratios_are_against_off_at_the_same_site():
+    b = [{"maneuver": "dlc", "speed_mps": 8.0, "vehicle": "v", "mu": None, "seed": 0, "law": "off",
+          "lift_onset_deg": 4.0, "rollover_onset_deg": 5.0},
+         {"maneuver": "dlc", "speed_mps": 8.0, "vehicle": "v", "mu": None, "seed": 0, "law": "paper",
+          "lift_onset_deg": 6.0, "rollover_onset_deg": None}]
+    (r,) = onset_ratios(b)
+    assert r["lift_ratio"] == 1.5 and r["rollover_ratio"] is None
