@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike controller: law={args.law} rate={args.rate:g} Hz clock={args.clock} "
                   f"calibration={cal.source} bus={bus.channel_info}", file=sys.stderr)
         result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
-                                duration=args.duration, contract=contract)
+                                duration=args.duration, contract=contract,
+                                on_idle=_sync_wait_hint(bus.channel_info))
     finally:
         bus.shutdown()
     if args.json:
@@ -74,6 +75,23 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(result)
     return 0
+
+
+IDLE_HINT_S = 2.0   # wall seconds without Sync before telling the user why nothing happens
+
+
+def _sync_wait_hint(bus_name: str):
+    """An ``on_idle`` that says once per silent stretch that lock-step needs a plant."""
+    told = [False]
+
+    def hint(idle_s: float) -> None:
+        if idle_s < IDLE_HINT_S:
+            told[0] = False
+        elif not told[0]:
+            told[0] = True
+            print(f"trike controller: no Sync frame for {idle_s:.0f} s on {bus_name}; --clock sync runs one "
+                  "cycle per Sync: start a plant (trike plant --clock lockstep) on this bus", file=sys.stderr)
+    return hint
 
 
 def _print_summary(r: dict) -> None:

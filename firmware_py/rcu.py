@@ -27,7 +27,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import can
 
@@ -464,8 +464,9 @@ class Rcu:
 
 def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper", rate_hz: float = 100.0,
                    clock: str = "real", duration: float | None = None,
-                   stop_event: threading.Event | None = None, sync_timeout: float = 0.5,
-                   contract: Contract | None = None) -> dict[str, Any]:
+                   stop_event: threading.Event | None = None,
+                   contract: Contract | None = None,
+                   on_idle: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Run an :class:`Rcu` on ``bus`` until ``duration`` or ``stop_event``.
 
     - ``clock="real"``: a :class:`dbc.clock.FixedRateScheduler` on the wall clock at
@@ -473,9 +474,13 @@ def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper"
       RcuStatus.DeadlineMisses); ``duration`` in wall-clock seconds. The garbage
       collector is disabled meanwhile (openpilot practice: no GC pauses in the loop).
     - ``clock="sync"``: lock-step; a blocking receive loop, one cycle per valid
-      ``Sync``; ``duration`` in simulated seconds (SimTime since the first Sync). If no
-      Sync comes for ``sync_timeout`` wall seconds after the first, the RCU still
-      sends its status (a cycle at extrapolated time, flagging Sync lost).
+      ``Sync``; ``duration`` in simulated seconds (SimTime since the first Sync). Time
+      is the Sync's SimTime and nothing else: no wall-clock decision, so a slow
+      machine gives the same frames as a fast one. Lost Syncs show as SyncCounter
+      jumps (Sync lost, from simulated evidence); while none comes, simulated time
+      stands still and the RCU waits. ``on_idle(s)`` is called with the wall seconds
+      since the last Sync (or the start) on every empty receive: for hints to a
+      human only, it must not touch the RCU.
 
     Returns the RCU summary plus the loop's timing figures.
     """
@@ -489,7 +494,7 @@ def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper"
         if clock == "real":
             extra.update(_run_real(rcu, rate_hz, duration, stop, cycle_cpu))
         else:
-            _run_sync(rcu, bus, duration, stop, cycle_cpu, sync_timeout)
+            _run_sync(rcu, bus, duration, stop, cycle_cpu, on_idle)
     except KeyboardInterrupt:
         extra["interrupted"] = True
     out = rcu.summary()
@@ -535,26 +540,20 @@ def _run_real(rcu: Rcu, rate_hz: float, duration: float | None, stop: threading.
 
 
 def _run_sync(rcu: Rcu, bus: can.BusABC, duration: float | None, stop: threading.Event,
-              cycle_cpu: list[float], sync_timeout: float) -> None:
+              cycle_cpu: list[float], on_idle: Callable[[float], None] | None) -> None:
     first_sim: float | None = None
-    last_sync_wall: float | None = None
-    last_status_wall = 0.0
+    idle_since = time.monotonic()
     while not stop.is_set():
         msg = bus.recv(timeout=0.05)
-        wall_now = time.monotonic()
         if msg is None:
-            # no Sync: keep the status flowing (inputs will time out -> FAILSAFE)
-            if (last_sync_wall is not None and wall_now - last_sync_wall > sync_timeout
-                    and wall_now - last_status_wall >= 0.1):
-                rcu.note_sync_lost()
-                rcu.cycle((rcu.sim_time or 0.0) + (wall_now - last_sync_wall))
-                last_status_wall = wall_now
+            if on_idle is not None:
+                on_idle(time.monotonic() - idle_since)
             continue
         c0 = time.perf_counter()
         n = rcu.service_sync(first=msg, max_cycles=1)   # one Sync at a time: exact duration
         if n:
             cycle_cpu.append((time.perf_counter() - c0) / n)
-            last_sync_wall = wall_now
+            idle_since = time.monotonic()
             if first_sim is None:
                 first_sim = rcu.sim_time
             if (duration is not None and first_sim is not None and rcu.sim_time is not None

@@ -43,8 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0, help="sensor noise seed (default: 0)")
     g.add_argument("--clock", choices=("real", "lockstep"), default="real",
                    help="real: wall-clock 100 Hz; lockstep: wait for the RCU's BrakeCmd each Sync")
-    g.add_argument("--lockstep-timeout", type=float, default=1.0,
-                   help="lock-step: seconds to wait for a BrakeCmd before advancing anyway (default: 1)")
+    g.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
+                   help="lock-step: wall seconds without the RCU's BrakeCmd after which the run fails "
+                        "(the controller is gone; a slow one only makes the run slower; default: 60)")
     g.add_argument("--rate", type=float, default=100.0,
                    help="control rate in Hz: one Sync per period (default: 100)")
     g.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
@@ -58,6 +59,11 @@ def run(args: argparse.Namespace) -> int:
     from .node import run_plant
     from .params import load_vehicle
 
+    from .node import LOCKSTEP_TIMEOUT_S, LockstepStalled
+
+    timeout = LOCKSTEP_TIMEOUT_S if args.lockstep_timeout is None else args.lockstep_timeout
+    if not timeout > 0:   # also NaN
+        raise ValueError(f"--lockstep-timeout {args.lockstep_timeout}: must be > 0 s")
     vehicle = load_vehicle(args.vehicle)
     maneuver = make_maneuver(args.maneuver, amplitude_deg=args.amplitude, speed=args.speed,
                              duration=args.duration)
@@ -69,8 +75,11 @@ def run(args: argparse.Namespace) -> int:
                    bitrate=getattr(args, "bitrate", None), **kw)
     try:
         res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
-                        duration=maneuver.duration, lockstep_timeout=args.lockstep_timeout,
-                        control_period=1.0 / args.rate)
+                        duration=maneuver.duration, lockstep_timeout=timeout,
+                        control_period=1.0 / args.rate, on_wait=_brake_cmd_wait_hint())
+    except LockstepStalled as exc:
+        print(f"trike plant: {exc}", file=sys.stderr)
+        return 1
     finally:
         bus.shutdown()
     if args.json:
@@ -81,10 +90,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"trike plant: {res['maneuver']} {res['amplitude_deg']:+.2f} deg at {res['speed']:.1f} m/s, "
               f"{res['vehicle']}, {res['clock']} clock: {res['outcome']}")
         print(f"  simulated {res['sim_time']:.2f} s in {res['wall_time']:.2f} s "
-              f"(x{res['real_time_factor']:.2f}), overruns {res['overruns']}, "
-              f"lock-step timeouts {res['lockstep_timeouts']}")
+              f"(x{res['real_time_factor']:.2f}), overruns {res['overruns']}")
         print(f"  peak |RI| {st['max_abs_ri']:.3f}, lift time {st['lift_time_total']:.3f} s, "
               f"max wheel lift {100 * st['max_lift_height']:.1f} cm; BrakeCmd accepted "
               f"{res['brake_unit']['accepted']}, rejected {res['brake_unit']['rejected']}, "
               f"timeouts {res['brake_unit']['timeouts']}")
     return 0
+
+
+def _brake_cmd_wait_hint():
+    """An ``on_wait`` that says once per wait of over 2 s why the plant is not moving."""
+    told = [False]
+
+    def hint(waited_s: float) -> None:
+        if waited_s < 2.0:
+            told[0] = False
+        elif not told[0]:
+            told[0] = True
+            print("trike plant: lock-step is waiting for the RCU's BrakeCmd (start trike controller "
+                  "--clock sync on this bus)", file=sys.stderr)
+    return hint

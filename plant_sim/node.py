@@ -12,8 +12,10 @@ Protocol, once per control period k (the lead's closed-loop runner and HIL rely 
                 brake unit's demand and the hydraulics stepped; then k += 1
 
 :func:`run_plant` drives that loop on a wall clock (``real``) or in lock-step with
-the RCU (``lockstep``: advance only once the BrakeCmd for this Sync is in, or after a
-timeout that is counted and reported).
+the RCU (``lockstep``: advance only once the BrakeCmd for this Sync is in; no answer
+within a generous wall-clock liveness bound ends the run with :class:`LockstepStalled`,
+never with a step taken without the command, so a slow machine gives the same frames
+as a fast one or an error, never a different run).
 """
 from __future__ import annotations
 
@@ -31,6 +33,13 @@ from .simulation import Plant, Truth
 
 PUBLISH_ORDER = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", "PlantTruthB",
                  "PlantTruthC", "Sync")
+
+
+LOCKSTEP_TIMEOUT_S = 60.0   # wall seconds without the RCU's answer: the controller is gone, not slow
+
+
+class LockstepStalled(RuntimeError):
+    """Lock-step: the RCU did not answer a Sync within the liveness bound."""
 
 
 class PlantNode:
@@ -172,9 +181,10 @@ class PlantNode:
 
 def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None,
               maneuver: Maneuver | str = "dlc", seed: int = 0, clock: str = "real",
-              duration: float | None = None, lockstep_timeout: float = 1.0,
+              duration: float | None = None, lockstep_timeout: float = LOCKSTEP_TIMEOUT_S,
               stop: Callable[[], bool] | Any | None = None, control_period: float = 0.01,
-              physics_dt: float = 0.001) -> dict[str, Any]:
+              physics_dt: float = 0.001,
+              on_wait: Callable[[float], None] | None = None) -> dict[str, Any]:
     """Run a :class:`PlantNode` on ``bus`` to the end (duration or rollover).
 
     ``clock="real"``: publish / receive / advance on the wall clock every control
@@ -184,8 +194,11 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
     / wall time) is reported honestly - never silently stretched.
 
     ``clock="lockstep"``: after publish(), wait (blocking recv in small slices) until the
-    RCU's BrakeCmd for this Sync arrives or ``lockstep_timeout`` s pass; a timeout is
-    counted (``lockstep_timeouts``) and the plant advances anyway.
+    RCU's BrakeCmd for this Sync arrives; simulated time does not move meanwhile, however
+    long the machine takes. ``lockstep_timeout`` wall seconds without it is a liveness
+    failure (the RCU is not there or died): :class:`LockstepStalled`, not a step taken
+    without the command. ``on_wait(s)``, if given, is called while waiting with the wall
+    seconds waited (for hints to a human; it must not touch the node).
 
     ``stop``: a callable returning True, or an object with ``is_set()`` (threading.Event),
     ends the run early. Returns :meth:`PlantNode.summary` plus timing figures.
@@ -204,7 +217,6 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
 
     period = control_period
     overruns = 0
-    lock_timeouts = 0
     waits: list[float] = []
     wall0 = time.monotonic()
     if clock == "real":
@@ -232,11 +244,14 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
             t_wait = time.monotonic()
             got = node.receive()
             while not got:
-                left = lockstep_timeout - (time.monotonic() - t_wait)
-                if left <= 0:
-                    lock_timeouts += 1
-                    break
-                got = node.receive(timeout=min(0.005, left))
+                waited = time.monotonic() - t_wait
+                if waited > lockstep_timeout:
+                    raise LockstepStalled(
+                        f"lock-step: no BrakeCmd answering Sync {node.sync_counter} (t = {node.t:.3f} s) "
+                        f"within {lockstep_timeout:g} s: is a controller with --clock sync on this bus?")
+                if on_wait is not None:
+                    on_wait(waited)
+                got = node.receive(timeout=min(0.005, lockstep_timeout - waited))
             waits.append(time.monotonic() - t_wait)
             node.advance()
     node.publish()  # final state, so a log ends with the truth at the end time
@@ -247,7 +262,6 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
         "wall_time": wall,
         "real_time_factor": node.t / wall if wall > 0 else math.inf,
         "overruns": overruns,
-        "lockstep_timeouts": lock_timeouts,
         "lockstep_wait_mean_ms": 1e3 * sum(waits) / len(waits) if waits else 0.0,
         "lockstep_wait_max_ms": 1e3 * max(waits) if waits else 0.0,
         "stopped_early": not node.done,

@@ -66,6 +66,43 @@ def test_sync_clock_runs_one_cycle_per_sync_and_stops_at_sim_duration():
         node.shutdown()
 
 
+def test_sync_clock_has_no_wall_clock_decision_a_slow_plant_changes_nothing():
+    """Lock-step time is the Sync's SimTime only: a plant that stalls 0.7 wall seconds
+    between two Syncs (the old 0.5 s watchdog then ran extrapolated cycles, flagged Sync
+    lost and went FAILSAFE) gives exactly one cycle per Sync and no fault."""
+    rcu_bus, node = virtual_pair()
+    enc = FrameEncoder(CONTRACT)
+    idle: list[float] = []
+
+    def plant():
+        for k in range(11):
+            for name, vals in (("Steering", {}), ("Imu", {}), ("WheelSpeeds", {"WheelSpeedFront": 10.0,
+                               "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}), ("BrakeStatus", {})):
+                node.send(enc.encode(name, vals))
+            node.send(enc.encode("Sync", {"SyncCounter": k, "SimTime": k * 0.01}))
+            time.sleep(0.7 if k == 5 else 0.001)
+
+    th = threading.Thread(target=plant, daemon=True)
+    th.start()
+    try:
+        out = run_controller(rcu_bus, CAL, law="threshold", clock="sync", duration=0.1, on_idle=idle.append)
+        th.join(5)
+        assert out["cycles"] == 11 and _count_status(node) == 11
+        assert out["fault_bits"] == 0 and out["mode"] == "ACTIVE", out["transitions"]
+        assert idle and max(idle) > 0.5          # the stall did happen, and only the hint saw it
+    finally:
+        rcu_bus.shutdown()
+        node.shutdown()
+
+
+def test_sync_wait_hint_says_once_per_silence_that_a_plant_is_needed(capsys):
+    hint = cli._sync_wait_hint("virtual bus")
+    for s in (0.1, 1.0, 2.5, 3.0, 0.0, 2.1):
+        hint(s)
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and all("trike plant --clock lockstep" in line for line in err)
+
+
 def test_cli_controller_json(capsys):
     p = argparse.ArgumentParser()
     cli.add_arguments(p)

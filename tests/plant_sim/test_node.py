@@ -2,6 +2,7 @@
 unit's E2E rejection and its 100 ms command timeout."""
 import itertools
 import threading
+import time
 
 import can
 import pytest
@@ -10,7 +11,7 @@ from dbc.bus import open_bus
 from dbc.codec import FrameDecoder, FrameEncoder, load_contract
 from plant_sim.brake_unit import FAULT_CMD_REJECTED, FAULT_CMD_TIMEOUT
 from plant_sim.maneuvers import make_maneuver
-from plant_sim.node import PUBLISH_ORDER, PlantNode, run_plant
+from plant_sim.node import PUBLISH_ORDER, LockstepStalled, PlantNode, run_plant
 
 C = load_contract()
 _ch = itertools.count()
@@ -174,14 +175,53 @@ def test_run_plant_lockstep_with_rcu_in_a_thread(buses):
     finally:
         stop.set()
         th.join(2)
-    assert res["lockstep_timeouts"] == 0 and res["ticks"] == 50
+    assert res["ticks"] == 50
     assert res["brake_unit"]["accepted"] >= 50 and res["outcome"] == "no lift"
 
 
-def test_run_plant_lockstep_reports_timeouts_and_real_clock_rtf(buses):
+def test_lockstep_waits_for_a_slow_rcu_and_never_steps_without_its_command(buses):
+    """A BrakeCmd that comes 1.2 wall seconds late (the old 1 s timeout then advanced
+    without it) is waited for: the run is the same as with a fast RCU."""
+    pb, rb = buses
+    waits: list[float] = []
+
+    def serve(delay_at: int):
+        rcu = FakeRcu(rb)    # a fresh decoder: each run's alive counters start at 0
+        n = 0
+        while n < 5:
+            m = rb.recv(timeout=1.0)
+            if m is None:
+                return
+            r = rcu.dec.decode(m)
+            if r.name == "Sync" and r.ok:
+                if n == delay_at:
+                    time.sleep(1.2)
+                rb.send(rcu.enc.encode("BrakeCmd", {"SyncEcho": r.signals["SyncCounter"], "RcuMode": 2,
+                                                    "PressureDemandLeft": 20.0, "PressureDemandRight": 20.0}))
+                n += 1
+
+    results = []
+    for delay_at in (None, 2):
+        th = threading.Thread(target=serve, args=(delay_at,), daemon=True)
+        th.start()
+        results.append(run_plant(pb, None, "dlc", clock="lockstep", duration=0.05, lockstep_timeout=10,
+                                 on_wait=waits.append))
+        th.join(3)
+        while rb.recv(timeout=0) is not None:
+            pass
+    fast, slow = results
+    assert fast["ticks"] == slow["ticks"] == 5 and max(waits) > 1.0
+    assert fast["brake_unit"] == slow["brake_unit"] and fast["stats"] == slow["stats"]
+
+
+def test_lockstep_without_an_rcu_is_a_liveness_failure(buses):
     pb, _ = buses
-    res = run_plant(pb, None, "dlc", clock="lockstep", duration=0.05, lockstep_timeout=0.002)
-    assert res["lockstep_timeouts"] == 5
+    with pytest.raises(LockstepStalled, match="Sync 0"):
+        run_plant(pb, None, "dlc", clock="lockstep", duration=0.05, lockstep_timeout=0.02)
+
+
+def test_run_plant_real_clock_rtf(buses):
+    pb, _ = buses
     res = run_plant(pb, None, "dlc", clock="real", duration=0.2)
     assert res["ticks"] == 20 and 0.5 < res["real_time_factor"] < 1.2
     assert "overruns" in res

@@ -112,6 +112,8 @@ def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, time
             raise ChildFailed(bad.describe_exit())
         if plant.returncode() != 0:
             raise ChildFailed(plant.describe_exit())
+        if clock == "lockstep":   # the RCU's answer to the plant's last Sync is part of the run
+            wait_rcu_answered_last_sync(recorder, lambda: ctrl.returncode() is None, end)
         group.stop("controller")
         result["plant"] = _json_of(plant.stdout())
         result["controller"] = _json_of(ctrl.stdout())
@@ -123,6 +125,26 @@ def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, time
         result["frames"] = recorder.stop()
         recorder.bus.shutdown()
     return result
+
+
+def wait_rcu_answered_last_sync(recorder: Recorder, rcu_alive, end: float) -> None:
+    """Lock-step: block until every frame the RCU sends per cycle has been recorded after
+    the last Sync. Stopping the controller on a wall-clock grace instead made the frame
+    count depend on the machine's speed. ``end`` (monotonic) bounds the wait: liveness."""
+    from dbc.codec import load_contract
+    contract = load_contract()
+    sync_id = contract["Sync"].frame_id
+    rcu_ids = {s.frame_id for s in contract.by_name.values() if "RCU" in s.senders}
+    while True:
+        frames = list(recorder.frames)
+        last = max((i for i, m in enumerate(frames) if m.arbitration_id == sync_id), default=None)
+        if last is None or rcu_ids <= {m.arbitration_id for m in frames[last + 1:]}:
+            return
+        if not rcu_alive():
+            raise ChildFailed("the controller ended before answering the plant's last Sync")
+        if time.monotonic() > end:
+            raise ChildFailed("the controller did not answer the plant's last Sync before --timeout")
+        time.sleep(0.02)
 
 
 def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dict:
@@ -160,6 +182,8 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
         man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
         out["plant"] = run_plant(plant_bus, vehicle, man, seed=cfg.seed, clock=clock, duration=man.duration,
                                  control_period=1.0 / cfg.rate_hz, stop=stop)
+        if clock == "lockstep" and not errors:
+            wait_rcu_answered_last_sync(recorder, ct.is_alive, time.monotonic() + timeout)
     finally:
         stop.set()
         ct.join(timeout=5)

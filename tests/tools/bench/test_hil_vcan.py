@@ -51,7 +51,7 @@ def test_hil_lockstep_on_vcan_equals_sim(tmp_path):
     sim = run_closed_loop(cfg, reference_path=(ref.series.x, ref.series.y))
     for k in COMPARE:
         assert hil[k] == sim.metrics[k], (k, hil[k], sim.metrics[k])
-    assert hil["frames_rejected"] == 0 and hil["hil"]["plant"]["lockstep_timeouts"] == 0
+    assert hil["frames_rejected"] == 0
 
 
 @pytest.mark.vcan
