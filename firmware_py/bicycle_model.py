@@ -33,7 +33,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .calibration import VehicleParams
+from .calibration import CalibratedVehicle
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ class DiscreteStep(NamedTuple):
 class BicycleModel:
     """The model of eqs. (12), (17), (28) for one calibrated vehicle."""
 
-    def __init__(self, vehicle: VehicleParams) -> None:
+    def __init__(self, vehicle: CalibratedVehicle) -> None:
         p = vehicle
         self.vehicle = p
         # speed-independent groups, so each step costs a handful of flops

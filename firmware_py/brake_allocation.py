@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from .calibration import ActuatorParams, VehicleParams
+from .calibration import ActuatorParams, CalibratedVehicle
 
 
 class BrakeRequest(NamedTuple):
@@ -37,7 +37,7 @@ NO_BRAKING = BrakeRequest()
 class BrakeAllocator:
     """Stateful allocation (it owns the rate limit); one instance per RCU."""
 
-    def __init__(self, vehicle: VehicleParams, actuator: ActuatorParams) -> None:
+    def __init__(self, vehicle: CalibratedVehicle, actuator: ActuatorParams) -> None:
         self.b_l, self.b_r = vehicle.b_l, vehicle.b_r
         self.act = actuator
         self.left = 0.0     # bar, last output

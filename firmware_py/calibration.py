@@ -16,32 +16,27 @@ Units are SI unless the key says otherwise (``_bar``, ``_bar_per_s``).
 from __future__ import annotations
 
 import dataclasses
-import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
+
+from dbc.params import ParamError, build, check_instance, read_toml
+from dbc.params import describe as _describe_fields
+from dbc.params import flag as _flag
+from dbc.params import param as _p
 
 CALIBRATION_DIR = Path(__file__).with_name("calibration")
 DEFAULT_CALIBRATION = CALIBRATION_DIR / "paper_table1.toml"
 
 
-class CalibrationError(ValueError):
+class CalibrationError(ParamError):
     """A calibration file is unreadable, incomplete or has a value out of range."""
 
 
-def _p(lo: float, hi: float, unit: str, doc: str, *, lo_open: bool = False, kind: type = float) -> Any:
-    """A calibration field: allowed range [lo, hi] (``lo_open``: (lo, hi]), unit, meaning."""
-    return field(metadata={"lo": lo, "hi": hi, "unit": unit, "doc": doc, "lo_open": lo_open, "kind": kind})
-
-
-def _flag(doc: str) -> Any:
-    return field(metadata={"kind": bool, "doc": doc, "unit": ""})
-
-
 @dataclass(frozen=True)
-class VehicleParams:
-    """Table I of the paper (symbols as in the paper)."""
+class CalibratedVehicle:
+    """The calibration's view of the vehicle: Table I of the paper (symbols as in the paper).
+    The plant's true vehicle is ``plant_sim.params.VehicleParams``; the two may differ (model mismatch)."""
 
     m: float = _p(50, 5000, "kg", "mass m_CoG", lo_open=True)
     J: float = _p(10, 20000, "kg m^2", "yaw moment of inertia J", lo_open=True)
@@ -180,7 +175,7 @@ class SupervisorParams:
 
 @dataclass(frozen=True)
 class Calibration:
-    vehicle: VehicleParams
+    vehicle: CalibratedVehicle
     sensors: SensorNoise
     estimator: EstimatorTuning
     actuator: ActuatorParams
@@ -198,66 +193,23 @@ class Calibration:
 
 
 _SECTIONS: tuple[tuple[str, type], ...] = (
-    ("vehicle", VehicleParams), ("sensors", SensorNoise), ("estimator", EstimatorTuning),
+    ("vehicle", CalibratedVehicle), ("sensors", SensorNoise), ("estimator", EstimatorTuning),
     ("actuator", ActuatorParams), ("control", ControlTuning), ("validation", ValidationParams),
     ("supervisor", SupervisorParams),
 )
 
 
-def _range_text(md: Mapping[str, Any]) -> str:
-    lb = "(" if md.get("lo_open") else "["
-    unit = f" {md['unit']}" if md.get("unit") and md["unit"] != "-" else ""
-    return f"{lb}{md['lo']:g}, {md['hi']:g}]{unit}"
+_NO_DEFAULTS = " (no defaults: every value must be given, or inherited with base = ...)"
 
 
 def _build(cls: type, table: Any, where: str, src: str) -> Any:
-    """Instantiate dataclass ``cls`` from TOML ``table``, checking every key."""
-    if not isinstance(table, dict):
-        raise CalibrationError(f"{src}: [{where}] must be a table, got {type(table).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(table) - set(fields))
-    if unknown:
-        raise CalibrationError(f"{src}: unknown key(s) in [{where}]: {', '.join(unknown)}; "
-                               f"allowed: {', '.join(fields)}")
-    missing = [n for n in fields if n not in table]
-    if missing:
-        raise CalibrationError(f"{src}: missing key(s) in [{where}]: {', '.join(missing)} "
-                               "(no defaults: every value must be given, or inherited with base = ...)")
-    kwargs: dict[str, Any] = {}
-    for name, f in fields.items():
-        key = f"{where}.{name}"
-        val = table[name]
-        if dataclasses.is_dataclass(f.type) or isinstance(f.default_factory, type):  # nested table
-            sub = f.default_factory if isinstance(f.default_factory, type) else f.type
-            kwargs[name] = _build(sub, val, key, src)
-            continue
-        kwargs[name] = _check_value(f, val, key, src)
-    return cls(**kwargs)
-
-
-def _check_value(f: dataclasses.Field, val: Any, key: str, src: str) -> Any:
-    md = f.metadata
-    kind = md.get("kind", float)
-    if kind is bool:
-        if not isinstance(val, bool):
-            raise CalibrationError(f"{src}: {key} = {val!r}: must be true or false ({md['doc']})")
-        return val
-    if isinstance(val, bool) or not isinstance(val, (int, float)):
-        raise CalibrationError(f"{src}: {key} = {val!r}: must be a number in {_range_text(md)} ({md['doc']})")
-    if kind is int and (not float(val).is_integer()):
-        raise CalibrationError(f"{src}: {key} = {val!r}: must be an integer in {_range_text(md)} ({md['doc']})")
-    v = float(val)
-    lo, hi = md["lo"], md["hi"]
-    ok = math.isfinite(v) and (v > lo if md.get("lo_open") else v >= lo) and v <= hi
-    if not ok:
-        raise CalibrationError(f"{src}: {key} = {val!r} is outside the allowed range {_range_text(md)} ({md['doc']})")
-    return int(v) if kind is int else v
+    return build(cls, table, where, src, CalibrationError, _NO_DEFAULTS)
 
 
 def _check_all(cal: Calibration, src: str) -> None:
     """Range of every field (also for programmatic copies) and the cross-field rules."""
     for sname, _ in _SECTIONS:
-        _check_dataclass(getattr(cal, sname), sname, src)
+        check_instance(getattr(cal, sname), sname, src, CalibrationError)
     th = cal.control.threshold
     if not th.ri_off < th.ri_on:
         raise CalibrationError(f"{src}: control.threshold.ri_off = {th.ri_off:g} must be below "
@@ -267,15 +219,6 @@ def _check_all(cal: Calibration, src: str) -> None:
                                f"actuator.pressure_max_bar = {cal.actuator.pressure_max_bar:g}")
     if cal.validation.steer_angle_max > 1.0:  # BrakeCmd/Steering DBC range
         raise CalibrationError(f"{src}: validation.steer_angle_max beyond the DBC range of SteerAngle")
-
-
-def _check_dataclass(obj: Any, where: str, src: str) -> None:
-    for f in dataclasses.fields(obj):
-        val = getattr(obj, f.name)
-        if dataclasses.is_dataclass(val):
-            _check_dataclass(val, f"{where}.{f.name}", src)
-        elif f.metadata:
-            _check_value(f, val, f"{where}.{f.name}", src)
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -288,13 +231,7 @@ def _merge(base: dict, over: dict) -> dict:
 def _read(path: Path, seen: tuple[Path, ...] = ()) -> dict:
     if path in seen:
         raise CalibrationError(f"{path}: circular 'base' chain: {' -> '.join(map(str, seen + (path,)))}")
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CalibrationError(f"calibration file {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, CalibrationError, "calibration file")
     base = data.pop("base", None)
     if base is None:
         return data
@@ -330,52 +267,12 @@ def load_calibration(path: str | Path | None = None) -> Calibration:
     for name, cls in _SECTIONS:
         if name not in data:
             raise CalibrationError(f"{src}: missing table [{name}]")
-        if name == "control":
-            sections[name] = _build_control(data[name], src)
-        else:
-            sections[name] = _build(cls, data[name], name, src)
+        sections[name] = _build(cls, data[name], name, src)
     cal = Calibration(**sections, source=src)
     _check_all(cal, src)
     return cal
 
 
-def _build_control(table: Any, src: str) -> ControlTuning:
-    if not isinstance(table, dict):
-        raise CalibrationError(f"{src}: [control] must be a table")
-    t = dict(table)
-    paper = _build(PaperLaw, t.pop("paper", None) if "paper" in t else _missing(src, "control.paper"), "control.paper", src)
-    thr = _build(ThresholdLaw, t.pop("threshold", None) if "threshold" in t else _missing(src, "control.threshold"),
-                 "control.threshold", src)
-    plain = {f.name for f in dataclasses.fields(ControlTuning)} - {"paper", "threshold"}
-    unknown = sorted(set(t) - plain)
-    if unknown:
-        raise CalibrationError(f"{src}: unknown key(s) in [control]: {', '.join(unknown)}; "
-                               f"allowed: {', '.join(sorted(plain))}, [control.paper], [control.threshold]")
-    missing = sorted(plain - set(t))
-    if missing:
-        raise CalibrationError(f"{src}: missing key(s) in [control]: {', '.join(missing)}")
-    fmap = {f.name: f for f in dataclasses.fields(ControlTuning)}
-    vals = {n: _check_value(fmap[n], t[n], f"control.{n}", src) for n in plain}
-    return ControlTuning(paper=paper, threshold=thr, **vals)
-
-
-def _missing(src: str, table: str) -> Any:
-    raise CalibrationError(f"{src}: missing table [{table}]")
-
-
 def describe() -> list[tuple[str, str, str, str]]:
     """(key, allowed range, unit, meaning) of every calibration value, for docs/help."""
-    rows = []
-
-    def walk(cls: type, prefix: str) -> None:
-        for f in dataclasses.fields(cls):
-            if isinstance(f.default_factory, type):
-                walk(f.default_factory, f"{prefix}{f.name}.")
-            elif f.metadata:
-                md = f.metadata
-                rng = "true/false" if md.get("kind") is bool else _range_text(md)
-                rows.append((prefix + f.name, rng, md.get("unit", ""), md["doc"]))
-
-    for name, cls in _SECTIONS:
-        walk(cls, f"{name}.")
-    return rows
+    return [row for name, cls in _SECTIONS for row in _describe_fields(cls, f"{name}.")]

@@ -35,7 +35,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .bicycle_model import BicycleModel
-from .calibration import VehicleParams
+from .calibration import CalibratedVehicle
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class RolloverIndex:
     h_over_gl_f: float = 0.0   # h / (g l_f), per m/s^2: a_x term of the rear load
 
     @classmethod
-    def from_vehicle(cls, p: VehicleParams) -> "RolloverIndex":
+    def from_vehicle(cls, p: CalibratedVehicle) -> "RolloverIndex":
         l, b = p.l_f + p.l_r, p.b_l + p.b_r
         return cls(l * (p.b_r - p.b_l) / (b * p.l_f), 2.0 * p.h * l / (b * p.g * p.l_f), p.h / (p.g * p.l_f))
 

@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from .bicycle_model import BicycleModel
-from .calibration import VehicleParams
+from .calibration import CalibratedVehicle
 
 
 @dataclass(frozen=True)
@@ -51,26 +51,26 @@ class RouthHurwitz:
         return "det" if self.k_max_det <= self.k_max_trace else "trace"
 
 
-def closed_loop_matrix(vehicle: VehicleParams, v: float, k: float) -> np.ndarray:
+def closed_loop_matrix(vehicle: CalibratedVehicle, v: float, k: float) -> np.ndarray:
     """A_r of eq. (31) with A from (17): A + diag(0, k)."""
     A = BicycleModel(vehicle).continuous(v).A.copy()
     A[1, 1] += k
     return A
 
 
-def routh_hurwitz(vehicle: VehicleParams, v: float) -> RouthHurwitz:
+def routh_hurwitz(vehicle: CalibratedVehicle, v: float) -> RouthHurwitz:
     """Exact stable range of k at speed v (m/s) and the paper's eq. (32) bound."""
     a11, a12, a21, a22 = BicycleModel(vehicle).a_entries(v)
     return RouthHurwitz(v, -(a11 + a22), a12 * a21 / a11 - a22, a11 + a22)
 
 
-def eigenvalues(vehicle: VehicleParams, v: float, k: float) -> np.ndarray:
+def eigenvalues(vehicle: CalibratedVehicle, v: float, k: float) -> np.ndarray:
     """Eigenvalues of A_r (1/s), sorted by real part."""
     ev = np.linalg.eigvals(closed_loop_matrix(vehicle, v, k))
     return ev[np.argsort(ev.real)]
 
 
-def sampled_data_matrix(vehicle: VehicleParams, v: float, k: float, T: float, delay_steps: int = 0) -> np.ndarray:
+def sampled_data_matrix(vehicle: CalibratedVehicle, v: float, k: float, T: float, delay_steps: int = 0) -> np.ndarray:
     """Transition matrix of the loop as the RCU runs it: M_z = k J psi_dot[n] held
     over [t_n, t_n + T] (exact ZOH of the plant). ``delay_steps = 1`` applies the
     moment one period late (a full cycle of transport/actuation delay)."""
@@ -94,7 +94,7 @@ def spectral_radius(M: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M))))
 
 
-def euler_max_step(vehicle: VehicleParams, v: float, k: float) -> float:
+def euler_max_step(vehicle: CalibratedVehicle, v: float, k: float) -> float:
     """Largest forward-Euler step with |1 + T lambda| < 1 for all eigenvalues of A_r
     (inf if A_r is not Hurwitz there is no such step: returns 0)."""
     ev = eigenvalues(vehicle, v, k)
@@ -103,7 +103,7 @@ def euler_max_step(vehicle: VehicleParams, v: float, k: float) -> float:
     return float(min(-2.0 * l.real / abs(l) ** 2 for l in ev))
 
 
-def sampled_max_step(vehicle: VehicleParams, v: float, k: float, delay_steps: int = 0,
+def sampled_max_step(vehicle: CalibratedVehicle, v: float, k: float, delay_steps: int = 0,
                      t_hi: float = 1.0, tol: float = 1e-6) -> float:
     """Largest hold period T (s) for which the sampled-data loop is stable (bisection
     from 0; inf-like ``t_hi`` if stable up to it)."""
@@ -123,7 +123,7 @@ def sampled_max_step(vehicle: VehicleParams, v: float, k: float, delay_steps: in
     return lo
 
 
-def analyse(vehicle: VehicleParams, v: float, k: float, rate_hz: float) -> dict:
+def analyse(vehicle: CalibratedVehicle, v: float, k: float, rate_hz: float) -> dict:
     """All figures at one speed, as plain JSON-able values."""
     rh = routh_hurwitz(vehicle, v)
     ev = eigenvalues(vehicle, v, k)
@@ -169,13 +169,13 @@ class StableRegion:
     extra: dict = field(default_factory=dict)
 
 
-def stable_region(vehicle: VehicleParams, speeds: Sequence[float]) -> StableRegion:
+def stable_region(vehicle: CalibratedVehicle, speeds: Sequence[float]) -> StableRegion:
     rows = [routh_hurwitz(vehicle, float(v)) for v in speeds]
     return StableRegion(np.asarray(speeds, float), np.array([r.k_max_det for r in rows]),
                         np.array([r.k_max_trace for r in rows]), np.array([r.paper_bound for r in rows]))
 
 
-def plot_stable_region(vehicle: VehicleParams, path: str, k: float | None = None,
+def plot_stable_region(vehicle: CalibratedVehicle, path: str, k: float | None = None,
                        v_min: float = 3.0, v_max: float = 25.0, n: int = 221) -> str:
     """Plot the stable region of k over speed (Routh-Hurwitz) and the paper's bound."""
     import matplotlib
@@ -205,7 +205,7 @@ def plot_stable_region(vehicle: VehicleParams, path: str, k: float | None = None
     return path
 
 
-def speeds_all_stable(vehicle: VehicleParams, k: float, v_min: float, v_max: float, n: int = 100) -> bool:
+def speeds_all_stable(vehicle: CalibratedVehicle, k: float, v_min: float, v_max: float, n: int = 100) -> bool:
     """True if k is inside the stable range at every speed of [v_min, v_max]."""
     return all(k < routh_hurwitz(vehicle, float(v)).k_max for v in np.linspace(v_min, v_max, n))
 

@@ -47,13 +47,13 @@ BASE = (VEHICLES_DIR / "paper_table1.toml").read_text()
 
 
 @pytest.mark.parametrize("old,new,key,needle", [
-    ("m = 747.0 ", "m = -5.0 ", "[vehicle] m", "50 .. 5000 kg"),
-    ("h = 0.54 ", "h = 'tall' ", "[vehicle] h", "not a number"),
-    ("g = 9.81 ", "g = 9.5 ", "[vehicle] g", "9.78 .. 9.84"),
-    ("mu = 0.9 ", "mu = nan ", "[tire] mu", "out of range"),
-    ("throttle = \"hold\"", "throttle = \"floor\"", "[driver] throttle", "'hold' | 'off'"),
-    ("quantize = true", "quantize = 1", "[sensors] quantize", "true | false"),
-    ("dead_time = 0.02 ", "dead_time = 2.0 ", "[brake] dead_time", "0 .. 0.2 s"),
+    ("m = 747.0 ", "m = -5.0 ", "vehicle.m", "[50, 5000] kg"),
+    ("h = 0.54 ", "h = 'tall' ", "vehicle.h", "must be a number"),
+    ("g = 9.81 ", "g = 9.5 ", "vehicle.g", "[9.78, 9.84]"),
+    ("mu = 0.9 ", "mu = nan ", "tire.mu", "outside the allowed range"),
+    ("throttle = \"hold\"", "throttle = \"floor\"", "driver.throttle", "'hold' | 'off'"),
+    ("quantize = true", "quantize = 1", "sensors.quantize", "true or false"),
+    ("dead_time = 0.02 ", "dead_time = 2.0 ", "brake.dead_time", "[0, 0.2] s"),
 ])
 def test_bad_value_names_file_key_and_range(tmp_path, old, new, key, needle):
     assert old in BASE
@@ -67,16 +67,16 @@ def test_bad_value_names_file_key_and_range(tmp_path, old, new, key, needle):
 
 def test_missing_required_key(tmp_path):
     p = _write(tmp_path, BASE.replace("C_alpha_r = 155000.0", "", 1))
-    with pytest.raises(VehicleFileError, match=r"\[vehicle\] C_alpha_r: missing required key"):
+    with pytest.raises(VehicleFileError, match=r"missing key\(s\) in \[vehicle\]: C_alpha_r"):
         load_vehicle(p)
 
 
 def test_unknown_key_and_table(tmp_path):
     p = _write(tmp_path, BASE.replace("[tire]", "[tire]\nmue = 0.8", 1))
-    with pytest.raises(VehicleFileError, match=r"\[tire\] mue: unknown key"):
+    with pytest.raises(VehicleFileError, match=r"unknown key\(s\) in \[tire\]: mue"):
         load_vehicle(p)
     p = _write(tmp_path, BASE + "\n[suspension]\nk = 1\n")
-    with pytest.raises(VehicleFileError, match=r"\[suspension\]: unknown table"):
+    with pytest.raises(VehicleFileError, match=r"unknown table \[suspension\]"):
         load_vehicle(p)
 
 
