@@ -26,4 +26,4 @@ def test_bad_vehicle_is_a_clear_error(capsys, tmp_path):
     f.write_text("[vehicle]\nm = 1\n")
     rc = main(["plant", "--vehicle", str(f), "--duration", "0.1"])
     assert rc == 2
-    assert "[vehicle] m" in capsys.readouterr().err
+    assert "missing key(s) in [vehicle]: J" in capsys.readouterr().err
