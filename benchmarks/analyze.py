@@ -1,6 +1,6 @@
 """Log decoding throughput: python-can ``LogReader`` + cantools ``decode_message`` on every
 frame, against the numpy candump parser + vectorised decode of every signal
-(``tools.logs.fast_decode``), side by side on the same 1 M-frame ``candump -L`` log.
+(``tools.logs.candump``, ``dbc.batch``), side by side on the same 1 M-frame ``candump -L`` log.
 
 The log has the message mix of a ``trike sim`` run (11 DBC messages per 10 ms tick, E2E
 protected, a sine-steer manoeuvre; :func:`tools.logs.logsynth.write_synth_candump`). Both sides
@@ -31,7 +31,9 @@ import cantools  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dbc import DBC_PATH  # noqa: E402
-from tools.logs.fast_decode import SignalDecoder, iter_candump_chunks  # noqa: E402
+from dbc.batch import BatchDecoder  # noqa: E402
+from dbc.codec import default_contract  # noqa: E402
+from tools.logs.candump import iter_candump_chunks  # noqa: E402
 from tools.logs.logsynth import write_synth_candump  # noqa: E402
 
 GOAL = 20.0
@@ -54,7 +56,7 @@ def baseline(path: Path, db, limit: int | None) -> tuple[int, float, float]:
     return n, time.perf_counter() - t, time.process_time() - c
 
 
-def fast(path: Path, dec: SignalDecoder) -> tuple[int, int, float, float, tuple]:
+def fast(path: Path, dec: BatchDecoder) -> tuple[int, int, float, float, tuple]:
     """Our parser + vectorised extraction of every signal of every message."""
     n = 0
     values = 0
@@ -104,7 +106,7 @@ def main(argv=None) -> int:
         n = write_synth_candump(path, args.frames)
         print(f"generated {n} frames ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t:.1f} s: {path}")
     db = cantools.database.load_file(str(DBC_PATH))
-    dec = SignalDecoder(db)
+    dec = BatchDecoder(default_contract())
 
     # warm the page cache and the imports for both sides
     with open(path, "rb") as f:

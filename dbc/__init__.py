@@ -10,3 +10,7 @@ bus and clock layers every node (plant, brake unit, RCU, tools) is built on.
 from pathlib import Path
 
 DBC_PATH = Path(__file__).with_name("trike.dbc")
+
+#: SocketCAN's CAN_ERR_FLAG: the bit that marks an error frame in a 32-bit can_id (and in
+#: the 8-digit IDs of ``candump -L``); the low 29 bits then carry the error classes
+CAN_ERR_FLAG = 0x20000000

@@ -14,6 +14,17 @@ import math
 import time
 from dataclasses import dataclass, field
 
+#: the control rates the RCU is specified for, Hz (its cycle 1..20 ms)
+CONTROL_RATE_MIN_HZ, CONTROL_RATE_MAX_HZ = 50.0, 1000.0
+
+
+def check_control_rate(rate_hz: float, what: str = "rate_hz") -> float:
+    """``rate_hz`` as a float if it is a specified control rate, else ValueError naming ``what``."""
+    r = float(rate_hz)
+    if not (CONTROL_RATE_MIN_HZ <= r <= CONTROL_RATE_MAX_HZ):
+        raise ValueError(f"{what} = {rate_hz:g}: must be in [{CONTROL_RATE_MIN_HZ:g}, {CONTROL_RATE_MAX_HZ:g}] Hz")
+    return r
+
 
 class Clock(abc.ABC):
     @abc.abstractmethod

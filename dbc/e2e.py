@@ -26,6 +26,7 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 
 _CRC8_AUTOSAR = anycrc.Model("CRC8-AUTOSAR")
 _crc8 = _CRC8_AUTOSAR.calc
+crc8_autosar = _crc8    # THE CRC of Profile 2 (poly 0x2F, init 0xFF, xor-out 0xFF); every variant derives from it
 _ONE_BYTE = {i: bytes((i,)) for i in range(256)}   # a Data ID as the byte appended to the CRC input
 
 COUNTER_MODULO = 16
@@ -79,9 +80,19 @@ class Profile2:
         return payload
 
 
-def counter_delta(previous: int, current: int) -> int:
-    """Forward distance of the alive counter, 0..15 (0 = repeated, 1 = next)."""
+def counter_delta(previous, current):
+    """Forward distance of the alive counter, 0..15 (0 = repeated, 1 = next).
+    Works on ints and, element-wise, on numpy arrays."""
     return (current - previous) % COUNTER_MODULO
+
+
+def frames_lost(delta, rejected_between=0):
+    """THE counter rule: frames lost before an accepted frame whose counter moved by
+    ``delta`` (:func:`counter_delta`) since the last accepted one, when
+    ``rejected_between`` frames of the message were received and rejected in between
+    (each used one counter value, so a corrupted frame is an error, not also a loss).
+    A receiver that does not count its rejects passes 0. ``delta == 0`` is a repeat."""
+    return delta - 1 - rejected_between
 
 
 class E2EState(enum.Enum):

@@ -33,7 +33,7 @@ import enum
 import math
 from dataclasses import dataclass, field
 
-from dbc.codec import Contract, DecodedFrame, DecodeStatus
+from dbc.codec import BENCH_NODE, RCU_NODE, Contract, DecodedFrame, DecodeStatus, default_contract
 from dbc.e2e import E2EReceiver, E2EState
 
 from .calibration import Calibration
@@ -60,8 +60,9 @@ class Fault(enum.IntFlag):
     SYNC_LOST = 1 << 15
 
 
-REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
-CONSUMED = ("Sync",) + REQUIRED
+CONSUMED = default_contract().consumed_by(RCU_NODE)
+# the sensor messages control needs (the bench's Sync tick is consumed, not a sensor)
+REQUIRED = tuple(n for n in CONSUMED if BENCH_NODE not in default_contract()[n].senders)
 TIMEOUT_BIT = {"Steering": int(Fault.STEER_TIMEOUT), "Imu": int(Fault.IMU_TIMEOUT),
                "WheelSpeeds": int(Fault.WSS_TIMEOUT), "BrakeStatus": int(Fault.BRAKE_STATUS_TIMEOUT)}
 E2E_BIT = {"Steering": int(Fault.STEER_E2E), "Imu": int(Fault.IMU_E2E),

@@ -31,6 +31,7 @@ from typing import Any, NamedTuple
 
 import can
 
+from dbc.clock import CONTROL_RATE_MAX_HZ as RATE_MAX_HZ, CONTROL_RATE_MIN_HZ as RATE_MIN_HZ
 from dbc.codec import Contract, DecodedFrame, DecodeStatus, FrameDecoder, FrameEncoder, load_contract
 
 from .bicycle_model import BicycleModel
@@ -50,7 +51,6 @@ _SYNC_TICKS = (DecodeStatus.OK, DecodeStatus.COUNTER_JUMP, DecodeStatus.COUNTER_
 _NOT_CONSUMED, _BUS_STATUSES = DecodeStatus.NOT_CONSUMED, (DecodeStatus.ERROR_FRAME, DecodeStatus.EXTENDED_ID)
 _RUNNING, _DIVERGED = FilterState.RUNNING, FilterState.DIVERGED
 
-RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 1000.0
 WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
 MAX_FRAMES_PER_DRAIN = 2000  # a flooding bus cannot starve the cycle (the rest waits)
 MAX_PENDING = 4096

@@ -75,3 +75,32 @@ def test_cantools_dump_works():
     out = subprocess.run([sys.executable, "-m", "cantools", "dump", str(DBC_PATH)],
                          capture_output=True, text=True, check=True).stdout
     assert "BrakeCmd" in out and "RcuEstimate" in out
+
+
+def test_consumed_and_sent_lists_come_from_the_dbc_receivers_and_senders():
+    from dbc.codec import PLANT_NODES, RCU_NODE, default_contract
+    c = default_contract()
+    db = c.db
+    rx = {m.name for m in db.messages if any(RCU_NODE in s.receivers for s in m.signals)}
+    tx = {m.name for m in db.messages if RCU_NODE in m.senders}
+    assert set(c.consumed_by(RCU_NODE)) == rx - tx and set(c.sent_by(RCU_NODE)) == tx
+    assert set(c.consumed_by(RCU_NODE)) == {"Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus"}
+    assert c.consumed_by(*PLANT_NODES) == ("BrakeCmd",)     # what the plant process takes from the RCU
+    # the firmware's and the tools' lists are the contract's
+    from firmware_py.input_validation import CONSUMED, REQUIRED
+    from tools.logs.replay import INPUTS, OUTPUTS
+    assert CONSUMED == INPUTS == c.consumed_by(RCU_NODE) and OUTPUTS == c.sent_by(RCU_NODE)
+    assert set(REQUIRED) == set(CONSUMED) - {"Sync"}
+
+
+def test_foreign_dbc_without_cycle_times_loads_and_a_broken_one_is_a_clear_error(tmp_path):
+    import pytest
+    from dbc.codec import load_foreign_contract
+    p = tmp_path / "f.dbc"
+    p.write_text('VERSION ""\n\nBU_: A B\n\nBO_ 1 M: 8 A\n SG_ S : 0|8@1+ (1,0) [0|255] "" B\n')
+    c = load_foreign_contract(p)
+    assert c["M"].cycle_time is None and c.consumed_by("B") == ("M",)
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("BO_ this is not a dbc")
+    with pytest.raises(ValueError, match="bad.dbc"):
+        load_foreign_contract(bad)

@@ -27,7 +27,7 @@ def _specs_of(path: Path) -> dict[str, MessageSpec]:
         ranges = tuple((s.name, -INF if s.minimum is None else float(s.minimum),
                         INF if s.maximum is None else float(s.maximum))
                        for s in m.signals if s.name not in E2E_SIGNALS)
-        out[m.name] = MessageSpec(m.name, m.frame_id, m.length, 0.01, (), None, ranges, m)
+        out[m.name] = MessageSpec(m.name, m.frame_id, m.length, 0.01, (), (), None, ranges, m)
     return out
 
 

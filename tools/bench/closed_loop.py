@@ -20,14 +20,14 @@ from typing import Callable
 import can
 
 from dbc.bus import open_bus
-from dbc.codec import load_contract
+from dbc.codec import PLANT_NODES, RCU_NODE, default_contract, load_contract
 
 from tools.bench.run_summary import RunSeries, summarize
 
 _channel_ids = itertools.count()
 
-PLANT_CONSUMES = ("BrakeCmd",)
-RCU_CONSUMES = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+PLANT_CONSUMES = default_contract().consumed_by(*PLANT_NODES)
+RCU_CONSUMES = default_contract().consumed_by(RCU_NODE)
 
 
 @dataclass(frozen=True)

@@ -75,8 +75,8 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
-    if not 50 <= cfg.rate_hz <= 1000:
-        raise ValueError(f"--rate {cfg.rate_hz} Hz outside 50..1000 Hz")
+    from dbc.clock import check_control_rate
+    check_control_rate(cfg.rate_hz, "--rate")
     res, _ = run_with_reference(cfg)
     if args.log:
         from tools.logs.logio import write_candump

@@ -67,7 +67,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.logs.fast_decode import SignalDecoder, profile2_crc_vec
+from dbc.batch import BatchDecoder, counters_batch, profile2_crc_batch
+from dbc.e2e import counter_delta, frames_lost
 from tools.logs.logio import (FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays, LogChunk,
                          is_candump_path, iter_log_chunks)
 
@@ -263,9 +264,9 @@ def _fault_names(db, msg: str = "RcuStatus", sig: str = "RcuFaults") -> dict[int
 class LogAnalyzer:
     """Feed :class:`tools.logs.logio.LogChunk` objects in file order, then call :meth:`report`."""
 
-    def __init__(self, db, bitrate: int | None = None, reestimate=None) -> None:
-        self.db = db
-        self.dec = SignalDecoder(db)
+    def __init__(self, contract, bitrate: int | None = None, reestimate=None) -> None:
+        db = self.db = contract.db
+        self.dec = BatchDecoder(contract)
         if bitrate is None:
             try:
                 bitrate = int(db.dbc.attributes["Baudrate"].value)
@@ -361,7 +362,7 @@ class LogAnalyzer:
                 name = f"0x{i & 0x1FFFFFFF:08X}x" if i >> 40 else f"0x{i:03X}"
                 self.unknown[name] = self.unknown.get(name, 0) + k
         rows_ok: dict[str, np.ndarray] = {}
-        for k, md in enumerate(self.dec._order):
+        for k, md in enumerate(self.dec.order):
             rows = np.flatnonzero(key == k)
             if rows.size == 0:
                 rows_ok[md.name] = rows
@@ -459,7 +460,7 @@ class LogAnalyzer:
         lr = rows[good_len]
         if lr.size:
             data = fa.data[lr]
-            crc = profile2_crc_vec(data, md.data_ids, md.length)
+            crc = profile2_crc_batch(data, md.data_ids, md.length)
             bad = crc != data[:, 0]
             if bad.any():
                 st.crc_errors += int(bad.sum())
@@ -472,7 +473,7 @@ class LogAnalyzer:
         if pos.size == 0:
             st.rejected_since_good += rows.size
             return ok_rows
-        c = (fa.data[ok_rows, 1] & 0x0F).astype(np.int16)
+        c = counters_batch(fa.data[ok_rows])
         skipped = np.diff(pos, prepend=-1) - 1     # rejected frames before each accepted one
         skipped[0] += st.rejected_since_good
         st.rejected_since_good = int(rows.size - 1 - pos[-1])
@@ -484,13 +485,13 @@ class LogAnalyzer:
             cc, rr, sk = c, ok_rows, skipped[1:]
         st.last_counter = int(c[-1])
         if cc.size >= 2:
-            d = np.diff(cc) % 16
+            d = counter_delta(cc[:-1], cc[1:])
             rep = d == 0
-            dj = d - sk
-            jmp = dj > 1
+            lost = frames_lost(d, sk)
+            jmp = ~rep & (lost > 0)
             st.counter_repeated += int(rep.sum())
             st.counter_jumps += int(jmp.sum())
-            st.counter_lost += int((dj[jmp] - 1).sum())
+            st.counter_lost += int(lost[jmp].sum())
             if (rep | jmp).any() and len(self.e2e_events) < MAX_EVENTS:
                 for j in np.flatnonzero(rep | jmp)[: MAX_EVENTS - len(self.e2e_events)].tolist():
                     r = int(rr[j + 1])
@@ -861,9 +862,9 @@ def write_figures(an: LogAnalyzer, out_dir: Path) -> list[str]:
 # API and CLI
 
 def load_db(dbc: str | os.PathLike | None):
-    import cantools
-    from dbc import DBC_PATH
-    return cantools.database.load_file(str(dbc or DBC_PATH))
+    """The contract to analyse with: trike.dbc, or any DBC given (loaded leniently)."""
+    from dbc.codec import default_contract, load_foreign_contract
+    return default_contract() if dbc is None else load_foreign_contract(dbc)
 
 
 def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, bitrate: int | None = None,

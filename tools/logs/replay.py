@@ -51,11 +51,12 @@ from pathlib import Path
 import can
 import numpy as np
 
-from tools.logs.fast_decode import SignalDecoder
+from dbc.batch import BatchDecoder
+from dbc.codec import RCU_NODE, default_contract
 from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
 
-INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
-OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")
+INPUTS = default_contract().consumed_by(RCU_NODE)
+OUTPUTS = default_contract().sent_by(RCU_NODE)
 IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
 _channels = __import__("itertools").count()
 
@@ -81,7 +82,7 @@ class ReplayBus(can.BusABC):
         super().shutdown()
 
 
-def _detect(frames: FrameArrays, dec: SignalDecoder) -> tuple[str | None, float | None]:
+def _detect(frames: FrameArrays, dec: BatchDecoder) -> tuple[str | None, float | None]:
     """Law (from RcuStatus.ControlLaw) and control rate (from the Sync period) of a log."""
     law = None
     rows = dec.split(frames)
@@ -202,7 +203,7 @@ class ReplayEngine:
 class _Comparator:
     """Pairs the k-th sent frame of each output message with the k-th logged one."""
 
-    def __init__(self, dec: SignalDecoder, tolerances: dict[str, float], default_tol: float,
+    def __init__(self, dec: BatchDecoder, tolerances: dict[str, float], default_tol: float,
                  ignored: tuple[str, ...]) -> None:
         self.dec = dec
         self.pending_log = {n: [] for n in OUTPUTS}     # list of (ts, line, data[m,8]) blocks
@@ -286,12 +287,10 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
                clock: str = "sync", tolerances: dict[str, float] | None = None, default_tolerance: float = 0.0,
                compare_all: bool = False, dbc=None, bus: str = "virtual") -> dict:
     """Replay ``path`` through the firmware and compare; returns the report dict."""
-    import cantools
-    from dbc import DBC_PATH
     from dbc.codec import load_contract
 
     contract = load_contract(dbc)
-    dec = SignalDecoder(cantools.database.load_file(str(dbc or DBC_PATH)))
+    dec = BatchDecoder(contract)
     chunks = iter_log_chunks(path)
     first = next(chunks, None)
     det_law, det_rate = _detect(first.frames, dec) if first is not None else (None, None)
@@ -360,9 +359,7 @@ class OfflineReestimator:
         dec = None
         if self.engine is None:
             try:
-                import cantools
-                from dbc import DBC_PATH
-                dec = SignalDecoder(cantools.database.load_file(str(DBC_PATH)))
+                dec = BatchDecoder(default_contract())
                 law, rate = _detect(fa, dec)
                 self.engine = ReplayEngine(self.calibration, law=self.law or law or "paper", rate_hz=rate or 100.0)
                 self._dec = dec

@@ -45,6 +45,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import can
 
+from dbc import CAN_ERR_FLAG
 from dbc.codec import Contract, MessageSpec, load_contract
 from dbc.e2e import COUNTER_MODULO, protect
 
@@ -53,7 +54,6 @@ BENCH_NODE = "PLANT"
 SIDES = ("rcu", "plant")
 
 # SocketCAN error classes (linux/can/error.h); an error frame's ID is CAN_ERR_FLAG | classes.
-CAN_ERR_FLAG = 0x20000000
 CAN_ERR_CRTL = 0x004
 CAN_ERR_PROT = 0x008
 CAN_ERR_ACK = 0x020

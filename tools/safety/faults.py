@@ -295,8 +295,8 @@ def run(args: argparse.Namespace) -> int:
         print("\nmanoeuvres: " + ", ".join(f"{n} ({m['duration_s']:g} s, faults at {m['onset_s']:g} s)"
                                            for n, m in data["maneuvers"].items()))
         return 0
-    if not 50 <= args.rate <= 1000:
-        raise ValueError(f"--rate {args.rate} Hz outside 50..1000 Hz")
+    from dbc.clock import check_control_rate
+    check_control_rate(args.rate, "--rate")
     cases = select_cases(args)
     say = (lambda s: print(s, file=sys.stderr, flush=True))
     say(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")

@@ -30,13 +30,13 @@ from dataclasses import dataclass, field
 
 import can
 
-from dbc.codec import Contract, DecodeStatus, FrameDecoder, FrameEncoder, load_contract
+from dbc.codec import RCU_NODE, Contract, DecodeStatus, FrameDecoder, FrameEncoder, default_contract, load_contract
 from dbc.e2e import crc_ok
+from firmware_py.input_validation import CONSUMED, REQUIRED
 
 from tools.safety.fault_injection import CAN_ERR_FLAG, FrameEditor
 
-REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
-RCU_OUT = ("BrakeCmd", "RcuStatus", "RcuEstimate")
+RCU_OUT = default_contract().sent_by(RCU_NODE)
 INVALID_MUTATIONS = ("crc", "bit_flip", "dlc", "remote", "repeat")
 # counter kinds that are events, not frames (Rcu.counters docstring)
 _EVENT_KINDS = {"timeout", "exception", "send_error"}
@@ -160,7 +160,7 @@ def random_frame(rng: random.Random) -> can.Message:
 
 def junk_frame(rng: random.Random, contract: Contract) -> can.Message:
     """A frame the RCU does not consume: it must change nothing but a counter."""
-    consumed = {contract[n].frame_id for n in ("Sync",) + REQUIRED}
+    consumed = {contract[n].frame_id for n in CONSUMED}
     r = rng.random()
     if r < 0.25:   # another node's DBC message, maybe forged with a valid CRC
         spec = rng.choice([s for s in contract.by_name.values() if s.frame_id not in consumed])

@@ -22,12 +22,11 @@ from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 from dbc.codec import Contract, FrameDecoder
+from firmware_py.input_validation import CONSUMED as RCU_CONSUMES, REQUIRED
 
 from tools.safety.fault_injection import FaultInjector, FaultKind
 from tools.safety.fault_scenarios import Case
 
-REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
-RCU_CONSUMES = ("Sync",) + REQUIRED
 INIT, STANDBY, ACTIVE, DEGRADED, FAILSAFE = 0, 1, 2, 3, 4        # trike.dbc RcuMode
 SEVERITY = {INIT: 0, STANDBY: 0, ACTIVE: 0, DEGRADED: 1, FAILSAFE: 2}
 LOW_SPEED_BIT = 1 << 13        # RcuFaults bit 13 is a state (below the model's speed), not a fault

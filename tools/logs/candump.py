@@ -1,52 +1,173 @@
-"""Vectorised ``candump -L`` parsing and DBC signal extraction with numpy.
+"""``candump -L`` text: the per-line parser (the reference for every line form), the numpy
+parser derived from it, and the writer.
 
-Parsing (:func:`parse_candump_bytes`, :func:`iter_candump_chunks`)
-----------------------------------------------------------------
+Accepted line forms, as written by can-utils ``candump -L`` and python-can's
+``CanutilsLogWriter``::
+
+    (1700000000.123456) vcan0 123#DEADBEEF          can-utils
+    (1700000000.123456) vcan0 123#DEADBEEF R        python-can (R = received, T = sent)
+    (1700000000.123456789) can0 12345678#00         9-digit fraction, 29-bit ID
+    (1700000000.123456) vcan0 123#R  /  123#R8      remote frame (optional DLC digit)
+    (1700000000.123456) vcan0 123##1DEADBEEF        CAN FD, flags nibble (1 = BRS, 2 = ESI)
+    (1700000000.123456) vcan0 123#1122334455667788_9    classic frame with a raw DLC > 8
+    (1700000000.123456) vcan0 20000080#0000000000000000 error frame (CAN_ERR_FLAG 0x20000000)
+
+Any 8-digit ID with the 0x20000000 bit is an error frame (python-can's own reader only
+recognises those with the bus-error class bit 0x80). A line that cannot be parsed is
+counted and reported with its 1-based line number and never stops the read; empty lines
+are skipped silently. The default and ``-t`` formats of candump (``vcan0  123   [4]  DE AD
+BE EF``) are recognised as such and reported with the hint to record with ``-L``.
+
+The numpy parser (:func:`parse_candump_bytes`, :func:`iter_candump_chunks`)
+---------------------------------------------------------------------------
 A chunk of text (4 MiB by default, cut at a newline, so memory stays bounded for logs
 larger than RAM; gzip is decompressed on the fly) becomes one ``uint8`` array. Lines are
 found with one vectorised newline search and grouped by length. In a group, the first
-line is parsed by the reference per-line parser (:func:`tools.logs.logio.parse_candump_line`)
-to learn its *layout* (columns of the seconds, fraction, interface, ID, data, R/T
-suffix); then every line of the group is checked against that layout column-wise (fixed
-characters, decimal digits, hex digits) and converted with lookup tables and
-``binascii.unhexlify`` — no Python loop over lines. A log written by one logger has one
-or a few lengths, so nearly every line takes this path; lines that fail the check, and
-lengths seen fewer than :data:`MIN_GROUP` times, go to the per-line parser, which either
-parses them (rare forms: remote frames, raw DLC suffixes, odd spacing) or reports them
-with their line number and the reason.
-
-Why it is fast (``benchmarks/analyze.py``): when all lines of a chunk have the same
-length the chunk is reshaped into a 2-D ``[lines, length]`` view without a copy, and
-the data hex is decoded by ``binascii.unhexlify`` in C over one contiguous buffer.
-
-Signal extraction (:class:`SignalDecoder`)
--------------------------------------------
-Compiled once from cantools' signal definitions (start bit, length, byte order, sign,
-IEEE float, scale, offset), so nothing is per message: the 8 payload bytes of each frame
-are viewed as one little-endian ``uint64`` (byte-swapped for big-endian signals) and each
-signal is a shift, a mask, a sign extension and ``raw * scale + offset`` in float64 — the
-same operations in the same order as cantools, so the values are bit-identical (integers
-stay int64 where cantools returns ints). Frames are assigned to messages with a lookup
-table on the 11-bit ID (extended-ID messages by comparison). Multiplexed signals are
-decoded for every frame of their message (select with the multiplexer yourself).
-
-E2E Profile 2 CRCs are checked vectorised with a 256-entry CRC-8H2F table
-(:func:`profile2_crc_vec`), verified against cantools in the tests.
+line is parsed by :func:`parse_candump_line` to learn its *layout* (columns of the
+seconds, fraction, interface, ID, data, R/T suffix); then every line of the group is
+checked against that layout column-wise (fixed characters, decimal digits, hex digits)
+and converted with lookup tables and ``binascii.unhexlify`` -- no Python loop over lines.
+A log written by one logger has one or a few lengths, so nearly every line takes this
+path; lines that fail the check, and lengths seen fewer than :data:`MIN_GROUP` times, go
+to the per-line parser, which either parses them (rare forms: remote frames, raw DLC
+suffixes, odd spacing) or reports them with their line number and the reason. When all
+lines of a chunk have the same length the chunk is reshaped into a 2-D ``[lines,
+length]`` view without a copy.
 """
 from __future__ import annotations
 
 import binascii
+import gzip
 import os
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Iterator
+import re
+from dataclasses import dataclass
+from typing import IO, Iterable, Iterator
 
+import can
 import numpy as np
 
-from tools.logs.logio import (DATA_WIDTH, FLAG_BRS, FLAG_ERR, FLAG_ESI, FLAG_EXT, FLAG_FD, FLAG_RTR,
-                         FLAG_TRUNC, FLAG_TX, CAN_ERR_FLAG, FrameArrays, LineError, LogChunk,
-                         ParseIssue, _LINE_RE, _Builder, issue_for, open_binary,
-                         parse_candump_line)
+from tools.logs.frames import (CAN_ERR_FLAG, DATA_WIDTH, FD_DATA_WIDTH, FLAG_BRS, FLAG_ERR, FLAG_ESI, FLAG_EXT,
+                               FLAG_FD, FLAG_RTR, FLAG_TX, FrameArrays, FrameBuilder, LogChunk, ParseIssue)
+
+CAN_ERR_BUSERROR = 0x00000080
+#: suffixes read as candump -L text by the fast parser (also with ``.gz`` appended)
+CANDUMP_SUFFIXES = (".log", ".candump", ".txt")
+
+# ---------------------------------------------------------------------------------------------
+# the per-line parser: reference for every line form, and the fallback of the numpy parser
+
+_LINE_RE = re.compile(
+    rb"^\((?P<sec>\d+)(?:\.(?P<frac>\d+))?\)[ \t]+(?P<chan>\S+)[ \t]+(?P<id>[0-9A-Fa-f]{1,8})#"
+    rb"(?:(?P<fd>#[0-9A-Fa-f])(?P<fddata>[0-9A-Fa-f]*)|(?P<rtr>[Rr])(?P<rdlc>[0-9A-Fa-f]?)|"
+    rb"(?P<data>[0-9A-Fa-f]*)(?:_(?P<rawdlc>[0-9A-Fa-f]))?)"
+    rb"(?:[ \t]+(?P<dir>[RrTt]))?$")
+
+CANFD_DLC_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+class LineError(ValueError):
+    pass
+
+
+def parse_candump_line(raw: bytes) -> tuple[int, int, int, bytes, int, str]:
+    """Parse one ``candump -L`` line (without its newline).
+
+    Returns ``(ts_ns, can_id, length, payload, flags, channel)``; raises
+    :class:`LineError` with the reason when the line is not a frame.
+    """
+    s = raw.strip()
+    m = _LINE_RE.match(s)
+    if m is None:
+        raise LineError(_why_not(s))
+    sec = int(m["sec"])
+    frac = m["frac"] or b""
+    frac_ns = int((frac + b"000000000")[:9]) if frac else 0
+    ts_ns = sec * 1_000_000_000 + frac_ns
+    id_text = m["id"]
+    can_id = int(id_text, 16)
+    flags = 0
+    if len(id_text) > 3:
+        flags |= FLAG_EXT
+        if can_id & CAN_ERR_FLAG:
+            flags |= FLAG_ERR
+        can_id &= 0x1FFFFFFF
+    elif can_id > 0x7FF:
+        raise LineError(f"11-bit ID {id_text.decode()} above 0x7FF")
+    if m["dir"] is not None and m["dir"] in b"Tt":
+        flags |= FLAG_TX
+    if m["rtr"] is not None:
+        if flags & FLAG_ERR:
+            raise LineError("remote error frame")
+        flags |= FLAG_RTR
+        length = int(m["rdlc"], 16) if m["rdlc"] else 0
+        if length > 8:
+            raise LineError(f"remote frame DLC {length} > 8")
+        return ts_ns, can_id, length, b"", flags, m["chan"].decode(errors="replace")
+    if m["fd"] is not None:
+        hexdata = m["fddata"]
+        fdf = int(m["fd"][1:], 16)
+        flags |= FLAG_FD | (FLAG_BRS if fdf & 1 else 0) | (FLAG_ESI if fdf & 2 else 0)
+        max_len = 64
+    else:
+        hexdata = m["data"]
+        max_len = 8
+    if len(hexdata) % 2:
+        raise LineError("odd number of hex digits in the data")
+    payload = bytes.fromhex(hexdata.decode())
+    if len(payload) > max_len:
+        raise LineError(f"{len(payload)} data bytes, at most {max_len}")
+    if flags & FLAG_FD and len(payload) not in CANFD_DLC_LENGTHS:
+        raise LineError(f"CAN FD length {len(payload)} is not a valid FD length")
+    if m["fd"] is None and m["rawdlc"] is not None and len(payload) != 8:
+        raise LineError("raw DLC suffix on a frame of fewer than 8 bytes")
+    return ts_ns, can_id, len(payload), payload, flags, m["chan"].decode(errors="replace")
+
+
+def _why_not(s: bytes) -> str:
+    if not s.startswith(b"("):
+        return "does not start with '(timestamp)'"
+    if b")" not in s:
+        return "unterminated timestamp"
+    parts = s.split()
+    if len(parts) < 3:
+        return "fewer than 3 fields (timestamp, interface, frame)"
+    if not re.match(rb"^\(\d+(\.\d+)?\)$", parts[0]):
+        return "bad timestamp"
+    if b"#" not in parts[2]:
+        return "frame field has no '#'"
+    if len(parts) > 4 or (len(parts) == 4 and parts[3] not in (b"R", b"T", b"r", b"t")):
+        return "unexpected trailing fields"
+    ident = parts[2].split(b"#", 1)[0]
+    if not re.match(rb"^[0-9A-Fa-f]{1,8}$", ident):
+        return "bad CAN ID"
+    return "bad frame data"
+
+
+def issue_for(line_no: int, raw: bytes, reason: str) -> ParseIssue:
+    text = raw.decode("utf-8", errors="replace").rstrip("\r\n")
+    return ParseIssue(line_no, text[:120], reason)
+
+
+
+# ---------------------------------------------------------------------------------------------
+# readers
+
+def is_candump_path(path: str | os.PathLike) -> bool:
+    name = str(path).lower()
+    if name.endswith(".gz"):
+        name = name[:-3]
+    return name.endswith(CANDUMP_SUFFIXES)
+
+
+def open_binary(path: str | os.PathLike) -> IO[bytes]:
+    """Open a file for reading bytes, decompressing gzip (recognised by its magic bytes)."""
+    with open(path, "rb") as f:
+        magic = f.read(2)
+    if magic == b"\x1f\x8b":
+        return gzip.open(path, "rb")
+    return open(path, "rb")
+
+
 
 #: a line length must occur at least this often in a chunk to be parsed vectorised
 MIN_GROUP = 16
@@ -210,7 +331,7 @@ def _parse_group(block: np.ndarray, lay: _Layout):
         ok &= can_id <= 0x7FF   # else: left to the per-line parser's report
     d0, d1 = lay.data
     nbytes = (d1 - d0) // 2
-    data = np.zeros((n, DATA_WIDTH), np.uint8)
+    data = np.zeros((n, DATA_WIDTH if nbytes <= DATA_WIDTH else FD_DATA_WIDTH), np.uint8)
     if nbytes:
         raw = np.ascontiguousarray(block[:, d0:d1])
         try:
@@ -220,9 +341,7 @@ def _parse_group(block: np.ndarray, lay: _Layout):
             ok &= np.all(h >= 0, axis=1)
             hx = (h & 0xF).astype(np.uint8)
             db = (hx[:, 0::2] << 4) | hx[:, 1::2]
-        data[:, :min(nbytes, DATA_WIDTH)] = db[:, :DATA_WIDTH]
-        if nbytes > DATA_WIDTH:
-            flags |= FLAG_TRUNC
+        data[:, :nbytes] = db
     if lay.fdflag is not None:
         fl = _HEX[block[:, lay.fdflag]]
         ok &= fl >= 0
@@ -325,7 +444,7 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
     if rest.size:
         fallback.append(rest)
 
-    builder = _Builder(1 << 30, max_issues)
+    builder = FrameBuilder(1 << 30, max_issues)
     fb_lines: list[int] = []
     if fallback:
         fb = np.sort(np.concatenate(fallback))
@@ -352,7 +471,8 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
         fa = FrameArrays(ts, cid, dlc, data, flags, idx.astype(np.int64) + first_line, codes, names)
         return LogChunk(fa, fbchunk.n_unparsed, fbchunk.unparsed, n_lines)
 
-    out = FrameArrays.empty(n_lines)
+    width = max([p[4].shape[1] for p in pieces] + [fbf.width])
+    out = FrameArrays.empty(n_lines, width=width)
     valid = np.zeros(n_lines, bool)
     chan_index: dict[str, int] = {}
 
@@ -368,7 +488,7 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
         out.ts_ns[idx] = ts
         out.can_id[idx] = cid
         out.dlc[idx] = dlc
-        out.data[idx] = data
+        out.data[idx, :data.shape[1]] = data
         out.flags[idx] = flags
         out.channel[idx] = _remap(names)[codes]
         valid[idx] = True
@@ -377,7 +497,7 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
         out.ts_ns[idx] = fbf.ts_ns
         out.can_id[idx] = fbf.can_id
         out.dlc[idx] = fbf.dlc
-        out.data[idx] = fbf.data
+        out.data[idx, :fbf.width] = fbf.data
         out.flags[idx] = fbf.flags
         out.channel[idx] = _remap(fbf.channels)[fbf.channel]
         valid[idx] = True
@@ -415,224 +535,95 @@ def iter_candump_chunks(path: str | os.PathLike, chunk_bytes: int = 4 << 20,
 
 
 # ---------------------------------------------------------------------------------------------
-# E2E Profile 2 CRC, vectorised
+# writer
 
-def crc8h2f_table() -> np.ndarray:
-    """256-entry table of CRC-8H2F (poly 0x2F, MSB first)."""
-    t = np.zeros(256, np.uint8)
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = ((c << 1) ^ 0x2F) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-        t[i] = c
-    return t
-
-
-CRC8H2F = crc8h2f_table()
-
-
-def crc8h2f_vec(data: np.ndarray) -> np.ndarray:
-    """CRC-8H2F (init 0xFF, xor-out 0xFF) of each row of ``data`` (uint8 [m, k])."""
-    crc = np.full(data.shape[0], 0xFF, np.uint8)
-    for j in range(data.shape[1]):
-        crc = CRC8H2F[crc ^ data[:, j]]
-    return crc ^ np.uint8(0xFF)
+def format_candump_line(msg: can.Message, channel: str = "vcan0") -> str:
+    """One can-utils ``candump -L`` line (with newline) for ``msg``."""
+    ts = msg.timestamp or 0.0
+    us = int(round(ts * 1e6))
+    sec, usec = divmod(us, 1_000_000)
+    ch = msg.channel if isinstance(msg.channel, str) and msg.channel else channel
+    data = bytes(msg.data or b"")
+    if msg.is_error_frame:
+        cls = int(msg.arbitration_id) & 0x1FFFFFFF or CAN_ERR_BUSERROR
+        return f"({sec:010d}.{usec:06d}) {ch} {CAN_ERR_FLAG | cls:08X}#{data.ljust(8, bytes(1))[:8].hex().upper()}\n"
+    ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+    if msg.is_remote_frame:
+        return f"({sec:010d}.{usec:06d}) {ch} {ident}#R{msg.dlc if msg.dlc else ''}\n"
+    if msg.is_fd:
+        fl = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
+        return f"({sec:010d}.{usec:06d}) {ch} {ident}##{fl:X}{data.hex().upper()}\n"
+    return f"({sec:010d}.{usec:06d}) {ch} {ident}#{data.hex().upper()}\n"
 
 
-def profile2_crc_vec(data: np.ndarray, data_ids, length: int = 8) -> np.ndarray:
-    """E2E Profile 2 CRC of each row of ``data`` (uint8 [m, >=length]): CRC-8H2F over
-    bytes 1..length-1, then ``data_ids[counter]`` (counter = low nibble of byte 1)."""
-    ids = np.asarray(data_ids, np.uint8)
-    crc = np.full(data.shape[0], 0xFF, np.uint8)
-    for j in range(1, length):
-        crc = CRC8H2F[crc ^ data[:, j]]
-    crc = CRC8H2F[crc ^ ids[data[:, 1] & 0x0F]]
-    return crc ^ np.uint8(0xFF)
+def _open_text_out(path: str | os.PathLike, append: bool = False) -> IO[str]:
+    p = str(path)
+    mode = "at" if append else "wt"
+    if p.endswith(".gz"):
+        return gzip.open(p, mode, encoding="ascii", newline="\n")
+    return open(p, mode, encoding="ascii", newline="\n")
 
 
-# ---------------------------------------------------------------------------------------------
-# signal extraction
-
-@dataclass
-class _Sig:
-    name: str
-    shift: int
-    length: int
-    big_endian: bool
-    signed: bool
-    is_float: bool
-    scale: float
-    offset: float
-    integer: bool        # cantools returns ints (integer scale and offset, not float)
-
-
-def _compile_signal(s) -> _Sig:
-    big = s.byte_order == "big_endian"
-    if big:
-        msb = 8 * (s.start // 8) + (7 - s.start % 8)
-        shift = 63 - (msb + s.length - 1)
-    else:
-        shift = s.start
-    if shift < 0 or shift + s.length > 64:
-        raise ValueError(f"signal {s.name}: bits beyond 8 bytes are not supported")
-    scale = s.scale
-    offset = s.offset
-    integer = (not s.is_float and isinstance(scale, int) and isinstance(offset, int))
-    return _Sig(s.name, shift, s.length, big, bool(s.is_signed), bool(s.is_float), scale, offset, integer)
+def write_candump(path: str | os.PathLike, messages: Iterable[can.Message] | FrameArrays,
+                  channel: str = "vcan0", append: bool = False) -> int:
+    """Write ``messages`` (python-can messages or a :class:`FrameArrays`) as can-utils
+    ``candump -L`` lines; ``.gz`` paths are compressed. Returns the number of frames."""
+    if isinstance(messages, FrameArrays):
+        messages = messages.to_messages()
+    n = 0
+    with _open_text_out(path, append) as f:
+        buf: list[str] = []
+        for msg in messages:
+            buf.append(format_candump_line(msg, channel))
+            n += 1
+            if len(buf) >= 10_000:
+                f.write("".join(buf))
+                buf.clear()
+        f.write("".join(buf))
+    return n
 
 
-@dataclass
-class MessageDecoder:
-    """Extraction of every signal of one DBC message."""
+class CandumpWriter(can.Listener):
+    """Streaming ``candump -L`` writer; also a python-can ``Listener`` for a ``Notifier``.
 
-    name: str
-    frame_id: int
-    extended: bool
-    length: int
-    signals: list[_Sig]
-    cycle_time: float | None = None       # s
-    data_ids: tuple[int, ...] | None = None
-
-    @property
-    def has_big_endian(self) -> bool:
-        return any(s.big_endian for s in self.signals)
-
-    def raw(self, u64_le: np.ndarray, sig: _Sig, u64_be: np.ndarray | None = None) -> np.ndarray:
-        src = (u64_be if u64_be is not None else u64_le.byteswap()) if sig.big_endian else u64_le
-        if sig.length == 64:
-            r = src.copy()
-        else:
-            r = (src >> np.uint64(sig.shift)) & np.uint64((1 << sig.length) - 1)
-        if sig.is_float:
-            if sig.length == 32:
-                with np.errstate(invalid="ignore"):   # NaN payloads stay NaN
-                    return r.astype(np.uint32).view(np.float32).astype(np.float64)
-            if sig.length == 64:
-                return r.view(np.float64)
-            raise ValueError(f"{self.name}.{sig.name}: float signal of {sig.length} bits")
-        if sig.signed:
-            v = r.view(np.int64) if sig.length == 64 else r.astype(np.int64)
-            if sig.length < 64:
-                half = np.int64(1 << (sig.length - 1))
-                v = (v ^ half) - half
-            return v
-        if sig.length == 64:
-            return r
-        return r.astype(np.int64)
-
-    def decode_u64(self, u64_le: np.ndarray, names=None) -> dict[str, np.ndarray]:
-        """Physical values (numeric, no choice names) of every signal, like
-        ``cantools ... decode(data, decode_choices=False, scaling=True)``."""
-        be = u64_le.byteswap() if self.has_big_endian else None
-        out = {}
-        for s in self.signals:
-            if names is not None and s.name not in names:
-                continue
-            v = self.raw(u64_le, s, be)
-            if s.integer:
-                if s.scale != 1:
-                    v = v * s.scale
-                if s.offset != 0:
-                    v = v + s.offset
-            else:
-                v = v.astype(np.float64)
-                if not (s.scale == 1 and s.offset == 0):
-                    v = v * s.scale + s.offset
-            out[s.name] = v
-        return out
-
-    def decode_data(self, data: np.ndarray, names=None) -> dict[str, np.ndarray]:
-        """Like :meth:`decode_u64`, from payload bytes (uint8 [m, 8])."""
-        d = np.ascontiguousarray(data[:, :8], dtype=np.uint8)
-        if d.shape[1] < 8:
-            d = np.pad(d, ((0, 0), (0, 8 - d.shape[1])))
-        return self.decode_u64(d.view("<u8").reshape(-1), names)
-
-
-@dataclass
-class DecodedMessage:
-    """All frames of one message in a FrameArrays: rows, times and signals."""
-
-    name: str
-    rows: np.ndarray          # indices into the FrameArrays
-    ts_ns: np.ndarray
-    signals: dict[str, np.ndarray] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.rows.shape[0])
-
-
-class SignalDecoder:
-    """Generic vectorised decoder of every message and signal in a cantools database.
-
-    >>> dec = SignalDecoder.from_dbc("dbc/trike.dbc")             # doctest: +SKIP
-    >>> out = dec.decode(frames)          # {name: DecodedMessage}
-    >>> out["Imu"].signals["YawRate"]     # float64 array, one value per Imu frame
+    >>> with CandumpWriter("run.log") as w:        # doctest: +SKIP
+    ...     w(msg)                                  # or w.write(msg)
     """
 
-    def __init__(self, db) -> None:
-        self.db = db
-        self.messages: dict[str, MessageDecoder] = {}
-        self._std_lut = np.full(2048, -1, np.int16)
-        self._ext: dict[int, int] = {}
-        self._order: list[MessageDecoder] = []
-        for m in db.messages:
-            ct = m.cycle_time / 1000.0 if m.cycle_time else None
-            data_ids = None
-            try:
-                attrs = m.dbc.attributes if m.dbc is not None else {}
-                if "E2EDataIDList" in attrs and attrs["E2EDataIDList"].value:
-                    data_ids = tuple(int(x, 0) for x in str(attrs["E2EDataIDList"].value).split(","))
-            except (AttributeError, ValueError):
-                data_ids = None
-            md = MessageDecoder(m.name, m.frame_id, bool(m.is_extended_frame), m.length,
-                                [_compile_signal(s) for s in m.signals], ct, data_ids)
-            k = len(self._order)
-            self._order.append(md)
-            self.messages[m.name] = md
-            if md.extended:
-                self._ext[md.frame_id] = k
-            else:
-                self._std_lut[md.frame_id] = k
+    def __init__(self, path: str | os.PathLike, channel: str = "vcan0", append: bool = False,
+                 flush_every: int = 1000) -> None:
+        self.path = Path(path)
+        self.channel = channel
+        self._f = _open_text_out(path, append)
+        self._buf: list[str] = []
+        self._flush_every = flush_every
+        self.count = 0
 
-    @classmethod
-    def from_dbc(cls, path: str | os.PathLike) -> "SignalDecoder":
-        import cantools
-        return cls(cantools.database.load_file(str(path)))
+    def write(self, msg: can.Message) -> None:
+        self._buf.append(format_candump_line(msg, self.channel))
+        self.count += 1
+        if len(self._buf) >= self._flush_every:
+            self.flush()
 
-    def message_index(self, frames: FrameArrays) -> np.ndarray:
-        """Per frame: index of its DBC message (any DLC), or -1 (unknown, remote, error)."""
-        cid = frames.can_id
-        fl = frames.flags
-        std = (fl & (FLAG_EXT | FLAG_ERR | FLAG_RTR)) == 0
-        key = np.where(std, self._std_lut[cid & 0x7FF], -1).astype(np.int16)
-        if self._ext:
-            ext = (fl & (FLAG_EXT | FLAG_ERR | FLAG_RTR)) == FLAG_EXT
-            for fid, k in self._ext.items():
-                key[ext & (cid == fid)] = k
-        return key
+    on_message_received = write
 
-    def split(self, frames: FrameArrays, key: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Rows of each message whose data length equals the DBC length."""
-        if key is None:
-            key = self.message_index(frames)
-        out = {}
-        for k, md in enumerate(self._order):
-            rows = np.flatnonzero((key == k) & (frames.dlc == md.length))
-            out[md.name] = rows
-        return out
+    def flush(self) -> None:
+        if self._buf and self._f is not None:
+            self._f.write("".join(self._buf))
+            self._buf.clear()
+            self._f.flush()
 
-    def decode(self, frames: FrameArrays, names=None, key: np.ndarray | None = None,
-               rows: dict[str, np.ndarray] | None = None) -> dict[str, DecodedMessage]:
-        """Decode every signal of every message (or of the messages in ``names``)."""
-        n = len(frames)
-        u64 = np.ascontiguousarray(frames.data).view("<u8").reshape(n)
-        if rows is None:
-            rows = self.split(frames, key)
-        out = {}
-        for md in self._order:
-            if names is not None and md.name not in names:
-                continue
-            r = rows[md.name]
-            out[md.name] = DecodedMessage(md.name, r, frames.ts_ns[r], md.decode_u64(u64[r]))
-        return out
+    def stop(self) -> None:
+        if self._f is not None:
+            self.flush()
+            self._f.close()
+            self._f = None
+
+    close = stop
+
+    def __enter__(self) -> "CandumpWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+

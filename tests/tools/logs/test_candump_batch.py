@@ -12,11 +12,11 @@ import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings, strategies as st
 
-import tools.logs.fast_decode as fd
+import tools.logs.candump as fd
 from dbc import DBC_PATH
-from dbc.codec import load_contract
-from tools.logs.fast_decode import (SignalDecoder, crc8h2f_vec, iter_candump_chunks, parse_candump_bytes,
-                               profile2_crc_vec)
+from dbc.batch import BatchDecoder, crc8_batch, profile2_crc_batch
+from dbc.codec import Contract, load_contract
+from tools.logs.candump import iter_candump_chunks, parse_candump_bytes
 from tools.logs.logio import (FLAG_BRS, FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FLAG_TX, FrameArrays,
                          parse_candump_line, read_log, write_candump)
 from tools.logs.logsynth import synth_messages
@@ -31,11 +31,11 @@ def test_crc_table_matches_cantools():
     rng = np.random.default_rng(1)
     data = rng.integers(0, 256, (3000, 8), dtype=np.uint8)
     ids = tuple(int(x) for x in rng.integers(0, 256, 16))
-    got = profile2_crc_vec(data, ids)
+    got = profile2_crc_batch(data, ids)
     for row, c in zip(data, got):
         assert c == compute_profile2_crc(bytes(row), ids[row[1] & 0xF])
     # the CRC-8/AUTOSAR check value
-    assert crc8h2f_vec(np.frombuffer(b"123456789", np.uint8)[None, :])[0] == 0xDF
+    assert crc8_batch(np.frombuffer(b"123456789", np.uint8)[None, :])[0] == 0xDF
 
 
 # --------------------------------------------------------------------------- line forms
@@ -173,7 +173,7 @@ def test_fallback_and_fast_path_agree(monkeypatch):
 # --------------------------------------------------------------------------- decoding vs cantools
 
 def _assert_decoder_equals_cantools(db, frames: FrameArrays):
-    dec = SignalDecoder(db)
+    dec = BatchDecoder(Contract(db, require_cycle_times=False))
     out = dec.decode(frames)
     checked = 0
     for m in db.messages:
@@ -235,7 +235,7 @@ def test_decoder_equals_cantools_hypothesis(k, payload):
     m = db.messages[k]
     data = np.frombuffer(payload.ljust(8, b"\0"), np.uint8).copy()
     data[m.length:] = 0
-    md = SignalDecoder(db).messages[m.name]
+    md = BatchDecoder(Contract(db, require_cycle_times=False)).messages[m.name]
     got = md.decode_data(data[None, :])
     ref = m.decode(payload[:m.length], decode_choices=False, scaling=True)
     for name, v in ref.items():
@@ -251,5 +251,5 @@ def test_wrong_dlc_frames_are_not_decoded():
     c = load_contract()
     text = b"(1.000000) vcan0 110#0011223344\n(1.010000) vcan0 110#0011223344556677\n"
     f = parse_candump_bytes(text).frames
-    out = SignalDecoder(db).decode(f)
+    out = BatchDecoder(Contract(db, require_cycle_times=False)).decode(f)
     assert out["Imu"].rows.tolist() == [1]
