@@ -47,6 +47,18 @@ def boundary_searches(spec: SweepSpec) -> list[BoundarySearch]:
             for b in _bases(spec) for law in effective_laws(spec)]
 
 
+def group_by_twin(cases: list[Case]) -> list[list[Case]]:
+    """Cases that differ only in the law, as one task each; a group with a closed-loop
+    law and no ``off`` case gets one (the reference path; its row is stored like any other)."""
+    groups: dict[Case, list[Case]] = {}
+    for case in cases:
+        groups.setdefault(case.with_law("off"), []).append(case)
+    for twin, members in groups.items():
+        if any(c.law != "off" for c in members) and twin not in members:
+            members.append(twin)
+    return list(groups.values())
+
+
 @dataclass
 class SweepRun:
     """The state of one invocation. ``rows``: key -> row of every case this sweep used."""
@@ -69,7 +81,7 @@ class SweepRun:
     def request(self, cases: list[Case], waiter, priority: int, submit) -> None:
         """Make sure every case's row arrives at ``waiter(case, row)``: stored rows at once,
         pending ones when their task ends, the others in new grouped tasks."""
-        groups: dict[Case, list[Case]] = {}
+        to_run: list[Case] = []
         for case in cases:
             k = self.key(case)
             if k in self.rows:
@@ -83,11 +95,10 @@ class SweepRun:
             already = k in self._waiting
             self._waiting.setdefault(k, []).append((case, waiter))
             if not already:
-                groups.setdefault(case.with_law("off"), []).append(case)
-        for twin, members in groups.items():
-            if any(c.law != "off" for c in members) and twin not in members:
-                members.append(twin)          # the reference run; its row is stored like any other
-                self._waiting.setdefault(self.key(twin), [])
+                to_run.append(case)
+        for members in group_by_twin(to_run):
+            for c in members:
+                self._waiting.setdefault(self.key(c), [])   # incl. an added reference run
             submit([(c, self.key(c)) for c in members], priority)
             self._inflight_runs += len(members)
 

@@ -38,7 +38,7 @@ def run_group(cases: list[tuple[Case, str]], version: str) -> list[dict]:
     rows = []
     for case, key in ordered:
         row = case_row(case, key, version)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             metrics, path = _run_one(case, None if case.law == "off" else reference)
             if case.law == "off":
@@ -52,7 +52,8 @@ def run_group(cases: list[tuple[Case, str]], version: str) -> list[dict]:
             reference_failed |= case.law == "off"
             row["error"] = f"{type(exc).__name__}: {exc}"
             row["traceback"] = traceback.format_exc(limit=6)
-        row["run_s"] = round(time.perf_counter() - t0, 4)
+        row["run_s"] = round(time.perf_counter() - t0, 4)     # wall, on the worker
+        row["cpu_s"] = round(time.process_time() - c0, 4)     # CPU of this run (the per-case cost)
         row["host"] = f"{socket.gethostname()}:{os.getpid()}"
         rows.append(row)
     return rows
