@@ -58,15 +58,15 @@ def run_serial(spec) -> tuple[float, list[dict]]:
 
 
 def run_cluster(spec, workers: int) -> dict:
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
+    from tools.sweep.cluster import local_cluster
     from tools.sweep.session import run_session
     from tools.sweep.store import ResultStore
     out = Path(tempfile.mkdtemp(prefix="trike-bench-sweep-"))
     try:
         t0 = time.perf_counter()
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
-                Client(cl) as client:
+        with local_cluster(workers) as cl, Client(cl) as client:
             client.wait_for_workers(workers)
             t_up = time.perf_counter()
             res = run_session(spec, ResultStore(out), client=client, quiet=True)

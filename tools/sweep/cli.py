@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -17,7 +18,7 @@ EPILOG = """examples:
 
 Spec keys (TOML; the flags take comma lists or start:stop:step): maneuvers, speeds [m/s],
 amplitudes [deg], laws, vehicles, calibrations, seeds, mu, duration [s], boundary, bracket [deg],
-tolerance [deg], coarse_points. See tools/sweep/spec.py.
+tolerance [deg], coarse_points, reference_runs. See tools/sweep/spec.py.
 
 Outputs in --out: parts/ (one Parquet row per finished case, written at once), results.parquet,
 sweep.json, boundary.png (boundary mode), heatmap_speed_loss.png, heatmap_brake_work.png.
@@ -26,7 +27,7 @@ sweep.json, boundary.png (boundary mode), heatmap_speed_loss.png, heatmap_brake_
 FLAG_KEYS = {"maneuvers": "dlc,fishhook", "speeds": "8,13.9,20", "amplitudes": "2:5:0.5",
              "laws": "off,paper", "vehicles": "FILE,...", "calibrations": "FILE,...", "seeds": "0,1",
              "mu": "0.9,0.5", "duration": "S", "bracket": "LO,HI", "tolerance": "DEG",
-             "coarse_points": "N"}
+             "coarse_points": "N", "reference_runs": "true|false"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -65,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         raise SpecError(f"--out {args.out} already holds {len(store.keys)} results: "
                         "add --resume to continue that sweep, or choose another --out")
     from tools.sweep.session import run_session
+    signal.signal(signal.SIGTERM, _terminated)     # kill PID: the same orderly stop as Ctrl-C
     try:
         result = run_session(spec, store, scheduler=args.scheduler, workers=args.workers, quiet=args.quiet)
     except ConnectionError as exc:
@@ -80,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(result)
     return 0 if result["complete"] else 1
+
+
+def _terminated(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def _print_summary(res: dict) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import warnings
 from typing import Iterator
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
@@ -23,11 +24,22 @@ def machine_cores() -> int:
         return os.cpu_count() or 1
 
 
+def local_cluster(n_workers: int, processes: bool = True):
+    """The embedded cluster: ``n_workers`` x 1 thread, no dashboard."""
+    from distributed import LocalCluster
+    with warnings.catch_warnings():
+        # the scheduler's HTTP endpoint (health checks) moves off :8787 when another cluster
+        # on the machine has it; that is fine, and not worth a warning
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
+                            dashboard_address=None, silence_logs=logging.ERROR)
+
+
 @contextlib.contextmanager
 def open_client(scheduler: str | None = None, workers: int | None = None,
                 connect_timeout: float = 20.0) -> Iterator[tuple[object, str]]:
     """A ``distributed.Client`` and a one-line description of the cluster."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
     if address:
@@ -42,8 +54,7 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
             client.close()
         return
     n = workers or machine_cores()
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    cluster = local_cluster(n)
     client = Client(cluster)
     try:
         yield client, f"embedded LocalCluster ({n} worker processes x 1 thread)"

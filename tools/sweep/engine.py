@@ -47,14 +47,14 @@ def boundary_searches(spec: SweepSpec) -> list[BoundarySearch]:
             for b in _bases(spec) for law in effective_laws(spec)]
 
 
-def group_by_twin(cases: list[Case]) -> list[list[Case]]:
-    """Cases that differ only in the law, as one task each; a group with a closed-loop
-    law and no ``off`` case gets one (the reference path; its row is stored like any other)."""
+def group_by_twin(cases: list[Case], add_reference: bool = True) -> list[list[Case]]:
+    """Cases that differ only in the law, as one task each; with ``add_reference`` a group with
+    a closed-loop law and no ``off`` case gets one (the reference path; its row is stored too)."""
     groups: dict[Case, list[Case]] = {}
     for case in cases:
         groups.setdefault(case.with_law("off"), []).append(case)
     for twin, members in groups.items():
-        if any(c.law != "off" for c in members) and twin not in members:
+        if add_reference and any(c.law != "off" for c in members) and twin not in members:
             members.append(twin)
     return list(groups.values())
 
@@ -96,7 +96,7 @@ class SweepRun:
             self._waiting.setdefault(k, []).append((case, waiter))
             if not already:
                 to_run.append(case)
-        for members in group_by_twin(to_run):
+        for members in group_by_twin(to_run, self.spec.reference_runs):
             for c in members:
                 self._waiting.setdefault(self.key(c), [])   # incl. an added reference run
             submit([(c, self.key(c)) for c in members], priority)

@@ -17,6 +17,9 @@ A spec file is flat TOML (every key optional; defaults in brackets)::
     bracket      = [0.5, 30.0]              # boundary search bracket, deg, 0 < lo < hi <= 45 [0.5, 30]
     tolerance    = 0.02                     # boundary resolution, deg, 0.001..1              [0.02]
     coarse_points = 24                      # coarse scan amplitudes, geometric in the bracket, 3..200 [24]
+    reference_runs = true                   # run law "off" beside each closed-loop case that has no   [true]
+                                            #   off twin, for max_lateral_deviation_m (as trike sim
+                                            #   does); false: such rows have it null (a cheaper search)
 
 The CLI takes the same keys as flags with comma lists (``--speeds 8,13.9,20``,
 ``--amplitudes 2:5:0.5``); a flag replaces the file's value. Relative paths in a
@@ -51,6 +54,7 @@ class SweepSpec:
     bracket: tuple[float, float] = (0.5, 30.0)
     tolerance: float = 0.02
     coarse_points: int = 24
+    reference_runs: bool = True
     source: str = field(default="<flags>", compare=False)
 
     def as_dict(self) -> dict[str, Any]:
@@ -158,11 +162,11 @@ def _coerce(key: str, v: Any) -> Any:
         if not 0.0 < d <= 3600.0:
             raise SpecError(f"duration: {d:g} s is out of range (allowed: 0 .. 3600 s)")
         return d
-    if key == "boundary":
+    if key in ("boundary", "reference_runs"):
         if isinstance(v, str) and v.lower() in ("true", "false"):
             v = v.lower() == "true"
         if not isinstance(v, bool):
-            raise SpecError(f"boundary: {v!r} is not true or false")
+            raise SpecError(f"{key}: {v!r} is not true or false")
         return v
     if key == "bracket":
         b = _numbers(v, key)

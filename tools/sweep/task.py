@@ -3,7 +3,8 @@
 The group's ``off`` case runs first and its path is the reference for
 ``max_lateral_deviation_m`` of the others, exactly as ``trike sim`` does it
 (``run_with_reference``); if the group has no ``off`` case and needs one, it runs
-one anyway and returns its row too (it is a closed-loop run like any other).
+one anyway and returns its row too (it is a closed-loop run like any other) - unless
+the spec says ``reference_runs = false``: then ``max_lateral_deviation_m`` is null.
 Grouping makes a task long enough that Dask's per-task overhead stays small.
 
 A case that raises becomes an error row (``status = "error"``, ``error`` = the
@@ -34,7 +35,6 @@ def run_group(cases: list[tuple[Case, str]], version: str) -> list[dict]:
     """Run ``cases`` (each with its key); the off case (if any) first. Never raises for a case."""
     ordered = sorted(cases, key=lambda ck: ck[0].law != "off")
     reference = None
-    reference_failed = False
     rows = []
     for case, key in ordered:
         row = case_row(case, key, version)
@@ -43,13 +43,12 @@ def run_group(cases: list[tuple[Case, str]], version: str) -> list[dict]:
             metrics, path = _run_one(case, None if case.law == "off" else reference)
             if case.law == "off":
                 reference = path
-            elif reference_failed:
+            elif reference is None:
                 metrics["max_lateral_deviation_m"] = None  # no reference path to measure it from
             row.update(metrics)
             row["status"], row["error"] = "ok", None
         except Exception as exc:  # a failing case is a result (an error row), not the end of the sweep
             row["status"] = "error"
-            reference_failed |= case.law == "off"
             row["error"] = f"{type(exc).__name__}: {exc}"
             row["traceback"] = traceback.format_exc(limit=6)
         row["run_s"] = round(time.perf_counter() - t0, 4)     # wall, on the worker

@@ -1,12 +1,14 @@
 """The engine on a real (in-process) Dask cluster: rows equal `trike sim`'s, errors become
 rows, --resume runs nothing twice, boundary mode gives the table."""
+from dataclasses import replace
 
 import pytest
-from distributed import Client, LocalCluster
+from distributed import Client
 
 from tools.bench.closed_loop import run_with_reference
 from tools.sweep import task
 from tools.sweep.case import Case
+from tools.sweep.cluster import local_cluster
 from tools.sweep.session import run_session
 from tools.sweep.spec import build_spec
 from tools.sweep.store import ResultStore
@@ -16,7 +18,7 @@ from tools.sweep.store import ResultStore
 def client():
     # threads in this process, so monkeypatching reaches the workers; the scheduler and
     # the worker protocol are Dask's own
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cl:
+    with local_cluster(2, processes=False) as cl:
         with Client(cl) as c:
             yield c
 
@@ -75,3 +77,14 @@ def test_mu_override_reaches_the_plant(client, tmp_path):
     assert res["cases"] == 2
     assert rows[0.9]["rolled_over"] and not rows[0.3]["rolled_over"]   # 0.3 g of grip cannot reach 0.53 g
     assert rows[0.3]["lift_ay_mps2"] is None
+
+
+def test_without_reference_runs_the_lateral_deviation_is_null_not_zero(client, tmp_path):
+    spec = build_spec({"maneuvers": "step-steer", "speeds": "13.9", "amplitudes": "2.0", "laws": "threshold",
+                       "duration": "1.5", "reference_runs": "false"})
+    res = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
+    (row,) = ResultStore(tmp_path).read_rows()
+    assert res["cases"] == 1 and row["law"] == "threshold" and row["max_lateral_deviation_m"] is None
+    with_ref = run_session(replace(spec, reference_runs=True), ResultStore(tmp_path / "r"), client=client,
+                           quiet=True)
+    assert with_ref["cases"] == 2                      # the off twin ran beside it, as trike sim does
