@@ -106,8 +106,8 @@ class Bench:
             self.node = _MemoryNode(self.rcu_bus)
         self.rcu = Rcu(self.rcu_bus, cal, law=law, rate_hz=100.0, contract=contract)
         if codec == "cantools":   # the reference path of the same codec (what the RCU used before)
-            self.rcu._enc = FrameEncoder(contract, fast=False)
-            self.rcu._dec = FrameDecoder(contract, consumed=CONSUMED, fast=False)
+            self.rcu._encoder = FrameEncoder(contract, fast=False)
+            self.rcu._decoder = FrameDecoder(contract, consumed=CONSUMED, fast=False)
         self.enc = FrameEncoder(contract)
         self.gain = BicycleModel(cal.vehicle).steady_state_yaw_rate(1.0, 13.9)
         self.k = 0
@@ -208,7 +208,7 @@ def _timer_cost() -> float:
 _STAGES = {
     "rx": [("", "_drain")],
     "recv": [("_bus", "recv")],
-    "decode": [("_dec", "decode")],
+    "decode": [("_decoder", "decode")],
     "on_frame": [("_val", "on_frame")],
     "evaluate": [("_val", "evaluate")],
     "plausibility": [("_val", "plausibility")],
@@ -217,7 +217,7 @@ _STAGES = {
     "filterpy": [("_est.kf", "predict"), ("_est.kf", "update")],
     "process": [("", "_process")],
     "tx": [("", "_transmit")],
-    "encode": [("_enc", "encode")],
+    "encode": [("_encoder", "encode")],
     "send": [("_bus", "send")],
 }
 

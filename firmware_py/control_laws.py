@@ -39,6 +39,21 @@ class LawInput(NamedTuple):
     slip_right: float = 0.0
 
 
+def rear_wheel_slips(front: float, rear_left: float, rear_right: float) -> tuple[float, float]:
+    """Longitudinal slip of each rear wheel, ``(v_ref - v_wheel) / v_ref`` clamped to
+    [0, 1], against the unbraked front wheel's speed ``v_ref`` (m/s, at least 1 m/s so
+    that a near stop does not divide by ~0). 0: rolling freely; 1: locked."""
+    # min(max(x, 0.0), 1.0) written out the builtins' way (the first argument on ties)
+    v_ref = 1.0 if 1.0 > front else front
+    slip_l = (v_ref - rear_left) / v_ref
+    slip_l = 0.0 if 0.0 > slip_l else slip_l
+    slip_l = 1.0 if 1.0 < slip_l else slip_l
+    slip_r = (v_ref - rear_right) / v_ref
+    slip_r = 0.0 if 0.0 > slip_r else slip_r
+    slip_r = 1.0 if 1.0 < slip_r else slip_r
+    return slip_l, slip_r
+
+
 class ControlLaw(Protocol):
     name: str
     code: int

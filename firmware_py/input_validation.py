@@ -32,6 +32,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from dbc.codec import Contract, DecodedFrame, DecodeStatus
 from dbc.e2e import E2EReceiver, E2EState
@@ -186,6 +187,26 @@ class _Debounced:
         return self.fault
 
 
+class Inputs(NamedTuple):
+    """The last accepted value of every signal the RCU uses, as of one cycle (SI units:
+    rad, rad/s, m/s^2, m/s; pressures in bar). A value is only to be used when its
+    message is valid (:attr:`Health.valid`); before any frame it reads 0.
+    ``speed`` is :meth:`InputValidator.speed`; ``imu_fresh``: an IMU frame was
+    accepted in this cycle (a new measurement for the filter)."""
+
+    steer_angle: float
+    yaw_rate: float
+    accel_lat: float
+    accel_long: float
+    wheel_front: float
+    wheel_rear_left: float
+    wheel_rear_right: float
+    pressure_left: float
+    pressure_right: float
+    speed: float
+    imu_fresh: bool
+
+
 @dataclass
 class Health:
     """Result of :meth:`InputValidator.evaluate` for one cycle."""
@@ -194,9 +215,9 @@ class Health:
     faults: int                    # RcuFaults bits set by validation
     critical: bool                 # a required input is lost or wrong -> FAILSAFE
     degraded: bool                 # a warning-level problem -> DEGRADED
-    steer_suspect: bool            # yaw rate disagrees with the steering model
     all_seen: bool                 # every required message has been valid at least once
     reasons: list[str]
+    inputs: Inputs                 # the validated values (use each only if its message is valid)
     new_timeouts: list[str] = field(default_factory=list)   # messages lost in this cycle
 
     @property
@@ -210,7 +231,7 @@ class InputValidator:
     def __init__(self, cal: Calibration, contract: Contract) -> None:
         self.cal = cal
         vc = cal.validation
-        self.v = vc
+        self.params = vc
         checks = {
             "Steering": [_Check("SteerAngle", -vc.steer_angle_max, vc.steer_angle_max, vc.steer_angle_rate_max),
                          _Check("SteerRate", -vc.steer_rate_max, vc.steer_rate_max, math.inf)],
@@ -310,9 +331,6 @@ class InputValidator:
         return kind
 
     # --- per cycle -------------------------------------------------------------------
-    def value(self, message: str, signal: str, default: float = 0.0) -> float:
-        return self.monitors[message].values.get(signal, default)
-
     def evaluate(self, now: float) -> Health:
         """Timeouts, E2E state, content faults and stuck signals at cycle time ``now``."""
         faults = 0
@@ -374,10 +392,21 @@ class InputValidator:
                 faults |= F_ACTUATOR
                 degraded = True
                 reasons.append("brake unit reports command timeout/rejection")
-        return Health(valid, faults, critical, degraded, False, all_seen, reasons, new_timeouts)
+        return Health(valid, faults, critical, degraded, all_seen, reasons, self._snapshot(), new_timeouts)
+
+    def _snapshot(self) -> Inputs:
+        mons = self.monitors
+        steer, imu = mons["Steering"].values, mons["Imu"].values
+        wheels, brakes = mons["WheelSpeeds"].values, mons["BrakeStatus"].values
+        get = dict.get
+        return Inputs(get(steer, "SteerAngle", 0.0), get(imu, "YawRate", 0.0), get(imu, "AccelLat", 0.0),
+                      get(imu, "AccelLong", 0.0), get(wheels, "WheelSpeedFront", 0.0),
+                      get(wheels, "WheelSpeedRearLeft", 0.0), get(wheels, "WheelSpeedRearRight", 0.0),
+                      get(brakes, "PressureLeft", 0.0), get(brakes, "PressureRight", 0.0),
+                      self.speed(), mons["Imu"].fresh)
 
     def _feed_stuck(self, now: float) -> None:
-        vc = self.v
+        vc = self.params
         mons = self.monitors
         imu, steer, wss = mons["Imu"], mons["Steering"], mons["WheelSpeeds"]
         v = self.speed()
@@ -424,10 +453,6 @@ class InputValidator:
                 elif stuck:
                     stuck.discard(name)
 
-    def _judge(self, name: str, s: _Stuck, now: float, witness_moved: bool) -> None:
-        if witness_moved and now - s.since >= self.v.stuck_time - 1e-9:
-            self.stuck_signals.add(name)
-
     def speed(self) -> float:
         """Vehicle speed from the wheel speeds: the front wheel (not driven, never braked
         by the RCU, never the lifting one; the paper takes v_wf ~ v_CoG), unless it reads
@@ -448,7 +473,7 @@ class InputValidator:
                      pressure_max_bar: float) -> tuple[bool, bool]:
         """Yaw-rate plausibility (step 5). ``dm`` is this cycle's discrete model (or
         None below the minimum speed). Returns (imu_inconsistent, steer_suspect)."""
-        vc = self.v
+        vc = self.params
         imu, steer = self.monitors["Imu"], self.monitors["Steering"]
         if not (speed_ok and dm is not None and imu.values and steer.values):
             self.yaw_vs_accel.reset()

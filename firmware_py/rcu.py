@@ -5,13 +5,16 @@ Each :meth:`Rcu.cycle` (or each valid ``Sync`` in lock-step, :meth:`Rcu.service_
 1. RX: drain the bus without blocking; every frame is decoded once
    (``dbc.codec.FrameDecoder``); the newest accepted frame of each message is kept,
    everything else is counted per message and per kind (``counters``).
-2. validate (input_validation.py): timeouts, E2E state, content, stuck, plausibility.
-   Validity is decided here, once; the rest of the cycle trusts it.
-3. estimate (state_estimator.py): LPV Kalman filter on [beta, psi_dot].
-4. rollover index (rollover_index.py): eq. (29), eq. (26), and their fusion.
-5. supervise (supervisor.py), then control (control_laws.py) and allocation
-   (brake_allocation.py) -- or, without valid inputs, a ramp of the demand to zero.
-6. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter), ``RcuStatus``,
+2. validate (:meth:`Rcu._validate`, input_validation.py): timeouts, E2E state, content,
+   stuck, plausibility. Validity is decided here, once; ``InputValidator.evaluate``
+   returns the validated values (:class:`~.input_validation.Inputs`) and the rest of
+   the cycle uses only those.
+3. estimate (:meth:`Rcu._estimate_state`, state_estimator.py): LPV Kalman filter on
+   [beta, psi_dot]; rollover index (rollover_index.py): eq. (29), eq. (26), and their fusion.
+4. command (:meth:`Rcu._command`): supervise (supervisor.py, which also holds the
+   loop's warnings), then control (control_laws.py, wheel slips included) and
+   allocation (brake_allocation.py) -- or, without valid inputs, a ramp of the demand to zero.
+5. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter), ``RcuStatus``,
    ``RcuEstimate``, E2E-protected, every cycle, whatever arrived.
 
 Nothing raises out of a cycle: an internal error is counted, forces FAILSAFE (the
@@ -36,13 +39,13 @@ from dbc.codec import Contract, DecodedFrame, DecodeStatus, FrameDecoder, FrameE
 from .bicycle_model import BicycleModel
 from .brake_allocation import BrakeAllocator
 from .calibration import Calibration
-from .control_laws import LAW_CODES, LawInput, make_law
-from .input_validation import CONSUMED, F_YAW, Fault, InputValidator
-
-F_LOW_SPEED, F_DEADLINE, F_SYNC = int(Fault.LOW_SPEED), int(Fault.DEADLINE_OVERRUN), int(Fault.SYNC_LOST)
+from .control_laws import LAW_CODES, LawInput, make_law, rear_wheel_slips
+from .input_validation import CONSUMED, F_YAW, Fault, Health, InputValidator
 from .rollover_index import RolloverIndex, fuse
 from .state_estimator import FilterState, StateEstimator
-from .supervisor import Mode, SpeedGate, Supervisor
+from .supervisor import CycleWarnings, Mode, SpeedGate, Supervisor, WarningHold
+
+F_LOW_SPEED, F_DEADLINE, F_SYNC = int(Fault.LOW_SPEED), int(Fault.DEADLINE_OVERRUN), int(Fault.SYNC_LOST)
 
 # Sync statuses whose CRC was good: each new SyncCounter among them is a control tick
 _SYNC_TICKS = (DecodeStatus.OK, DecodeStatus.COUNTER_JUMP, DecodeStatus.COUNTER_REPEATED)
@@ -51,7 +54,6 @@ _NOT_CONSUMED, _BUS_STATUSES = DecodeStatus.NOT_CONSUMED, (DecodeStatus.ERROR_FR
 _RUNNING, _DIVERGED = FilterState.RUNNING, FilterState.DIVERGED
 
 RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 1000.0
-WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
 MAX_FRAMES_PER_DRAIN = 2000  # a flooding bus cannot starve the cycle (the rest waits)
 MAX_PENDING = 4096
 
@@ -67,6 +69,39 @@ class EstimateValues(NamedTuple):
 
 
 _NAN_ESTIMATE = EstimateValues(math.nan, math.nan, math.nan, math.nan, math.nan)
+
+
+class _Cycle:
+    """What one cycle has established so far, handed from validate to estimate to
+    command: the validator's health and inputs, the speed gate, this cycle's model, and
+    the verdict (fault bits, critical/degraded, reasons) that each step may add to."""
+
+    __slots__ = ("now", "dt", "health", "speed", "speed_ok", "sensors_ok", "brakes_ok", "brake_moment", "dm",
+                 "faults", "critical", "degraded", "use_measured", "reasons")
+
+    def __init__(self, now: float, dt: float, health: Health) -> None:
+        self.now, self.dt, self.health = now, dt, health
+        self.faults = health.faults
+        self.critical, self.degraded = health.critical, health.degraded
+        self.use_measured = False            # the law should use the measurements, not the estimate
+        self.reasons = list(health.reasons)
+
+
+def frames_rejected(counters: dict[str, dict[str, int]]) -> int:
+    """THE count of rejected frames, from :attr:`Rcu.counters` (or a summary's
+    ``counters``): frames of the messages the RCU consumes that it received and did not
+    use, because they failed a transport check (CRC, alive counter, DLC, range) or a
+    content check (range, rate, sensor status) -- ``received - accepted - superseded``
+    per consumed message. Not rejections, and counted apart: ``superseded`` frames (valid,
+    but a newer one came in the same cycle), frames of messages the RCU does not consume
+    (``not_consumed``, e.g. the bench's PlantTruth), unknown IDs (``unknown``), error
+    frames (``bus``) and frames dropped from a full queue (``rcu.pending_overflow``)."""
+    total = 0
+    for name in CONSUMED:
+        per = counters.get(name)
+        if per:
+            total += per.get("received", 0) - per.get("accepted", 0) - per.get("superseded", 0)
+    return total
 
 
 class Rcu:
@@ -87,8 +122,8 @@ class Rcu:
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
         self.contract = contract or load_contract()
-        self._enc = FrameEncoder(self.contract)
-        self._dec = FrameDecoder(self.contract, consumed=CONSUMED)
+        self._encoder = FrameEncoder(self.contract)
+        self._decoder = FrameDecoder(self.contract, consumed=CONSUMED)
         self._val = InputValidator(calibration, self.contract)
         self._model = BicycleModel(calibration.vehicle)
         self._est = StateEstimator(calibration)
@@ -103,14 +138,12 @@ class Rcu:
         self._counters: dict[str, dict[str, int]] = {}
         self._last_now: float | None = None
         self._deadline_misses = 0
-        self._misses_seen = 0
-        self._sync_jumps_seen = 0
         self._sync_lost_pending = False
         self._last_sync_tick: int | None = None
         self._ran = 0
-        self._deadline_until = -math.inf
-        self._sync_lost_until = -math.inf
-        self._diverged_until = -math.inf
+        self._warnings = CycleWarnings()
+        self._diverged = WarningHold(calibration.supervisor.recovery_time)
+        self._tyre_friction = calibration.estimator.tyre_friction
         self._fault_bits = 0
         self._demand = (0.0, 0.0)
         self._estimate = _NAN_ESTIMATE
@@ -141,10 +174,8 @@ class Rcu:
 
     @property
     def frames_rejected(self) -> int:
-        """Frames received but not used (not counting ``superseded`` ones)."""
-        skip = {"received", "accepted", "superseded", "timeout", "exception", "send_error",
-                "pending_overflow"}
-        return sum(n for per in self._counters.values() for k, n in per.items() if k not in skip)
+        """:func:`frames_rejected` of this RCU's counters."""
+        return frames_rejected(self._counters)
 
     @property
     def deadline_misses(self) -> int:
@@ -229,7 +260,7 @@ class Rcu:
                 return
 
     def _ingest(self, msg: can.Message, sync: bool) -> None:
-        res = self._dec.decode(msg)
+        res = self._decoder.decode(msg)
         name = res.name
         status = res.status
         if name is None or status is _NOT_CONSUMED:
@@ -277,20 +308,56 @@ class Rcu:
         self._transmit(now)
 
     def _process(self, now: float) -> None:
-        cal = self.cal
+        """One cycle's decisions: validate, estimate, command (module docstring)."""
+        c = self._validate(now, self._step_time(now))
+        self._estimate_state(c)
+        self._command(c)
+
+    def _step_time(self, now: float) -> float:
+        """Time since the last cycle (s): the nominal period at the first one, 0 for a
+        non-finite or backwards clock, at most 100 ms (after a long gap the rate limits
+        and the filter see no more)."""
         last = self._last_now
         dt = self.period if last is None else now - last
         if not math.isfinite(dt) or dt < 0:
             dt = 0.0
-        if dt > 0.1:  # after a long gap, rate limits and the filter see at most 100 ms
+        if dt > 0.1:
             dt = 0.1
         self._last_now = now
-        val = self._val
-        mons = val.monitors
+        return dt
 
-        # 1-2. RX frames in arrival order, then the cycle-level checks
+    # --- 1-2. validate ---------------------------------------------------------------
+    def _validate(self, now: float, dt: float) -> _Cycle:
+        """Frames in arrival order, the cycle-level checks, the speed gate, this cycle's
+        model (ZOH at v, brake moment) and the yaw-rate plausibility."""
+        val = self._val
         val.start_cycle()
-        on_frame = val.on_frame
+        self._take_frames(now)
+        health = val.evaluate(now)
+        for n in health.new_timeouts:
+            self._count(n, "timeout")
+        c = _Cycle(now, dt, health)
+        valid, inp = health.valid, health.inputs
+        wss_ok = valid["WheelSpeeds"]
+        c.brakes_ok = brakes_ok = valid["BrakeStatus"]
+        c.sensors_ok = sensors_ok = valid["Steering"] and valid["Imu"] and wss_ok
+        c.speed = v = self._speed = inp.speed if wss_ok else 0.0
+        c.speed_ok = speed_ok = self._gate.update(v)
+        if wss_ok and not speed_ok:
+            c.faults |= F_LOW_SPEED
+        # yaw moment the brakes actually produce (eq. 10), from BrakeStatus; without it
+        # the last demand (it only feeds the filter: FAILSAFE anyway)
+        p_l, p_r = (inp.pressure_left, inp.pressure_right) if brakes_ok else self._demand
+        # 380 P per wheel, but no more than the tyre can transmit
+        c.brake_moment = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(inp.accel_lat),
+                                                         self._rear_load, self._tyre_friction)
+        c.dm = self._model.zoh(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
+        self._check_plausibility(c, p_l if p_l >= p_r else p_r)   # max(p_l, p_r)
+        return c
+
+    def _take_frames(self, now: float) -> None:
+        """Every pending frame through the validator, counted per message and kind."""
+        on_frame = self._val.on_frame
         counters = self._counters
         for res in self._pending:
             kind = on_frame(res, now)
@@ -300,123 +367,87 @@ class Rcu:
             per["received"] = per.get("received", 0) + 1
             per[kind] = per.get(kind, 0) + 1
         self._pending.clear()
-        health = val.evaluate(now)
-        for n in health.new_timeouts:
-            self._count(n, "timeout")
-        valid = health.valid
-        faults = health.faults
-        critical, degraded = health.critical, health.degraded
-        reasons = list(health.reasons)
 
-        wss_ok, imu_ok, steer_ok, bs_ok = (valid["WheelSpeeds"], valid["Imu"], valid["Steering"],
-                                           valid["BrakeStatus"])
-        v = val.speed() if wss_ok else 0.0
-        self._speed = v
-        speed_ok = self._gate.update(v) if wss_ok else self._gate.update(0.0)
-        if wss_ok and not speed_ok:
-            faults |= F_LOW_SPEED
-        # yaw moment the brakes actually produce (eq. 10), from BrakeStatus
-        if bs_ok:
-            bsv = mons["BrakeStatus"].values
-            p_l, p_r = bsv["PressureLeft"], bsv["PressureRight"]
-        else:
-            p_l, p_r = self._demand   # only feeds the filter; FAILSAFE anyway
-        sensors_ok = steer_ok and imu_ok and wss_ok
-        imu = mons["Imu"]
-        imu_v = imu.values
-        delta = mons["Steering"].values.get("SteerAngle", 0.0)
-        r_meas, ay_meas = imu_v.get("YawRate", 0.0), imu_v.get("AccelLat", 0.0)
-        ri = self._ri
-        # the filter's input: 380 P per wheel, but no more than the tyre can transmit
-        m_brake = self._alloc.tyre_limited_moment(p_l, p_r, ri.from_accel(ay_meas), self._rear_load,
-                                                  cal.estimator.tyre_friction)
-        dm = self._model.zoh(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
+    def _check_plausibility(self, c: _Cycle, pressure_max_bar: float) -> None:
+        """Yaw rate against a_y / v (an IMU that disagrees with itself: critical) and
+        against the steering model (DEGRADED, and the law uses the measurements)."""
+        if not c.sensors_ok:
+            self._val.plausibility(c.now, c.dt, False, None, 0.0, 0.0)   # resets the residuals
+            return
+        bad_a, bad_s = self._val.plausibility(c.now, c.dt, c.speed_ok, c.dm, c.brake_moment, pressure_max_bar)
+        if bad_a:
+            c.faults |= F_YAW
+            c.critical = True
+            c.reasons.append("yaw rate disagrees with a_y / v")
+        if bad_s:
+            c.faults |= F_YAW
+            c.degraded = c.use_measured = True
+            c.reasons.append("yaw rate disagrees with the steering model")
 
-        # 5 (validation part). plausibility of the yaw rate
-        if sensors_ok:
-            bad_a, bad_s = val.plausibility(now, dt, speed_ok, dm, m_brake, max(p_l, p_r))
-            if bad_a:
-                faults |= F_YAW
-                critical = True
-                reasons.append("yaw rate disagrees with a_y / v")
-            if bad_s:
-                faults |= F_YAW
-                degraded = True
-                reasons.append("yaw rate disagrees with the steering model")
-        else:
-            bad_s = False
-            val.plausibility(now, dt, False, None, 0.0, 0.0)
-
-        # 3. estimate
-        if sensors_ok and dt > 0:
-            z = (r_meas, ay_meas) if imu.fresh else None
-            est = self._est.step(dt, v, delta, m_brake, z, active=speed_ok, dm=dm)
-        elif sensors_ok:
+    # --- 3-4. estimate ---------------------------------------------------------------
+    def _estimate_state(self, c: _Cycle) -> None:
+        """Kalman filter step (or hold/invalidate), its divergence hold, and the
+        rollover indices eq. (29), eq. (26) and their fusion."""
+        inp = c.health.inputs
+        if c.sensors_ok and c.dt > 0:
+            z = (inp.yaw_rate, inp.accel_lat) if inp.imu_fresh else None
+            est = self._est.step(c.dt, c.speed, inp.steer_angle, c.brake_moment, z, active=c.speed_ok, dm=c.dm)
+        elif c.sensors_ok:
             est = self._est.current()
         else:
             est = self._est.invalidate()
-        est_state = self._filter_state = est.state
-        if est_state is _DIVERGED:
-            self._diverged_until = now + cal.supervisor.recovery_time
-            reasons.append("filter diverged (reset)")
-        estimator_suspect = now < self._diverged_until
-
-        # 4. rollover index
-        if sensors_ok:
-            ax = imu_v.get("AccelLong", 0.0) if self._ri_ax else 0.0
-            ri_meas = ri.from_accel(ay_meas, ax)
-            if est_state is _RUNNING:
-                ri_mod = ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, delta, v), ax)
-            else:
-                ri_mod = ri_meas
-            ri_ctl = fuse(ri_mod, ri_meas)
-            self._estimate = EstimateValues(est.beta, est.yaw_rate, ri_mod, ri_meas, ri_ctl)
-        else:
+        state = self._filter_state = est.state
+        diverged = state is _DIVERGED
+        if diverged:
+            c.reasons.append("filter diverged (reset)")
+        if self._diverged.update(c.now, diverged):   # the estimate is suspect for recovery_time
+            c.degraded = c.use_measured = True
+        if not c.sensors_ok:
             self._estimate = _NAN_ESTIMATE
+            return
+        ri = self._ri
+        ax = inp.accel_long if self._ri_ax else 0.0
+        ri_meas = ri.from_accel(inp.accel_lat, ax)
+        if state is _RUNNING:
+            ri_mod = ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, inp.steer_angle, c.speed), ax)
+        else:
+            ri_mod = ri_meas
+        self._estimate = EstimateValues(est.beta, est.yaw_rate, ri_mod, ri_meas, fuse(ri_mod, ri_meas))
 
-        # warnings held for a while: deadline overruns, lost Sync ticks
-        if self._deadline_misses > self._misses_seen:
-            self._deadline_until = now + WARNING_HOLD
-        self._misses_seen = self._deadline_misses
-        if val.sync_jumps > self._sync_jumps_seen or self._sync_lost_pending:
-            self._sync_lost_until = now + WARNING_HOLD
-        self._sync_jumps_seen = val.sync_jumps
+    # --- 5. supervise, control, allocate ---------------------------------------------
+    def _command(self, c: _Cycle) -> None:
+        """The loop's own warnings, the supervisor's decision, then the law and the
+        allocation -- or, without control, the demand ramped to zero."""
+        deadline, sync_lost = self._warnings.update(c.now, self._deadline_misses, self._val.sync_jumps,
+                                                    self._sync_lost_pending)
         self._sync_lost_pending = False
-        if now < self._deadline_until:
-            faults |= F_DEADLINE
-            degraded = True
-        if now < self._sync_lost_until:
-            faults |= F_SYNC
-            degraded = True
-        degraded = degraded or estimator_suspect
-
-        # 5. supervise, control, allocate
-        dec = self._sup.step(now, dt, critical=critical, all_seen=health.all_seen, degraded=degraded,
-                             use_measured=bad_s or estimator_suspect, speed_ok=speed_ok,
-                             reason="; ".join(reasons) if reasons else "")
-        if dec.control and sensors_ok and bs_ok:
-            e = self._estimate
-            wv = mons["WheelSpeeds"].values
-            # slips clamped to [0, 1]: min(max(x, 0.0), 1.0) the builtins' way (first on ties)
-            v_ref = wv.get("WheelSpeedFront", v)    # the unbraked front wheel, at least 1 m/s
-            v_ref = 1.0 if 1.0 > v_ref else v_ref
-            slip_l = (v_ref - wv.get("WheelSpeedRearLeft", v_ref)) / v_ref
-            slip_l = 0.0 if 0.0 > slip_l else slip_l
-            slip_l = 1.0 if 1.0 < slip_l else slip_l
-            slip_r = (v_ref - wv.get("WheelSpeedRearRight", v_ref)) / v_ref
-            slip_r = 0.0 if 0.0 > slip_r else slip_r
-            slip_r = 1.0 if 1.0 < slip_r else slip_r
-            if dec.use_measured:
-                inp = LawInput(r_meas, e.ri_measured, v, slip_l, slip_r)
-            else:
-                inp = LawInput(e.yaw_rate, e.ri_control, v, slip_l, slip_r)
-            req = self._law.step(inp, dt)
-            self._demand = self._alloc.step(req, dt, dec.pressure_scale)
+        if deadline:
+            c.faults |= F_DEADLINE
+            c.degraded = True
+        if sync_lost:
+            c.faults |= F_SYNC
+            c.degraded = True
+        reasons = c.reasons
+        decision = self._sup.step(c.now, c.dt, critical=c.critical, all_seen=c.health.all_seen,
+                                  degraded=c.degraded, use_measured=c.use_measured, speed_ok=c.speed_ok,
+                                  reason="; ".join(reasons) if reasons else "")
+        if decision.control and c.sensors_ok and c.brakes_ok:
+            request = self._law.step(self._law_input(c, decision.use_measured), c.dt)
+            self._demand = self._alloc.step(request, c.dt, decision.pressure_scale)
         else:
             self._law.reset()
-            self._demand = self._alloc.ramp_to_zero(dt)
-        self._fault_bits = int(faults) & 0xFFFF
+            self._demand = self._alloc.ramp_to_zero(c.dt)
+        self._fault_bits = int(c.faults) & 0xFFFF
         self.reasons = reasons
+
+    def _law_input(self, c: _Cycle, use_measured: bool) -> LawInput:
+        """The law's view: the estimate, or the measurements when the supervisor says
+        the estimate is suspect; the rear wheel slips for its slip limiter."""
+        inp, e = c.health.inputs, self._estimate
+        slip_l, slip_r = rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right)
+        if use_measured:
+            return LawInput(inp.yaw_rate, e.ri_measured, c.speed, slip_l, slip_r)
+        return LawInput(e.yaw_rate, e.ri_control, c.speed, slip_l, slip_r)
 
     def _transmit(self, now: float) -> None:
         mode = int(self._sup.mode)
@@ -432,7 +463,7 @@ class Rcu:
             ("RcuEstimate", {"BetaEst": e.beta, "YawRateEst": e.yaw_rate, "RiModel": e.ri_model,
                              "RiMeasured": e.ri_measured}),
         )
-        send, encode = self._bus.send, self._enc.encode
+        send, encode = self._bus.send, self._encoder.encode
         for name, values in frames:
             try:
                 send(encode(name, values, timestamp=now))

@@ -21,10 +21,13 @@
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from .calibration import Calibration
+
+WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
 
 
 class Mode(enum.IntEnum):
@@ -57,6 +60,43 @@ class SpeedGate:
         elif not self.on and v >= self.hi:
             self.on = True
         return self.on
+
+
+class WarningHold:
+    """A warning that stays raised for ``hold`` s after its last event (an event seen
+    in one cycle, e.g. a missed deadline, is still reported for a while after it)."""
+
+    __slots__ = ("hold", "until")
+
+    def __init__(self, hold: float) -> None:
+        self.hold = hold
+        self.until = -math.inf
+
+    def update(self, now: float, event: bool) -> bool:
+        """Raised at ``now`` (s)? ``event``: the condition occurred in this cycle."""
+        if event:
+            self.until = now + self.hold
+        return now < self.until
+
+
+class CycleWarnings:
+    """The loop's own warnings, held for ``WARNING_HOLD`` (DEGRADED meanwhile): a new
+    deadline miss (RcuFaults bit 14), a jump of the SyncCounter or a Sync lost by the
+    lock-step runner (bit 15)."""
+
+    def __init__(self) -> None:
+        self.deadline = WarningHold(WARNING_HOLD)
+        self.sync_lost = WarningHold(WARNING_HOLD)
+        self._misses_seen = 0
+        self._sync_jumps_seen = 0
+
+    def update(self, now: float, deadline_misses: int, sync_jumps: int, sync_lost: bool) -> tuple[bool, bool]:
+        """(deadline overrun flagged, Sync lost flagged) at ``now``; the counts are running totals."""
+        missed = deadline_misses > self._misses_seen
+        self._misses_seen = deadline_misses
+        jumped = sync_jumps > self._sync_jumps_seen or sync_lost
+        self._sync_jumps_seen = sync_jumps
+        return self.deadline.update(now, missed), self.sync_lost.update(now, jumped)
 
 
 @dataclass

@@ -88,3 +88,11 @@ def test_threshold_slip_limiter_cuts_a_locking_wheel():
     for _ in range(50):
         left, right = alloc.step(r, DT)
     assert left == 0.0 and right == pytest.approx(r.cap_right_bar)
+
+
+def test_rear_wheel_slips_against_the_front_wheel():
+    from firmware_py.control_laws import rear_wheel_slips
+    assert rear_wheel_slips(10.0, 10.0, 10.0) == (0.0, 0.0)
+    assert rear_wheel_slips(10.0, 8.0, 0.0) == pytest.approx((0.2, 1.0))
+    assert rear_wheel_slips(10.0, 12.0, 10.0) == (0.0, 0.0)          # a faster wheel is not slip
+    assert rear_wheel_slips(0.5, 0.0, 0.25) == pytest.approx((1.0, 0.75))   # v_ref at least 1 m/s

@@ -39,9 +39,9 @@ def test_rcu_on_the_fast_codec_sends_what_it_sends_on_cantools():
     rnd = random.Random(4)
     benches = [Bench(law="threshold"), Bench(law="threshold")]
     ref = benches[1].rcu
-    ref._enc = FrameEncoder(CONTRACT, fast=False)
-    ref._dec = FrameDecoder(CONTRACT, consumed=CONSUMED, fast=False)
-    assert benches[0].rcu._dec._fast and not ref._dec._fast
+    ref._encoder = FrameEncoder(CONTRACT, fast=False)
+    ref._decoder = FrameDecoder(CONTRACT, consumed=CONSUMED, fast=False)
+    assert benches[0].rcu._decoder._fast and not ref._decoder._fast
     enc = FrameEncoder(CONTRACT, fast=False)
     modes, peak = set(), 0.0
     try:

@@ -130,3 +130,21 @@ def test_yaw_vs_accel_plausibility():
         f.cycle(imu={"YawRate": 0.5, "AccelLat": 0.0})          # turning hard with no a_y
         bad, _ = f.val.plausibility(f.t, T, True, m.discretize(10.0, T), 0.0, 50.0)
     assert bad
+
+
+def test_evaluate_returns_the_validated_values():
+    f = Feed()
+    imu = {"YawRate": 0.12, "AccelLat": 1.5, "AccelLong": -0.4}
+    steer = {"SteerAngle": 0.03, "SteerRate": 0.0}
+    wss = {"WheelSpeedFront": 10.0, "WheelSpeedRearLeft": 9.5, "WheelSpeedRearRight": 10.25}
+    brake = {"PressureLeft": 0.0, "PressureRight": 12.5}
+    h, _ = f.cycle(imu=imu, steer=steer, wss=wss, brake=brake)
+    inp = h.inputs
+    assert inp.yaw_rate == pytest.approx(0.12, abs=1e-3) and inp.accel_lat == pytest.approx(1.5, abs=0.01)
+    assert inp.accel_long == pytest.approx(-0.4, abs=0.01) and inp.steer_angle == pytest.approx(0.03, abs=1e-3)
+    assert (inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right) == pytest.approx((10.0, 9.5, 10.25), abs=0.01)
+    assert (inp.pressure_left, inp.pressure_right) == pytest.approx((0.0, 12.5), abs=0.1)
+    assert inp.speed == f.val.speed() == pytest.approx(10.0, abs=0.01) and inp.imu_fresh
+    # no IMU frame this cycle: the last accepted values stay, but they are not fresh
+    h, _ = f.cycle(steer=steer, wss=wss, brake=brake, skip=("Imu",))
+    assert h.inputs.yaw_rate == inp.yaw_rate and not h.inputs.imu_fresh

@@ -233,3 +233,23 @@ def test_firmware_never_imports_plant_sim():
             "bad = [m for m in sys.modules if m.split('.')[0] in ('plant_sim', 'tools')];"
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], cwd=root.parent).returncode == 0
+
+
+def test_frames_rejected_counts_consumed_frames_not_used_only():
+    """One definition (firmware_py.rcu.frames_rejected): a CRC error and an
+    out-of-range frame of a consumed message are rejections; a frame of a message the
+    RCU does not consume (the bench's PlantTruth) and a superseded frame are not."""
+    from firmware_py.rcu import frames_rejected
+    enc = FrameEncoder(CONTRACT)
+    truth_name = "PlantTruthC"
+    truth = enc.encode(truth_name, {"PosX": 1.0, "PosY": 0.0, "AccelLatTrue": 0.0}, timestamp=0.0)
+    with Bench("paper") as b:
+        warm(b, 30)
+        b.step(extra=[truth] * 3)
+        assert b.rcu.counters[truth_name]["not_consumed"] == 3 and b.rcu.frames_rejected == 0
+        bad = enc.encode("Imu", {"YawRate": 0.2, "AccelLat": 2.78, "AccelLong": 0.0, "ImuStatus": 0}, timestamp=0.0)
+        bad.data = bytearray(bad.data)
+        bad.data[0] ^= 0xFF          # CRC broken
+        b.step(extra=[bad])
+        assert b.rcu.frames_rejected == 1 == frames_rejected(b.rcu.summary()["counters"])
+        assert b.rcu.summary()["frames_rejected"] == 1

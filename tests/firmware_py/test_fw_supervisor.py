@@ -68,3 +68,22 @@ def test_force_failsafe():
 def test_speed_gate_hysteresis():
     g = SpeedGate(3.0, 0.5)
     assert [g.update(v) for v in (2.0, 3.2, 3.6, 3.2, 2.9, 3.4, 3.5)] == [False, False, True, True, False, False, True]
+
+
+def test_warning_hold_stays_raised_for_its_hold_time():
+    from firmware_py.supervisor import WarningHold
+    w = WarningHold(1.0)
+    assert not w.update(0.0, False)
+    assert w.update(0.5, True) and w.update(1.49, False) and not w.update(1.5, False)
+    assert w.update(2.0, True) and w.update(2.9, False)
+
+
+def test_cycle_warnings_flag_new_misses_and_sync_jumps_only():
+    from firmware_py.supervisor import WARNING_HOLD, CycleWarnings
+    cw = CycleWarnings()
+    assert cw.update(0.0, 0, 0, False) == (False, False)
+    assert cw.update(0.1, 2, 0, False) == (True, False)          # two new misses
+    assert cw.update(0.1 + WARNING_HOLD, 2, 0, False) == (False, False)   # no new one: the hold ran out
+    assert cw.update(2.0, 2, 1, False) == (False, True)          # a SyncCounter jump
+    assert cw.update(3.5, 2, 1, True) == (False, True)           # a Sync lost by the runner
+    assert cw.update(4.5, 2, 1, False) == (False, False)

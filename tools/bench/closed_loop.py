@@ -79,16 +79,6 @@ def _drain(bus: can.BusABC, into: list[can.Message]) -> None:
         into.append(m)
 
 
-def rejected_frames(counters: dict) -> int:
-    """Frames the RCU did not accept, from its per-message, per-kind counters."""
-    total = 0
-    for per_kind in counters.values():
-        if isinstance(per_kind, dict):
-            total += sum(v for k, v in per_kind.items()
-                         if k not in ("ok", "accepted", "received", "not_consumed"))
-    return total
-
-
 BusWrapper = Callable[[can.BusABC], can.BusABC]
 
 
@@ -131,7 +121,7 @@ def run_closed_loop(cfg: SimConfig, reference_path=None,
         _drain(log_bus, frames)
         metrics, series = summarize(frames, reference_path, contract)
         counters = dict(rcu.counters)
-        metrics["frames_rejected"] = rejected_frames(counters)
+        metrics["frames_rejected"] = rcu.frames_rejected   # its one definition: firmware_py.rcu.frames_rejected
         outcome = str(getattr(plant, "outcome", ""))
         metrics["outcome"] = outcome
         return SimResult(cfg, metrics, series, frames, counters, outcome)

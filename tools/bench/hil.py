@@ -21,7 +21,7 @@ import numpy as np
 
 from dbc.bus import open_bus
 
-from tools.bench.closed_loop import SimConfig, rejected_frames, run_closed_loop
+from tools.bench.closed_loop import SimConfig, run_closed_loop
 from tools.bench.process_group import ProcessGroup, child_env, python_module_argv
 from tools.bench.recorder import Recorder
 from tools.bench.run_summary import summarize
@@ -212,7 +212,8 @@ def run(args: argparse.Namespace) -> int:
     metrics, _ = summarize(frames, (ref.series.x, ref.series.y) if ref else None)
     ctrl = rep.get("controller") or {}
     if isinstance(ctrl.get("counters"), dict):
-        metrics["frames_rejected"] = rejected_frames(ctrl["counters"])
+        from firmware_py.rcu import frames_rejected
+        metrics["frames_rejected"] = frames_rejected(ctrl["counters"])
     if isinstance(ctrl.get("deadline_misses"), int):
         metrics["deadline_misses"] = ctrl["deadline_misses"]
     out = dict(metrics)
