@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the run summary as one JSON object")
     parser.add_argument("--ready-file", default=None, metavar="FILE",
                         help="create FILE once the bus is open (HIL orchestration waits for it)")
+    from .realtime import add_realtime_arguments
+    add_realtime_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,11 +52,13 @@ def run(args: argparse.Namespace) -> int:
     from .calibration import load_calibration
     from .input_validation import CONSUMED
     from .rcu import RATE_MAX_HZ, RATE_MIN_HZ, run_controller
+    from .realtime import apply_realtime, loop_gc, options_from_args
 
     if not (RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ):
         raise ValueError(f"--rate {args.rate:g}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
+    rt = options_from_args(args)
     cal = load_calibration(args.calibration)
     contract = load_contract()
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED),
@@ -62,11 +66,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.ready_file:  # frames are queued from here on: the plant may start
             Path(args.ready_file).write_text(f"{os.getpid()}\n")
+        realtime = apply_realtime(rt)   # after start-up: imports, calibration, bus
         if not args.json:
             print(f"trike controller: law={args.law} rate={args.rate:g} Hz clock={args.clock} "
-                  f"calibration={cal.source} bus={bus.channel_info}", file=sys.stderr)
-        result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
-                                duration=args.duration, contract=contract)
+                  f"calibration={cal.source} bus={bus.trike_bus.describe()}", file=sys.stderr)
+            print("trike controller: real-time options: " + "; ".join(f"{k} {v}" for k, v in realtime.items()),
+                  file=sys.stderr)
+        with loop_gc(rt):
+            result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
+                                    duration=args.duration, contract=contract)
+        result["realtime"] = realtime
+        result["bus"] = bus.trike_bus.describe()
     finally:
         bus.shutdown()
     if args.json:

@@ -67,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
         kw["preserve_timestamps"] = True   # frame timestamps are simulated time
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(["BrakeCmd"]),
                    bitrate=getattr(args, "bitrate", None), **kw)
+    if not args.json:
+        print(f"trike plant: bus {bus.trike_bus.describe()}", file=sys.stderr)
     try:
         res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
                         duration=maneuver.duration, lockstep_timeout=args.lockstep_timeout,

@@ -62,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
+    from dbc.bus import BusUnavailable
+
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
@@ -70,6 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:  # config errors: a clear message, no traceback
         print(f"trike {name}: error: {exc}", file=sys.stderr)
         return 2
+    except BusUnavailable as exc:  # a well-formed bus that cannot be opened here: a runtime failure
+        print(f"trike {name}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

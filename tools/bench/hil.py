@@ -1,9 +1,13 @@
 """``trike hil``: plant (with its brake unit) and controller as separate nodes on a
 real bus, every frame recorded, the same summary as ``trike sim``.
 
-On ``socketcan`` the nodes are separate OS processes (``trike plant``, ``trike
+On ``udp_multicast`` (python-can's CAN between processes, no kernel module) and on
+``socketcan`` the nodes are separate OS processes (``trike plant``, ``trike
 controller``) and this process records the bus. On ``virtual`` they are threads of
-this process, because python-can's virtual bus cannot cross processes.
+this process, because python-can's virtual bus cannot cross processes. The bus is
+chosen by the one rule of :func:`dbc.bus.resolve_bus_config` (options, else
+python-can's configuration, else virtual), and the children are handed exactly the
+bus this process opened (options and ``CAN_*`` environment alike).
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from dbc.bus import open_bus
+from dbc.bus import BusChoice, free_udp_port, open_bus, resolve_bus_config
 
 from tools.bench.closed_loop import SimConfig, rejected_frames, run_closed_loop
 from tools.bench.process_group import ProcessGroup, child_env, python_module_argv
@@ -30,8 +34,9 @@ from tools.bench.sim import METRIC_ROWS, add_sim_arguments, config_from_args, fo
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = """examples:
+  trike hil --interface udp_multicast --clock lockstep --json   # processes, no kernel module
+  trike hil --interface udp_multicast --clock real --duration 10   # timing, overruns, real-time factor
   trike hil --interface socketcan --channel vcan0 --clock lockstep --log hil.log --json
-  trike hil --interface socketcan --channel vcan0 --clock real --law threshold --duration 6
   trike hil --interface virtual --clock lockstep        # nodes as threads of this process
   trike vcan-vm -- trike hil --interface socketcan --channel vcan0 --clock lockstep --json
 
@@ -40,10 +45,17 @@ its Sync, so the result does not depend on machine speed and equals `trike sim` 
 the same seed. --clock real: both run free on wall clocks, like a bench; the summary
 adds timing (deadline misses, sensor-to-command latency, plant overruns).
 On --interface virtual the nodes are threads of this one process (python-can's
-virtual bus cannot cross processes); on socketcan they are separate OS processes."""
+virtual bus cannot cross processes); on udp_multicast and socketcan they are separate
+OS processes. Without --interface, python-can's configuration (CAN_INTERFACE,
+CAN_CHANNEL, CAN_CONFIG, ~/.canrc) decides, as for `trike controller` and `trike plant`;
+without that, virtual. On udp_multicast without a configured port the run gets a
+private port (and TTL 0: the frames stay on this host), so runs side by side do not mix."""
     g = parser.add_argument_group("bus")
-    g.add_argument("--interface", "-i", default="virtual", help="socketcan or virtual (default virtual)")
-    g.add_argument("--channel", "-c", default=None, help="e.g. vcan0 (default vcan0 on socketcan, a private name on virtual)")
+    g.add_argument("--interface", "-i", default=None,
+                   help="udp_multicast, socketcan or virtual (default: python-can config, else virtual)")
+    g.add_argument("--channel", "-c", default=None,
+                   help="vcan0, a multicast group (default 239.74.163.2), or a virtual name "
+                        "(default: python-can config, else a private one)")
     add_sim_arguments(parser)
     h = parser.add_argument_group("hil")
     h.add_argument("--clock", choices=("lockstep", "real"), default="lockstep", help="default lockstep")
@@ -69,35 +81,53 @@ def latency_stats(frames: list[can.Message], sensor_id: int = 0x110, cmd_id: int
             "max_ms": float(a.max())}
 
 
-def _node_args(cfg: SimConfig, interface: str, channel: str) -> tuple[list[str], list[str]]:
-    common = ["--interface", interface, "--channel", channel]
-    plant = common + ["--maneuver", cfg.maneuver, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
-                      "--rate", str(cfg.rate_hz)]
+def _node_args(cfg: SimConfig) -> tuple[list[str], list[str]]:
+    plant = ["--maneuver", cfg.maneuver, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
+             "--rate", str(cfg.rate_hz)]
     if cfg.amplitude_deg is not None:
         plant += ["--amplitude", str(cfg.amplitude_deg)]
     if cfg.duration is not None:
         plant += ["--duration", str(cfg.duration)]
     if cfg.vehicle is not None:
         plant += ["--vehicle", str(cfg.vehicle)]
-    ctrl = common + ["--law", cfg.law, "--rate", str(cfg.rate_hz)]
+    ctrl = ["--law", cfg.law, "--rate", str(cfg.rate_hz)]
     if cfg.calibration is not None:
         ctrl += ["--calibration", str(cfg.calibration)]
     return plant, ctrl
 
 
-def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, timeout: float,
+def private_bus(choice: BusChoice) -> BusChoice:
+    """On udp_multicast without a configured port: a free port of this host and TTL 0
+    (frames stay on the host), so that two runs at once do not hear each other."""
+    if choice.interface != "udp_multicast" or "port" in choice.config:
+        return choice
+    return BusChoice({**choice.config, "port": free_udp_port(), "hop_limit": 0},
+                     choice.source + " + a private port", choice.from_config)
+
+
+def bus_argv_env(choice: BusChoice) -> tuple[list[str], dict[str, str]]:
+    """Options and ``CAN_*`` environment that make a child open exactly ``choice``."""
+    extra = {k: v for k, v in choice.config.items() if k not in ("interface", "channel")}
+    env = child_env(CAN_INTERFACE=choice.interface, CAN_CHANNEL=choice.channel,
+                    CAN_CONFIG=json.dumps(extra, default=str))
+    return ["--interface", choice.interface, "--channel", choice.channel], env
+
+
+def run_processes(cfg: SimConfig, choice: BusChoice, clock: str, timeout: float,
                   say=lambda s: print(s, file=sys.stderr)) -> dict:
     """Plant and controller as OS processes; returns frames and both nodes' reports."""
-    plant_args, ctrl_args = _node_args(cfg, interface, channel)
+    plant_args, ctrl_args = _node_args(cfg)
+    bus_args, env = bus_argv_env(choice)
     group = ProcessGroup()
     ready = Path(group.workdir) / "controller.ready"
-    recorder = Recorder(open_bus(interface, channel)).start()
+    extra = {k: v for k, v in choice.config.items() if k not in ("interface", "channel")}
+    recorder = Recorder(open_bus(choice.interface, choice.channel, **extra)).start()
     result: dict = {"workdir": str(group.workdir)}
     old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         ctrl = group.start("controller", python_module_argv(
-            "tools.cli", "controller", *ctrl_args, "--clock", "sync" if clock == "lockstep" else "real",
-            "--json", "--ready-file", str(ready)), env=child_env())
+            "tools.cli", "controller", *bus_args, *ctrl_args, "--clock", "sync" if clock == "lockstep" else "real",
+            "--json", "--ready-file", str(ready)), env=env)
         end = time.monotonic() + timeout
         while not ready.exists():
             if ctrl.returncode() is not None:
@@ -106,15 +136,15 @@ def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, time
                 raise TimeoutError("controller did not become ready")
             time.sleep(0.05)
         plant = group.start("plant", python_module_argv(
-            "tools.cli", "plant", *plant_args, "--clock", clock, "--json"), env=child_env())
+            "tools.cli", "plant", *bus_args, *plant_args, "--clock", clock, "--json"), env=env)
         bad = group.wait("plant", timeout=max(1.0, end - time.monotonic()))
         if bad is not None:
             raise ChildFailed(bad.describe_exit())
         if plant.returncode() != 0:
             raise ChildFailed(plant.describe_exit())
         group.stop("controller")
-        result["plant"] = _json_of(plant.stdout())
-        result["controller"] = _json_of(ctrl.stdout())
+        result["plant"] = _summary_of(plant)
+        result["controller"] = _summary_of(ctrl)
         if ctrl.returncode() not in (0, -signal.SIGINT, 130):
             result["controller_exit"] = ctrl.describe_exit()
     finally:
@@ -123,6 +153,14 @@ def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, time
         result["frames"] = recorder.stop()
         recorder.bus.shutdown()
     return result
+
+
+def _summary_of(child) -> dict:
+    """The child's JSON summary; a child that printed none failed, whatever its exit."""
+    rep = _json_of(child.stdout())
+    if "unparsed_output" in rep:
+        raise ChildFailed(f"{child.name} printed no summary ({child.describe_exit()})")
+    return rep
 
 
 def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dict:
@@ -186,19 +224,34 @@ def _json_of(text: str) -> dict:
     return {"unparsed_output": text[-2000:]}
 
 
+def choose_bus(interface: str | None, channel: str | None) -> BusChoice:
+    """The one rule (dbc.bus), then a private channel on virtual and a private port on
+    udp_multicast unless one was configured."""
+    choice = resolve_bus_config(interface, channel)
+    if choice.interface == "virtual" and channel is None and "channel" not in choice.from_config:
+        choice = BusChoice({**choice.config, "channel": f"trike-hil-{os.getpid()}"}, choice.source,
+                           choice.from_config)
+    return private_bus(choice)
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
-    interface = args.interface
-    channel = args.channel or ("vcan0" if interface == "socketcan" else f"trike-hil-{os.getpid()}")
+    if not args.timeout > 0:
+        raise ValueError(f"--timeout {args.timeout}: must be > 0 s")
+    choice = choose_bus(args.interface, args.channel)
+    interface, channel = choice.interface, choice.channel
     t0 = time.monotonic()
     try:
         if interface == "virtual":
             rep = run_threads(cfg, channel, args.clock, args.timeout)
         else:
-            rep = run_processes(cfg, interface, channel, args.clock, args.timeout)
+            rep = run_processes(cfg, choice, args.clock, args.timeout)
     except ChildFailed as exc:
         print(f"trike hil: a node failed, the others were stopped: {exc}", file=sys.stderr)
         return 3
+    except TimeoutError as exc:
+        print(f"trike hil: {exc} (--timeout {args.timeout:g} s); all nodes stopped", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("trike hil: interrupted; all nodes stopped", file=sys.stderr)
         return 130
@@ -216,7 +269,7 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(ctrl.get("deadline_misses"), int):
         metrics["deadline_misses"] = ctrl["deadline_misses"]
     out = dict(metrics)
-    out["hil"] = {"interface": interface, "channel": channel, "clock": args.clock,
+    out["hil"] = {"interface": interface, "channel": channel, "bus": choice.describe(), "clock": args.clock,
                   "nodes": "threads" if interface == "virtual" else "processes", "wall_s": round(wall, 3),
                   "emulated": os.environ.get("TRIKE_IN_VCAN_VM") == "1",
                   "plant": rep.get("plant"), "controller": ctrl}

@@ -1,7 +1,9 @@
 """Child processes that live and die together (the HIL bench's nodes).
 
 Every child gets ``PR_SET_PDEATHSIG`` (Linux), so it is killed if the orchestrator
-dies without cleaning up. ``stop_all`` asks politely (SIGINT, then SIGTERM) and
+dies without cleaning up, and default signal dispositions: a shell starts ``cmd &``
+with SIGINT and SIGQUIT ignored, a child would inherit that and never hear the polite
+SIGINT that asks it to print its summary and stop. ``stop_all`` asks politely (SIGINT, then SIGTERM) and
 then kills; ``watch`` reports the first child that exits unexpectedly, with its
 exit code and the tail of its stderr.
 """
@@ -18,9 +20,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+RESET_SIGNALS = (signal.SIGINT, signal.SIGQUIT, signal.SIGTERM, signal.SIGHUP)
+
+
+def _child_setup() -> None:  # runs in the child between fork and exec
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.signal.restype = ctypes.c_void_p
+        for sig in RESET_SIGNALS:
+            libc.signal(int(sig), ctypes.c_void_p(0))   # SIG_DFL (works from any thread, unlike signal.signal)
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
@@ -67,7 +75,7 @@ class ProcessGroup:
         err = self.workdir / f"{name}.stderr"
         with open(out, "wb") as fo, open(err, "wb") as fe:
             proc = subprocess.Popen(argv, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
-                                    env=env, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+                                    env=env, preexec_fn=_child_setup if sys.platform == "linux" else None)
         child = Child(name, argv, proc, out, err)
         self.children[name] = child
         return child

@@ -46,3 +46,28 @@ def test_stop_escalates_to_kill_for_a_child_that_ignores_signals():
         time.sleep(0.05)
     rc = g.stop("stubborn", grace=0.3)
     assert rc == -9
+
+
+def test_children_get_default_signal_dispositions_even_from_a_shell_background_job(tmp_path):
+    """`trike hil ... &` from a non-interactive shell starts with SIGINT ignored; the
+    children must still hear SIGINT (print their summary and stop), not inherit SIG_IGN."""
+    import subprocess
+    import textwrap
+
+    parent = textwrap.dedent(f"""
+        import signal, sys, time
+        signal.signal(signal.SIGINT, signal.SIG_IGN)       # what `cmd &` does
+        from tools.bench.process_group import ProcessGroup
+        g = ProcessGroup()
+        c = g.start("child", [sys.executable, "-c",
+            "import signal, sys, time\\nprint('ready', flush=True)\\n"
+            "try:\\n    time.sleep(30)\\nexcept KeyboardInterrupt:\\n    print('summary', flush=True)"])
+        for _ in range(200):
+            if 'ready' in c.stdout():
+                break
+            time.sleep(0.05)
+        g.stop("child", grace=5)
+        print(c.stdout().split(), c.returncode())
+    """)
+    r = subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True, timeout=60)
+    assert "['ready', 'summary'] 0" in r.stdout, (r.stdout, r.stderr)

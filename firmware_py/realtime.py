@@ -1,0 +1,153 @@
+"""Making the RCU process a real-time process, and saying what that took.
+
+Modelled on openpilot's ``config_realtime_process`` (``common/realtime.py``: gc off,
+SCHED_FIFO, CPU affinity; controls run at priority 53) plus what a Linux control
+process is usually also given:
+
+- ``SCHED_FIFO`` at ``fifo`` (1..99): the RCU pre-empts every ordinary process the
+  moment its timer fires, so CPU hogs beside it cannot delay its wake-up;
+- CPU affinity ``cpu``: it stays on one core (caches warm, no migration);
+- ``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault in the loop;
+- timer slack ``timer_slack_ns`` (``prctl(PR_SET_TIMERSLACK)``): the kernel may defer a
+  timer by up to 50 µs by default to batch wake-ups; 1 ns asks it not to;
+- the garbage collector: ``gc.freeze()`` after start-up (everything alive then is never
+  scanned again) and ``gc.disable()`` in the loop; a full collection can stall a
+  Python loop 50-100 ms (facts.md). :func:`loop_gc` is the loop's side of it.
+
+Every option is reported ``applied (...)``, ``refused: <errno text>`` or ``not requested``:
+nothing is skipped silently. The process-wide ones (FIFO, affinity, mlockall, slack)
+apply to the calling thread/process at the moment of the call.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import gc
+import os
+from dataclasses import dataclass
+from typing import Iterator
+
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+FIFO_PRIORITY = 53           # openpilot's CTRL_HIGH: the control loop's priority
+KERNEL_TIMER_SLACK_NS = 50_000
+
+
+@dataclass(frozen=True)
+class RealtimeOptions:
+    fifo: int | None = None          # SCHED_FIFO priority (1..99); None: SCHED_OTHER
+    cpu: int | None = None           # pin to this CPU; None: any
+    mlock: bool = False              # mlockall(MCL_CURRENT | MCL_FUTURE)
+    timer_slack_ns: int | None = None
+    gc_control: bool = True          # gc.freeze() + gc.disable() in the loop
+
+    @classmethod
+    def deployed(cls, cpu: int | None = None) -> "RealtimeOptions":
+        """The full set a deployment uses: FIFO 53, pinned, locked, 1 ns slack, gc frozen."""
+        last = max(os.sched_getaffinity(0)) if cpu is None else cpu
+        return cls(fifo=FIFO_PRIORITY, cpu=last, mlock=True, timer_slack_ns=1, gc_control=True)
+
+    def __post_init__(self) -> None:
+        if self.fifo is not None and not 1 <= self.fifo <= 99:
+            raise ValueError(f"SCHED_FIFO priority {self.fifo}: must be in 1..99")
+        if self.cpu is not None and self.cpu < 0:
+            raise ValueError(f"CPU {self.cpu}: must be >= 0")
+        if self.timer_slack_ns is not None and self.timer_slack_ns < 1:
+            raise ValueError(f"timer slack {self.timer_slack_ns} ns: must be >= 1 ns")
+
+
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL("libc.so.6", use_errno=True)
+
+
+def _errno_text() -> str:
+    e = ctypes.get_errno()
+    return f"[Errno {e}] {os.strerror(e)}"
+
+
+def apply_realtime(opts: RealtimeOptions) -> dict[str, str]:
+    """Apply ``opts`` to the calling process/thread; say for each what happened."""
+    rep: dict[str, str] = {}
+    if opts.fifo is not None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo))
+            rep["sched_fifo"] = f"applied (priority {opts.fifo})"
+        except OSError as exc:
+            rep["sched_fifo"] = f"refused: {exc}"
+    else:
+        rep["sched_fifo"] = "not requested (SCHED_OTHER)"
+    if opts.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {opts.cpu})
+            rep["cpu_affinity"] = f"applied (CPU {opts.cpu})"
+        except (OSError, ValueError) as exc:
+            rep["cpu_affinity"] = f"refused: {exc}"
+    else:
+        rep["cpu_affinity"] = f"not requested (CPUs {sorted(os.sched_getaffinity(0))})"
+    if opts.mlock:
+        try:
+            if _libc().mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+                rep["mlockall"] = f"refused: {_errno_text()}"
+            else:
+                rep["mlockall"] = "applied (MCL_CURRENT | MCL_FUTURE)"
+        except OSError as exc:
+            rep["mlockall"] = f"refused: {exc}"
+    else:
+        rep["mlockall"] = "not requested (pages may fault in the loop)"
+    if opts.timer_slack_ns is not None:
+        try:
+            if _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(opts.timer_slack_ns), 0, 0, 0) != 0:
+                rep["timer_slack"] = f"refused: {_errno_text()}"
+            else:
+                rep["timer_slack"] = f"applied ({opts.timer_slack_ns} ns)"
+        except OSError as exc:
+            rep["timer_slack"] = f"refused: {exc}"
+    else:
+        rep["timer_slack"] = f"not requested (kernel default, {KERNEL_TIMER_SLACK_NS // 1000} us)"
+    rep["gc"] = ("frozen after start-up, disabled in the loop" if opts.gc_control
+                 else "not requested (enabled in the loop)")
+    return rep
+
+
+@contextlib.contextmanager
+def loop_gc(opts: RealtimeOptions) -> Iterator[None]:
+    """The loop's garbage-collector discipline: collect and freeze what start-up left,
+    then no collection until the loop ends (the loop allocates no cycles, so nothing
+    accumulates that only a collection would free)."""
+    if not opts.gc_control:
+        yield
+        return
+    was = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+        if was:
+            gc.enable()
+
+
+def add_realtime_arguments(parser: argparse.ArgumentParser, what: str = "the controller") -> None:
+    o = parser.add_argument_group(f"real-time options (applied to {what}, each reported applied or refused)")
+    o.add_argument("--realtime", action="store_true",
+                   help=f"all of them: SCHED_FIFO {FIFO_PRIORITY}, pinned to the last CPU, mlockall, "
+                        "1 ns timer slack, gc frozen")
+    o.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO at this priority (1-99)")
+    o.add_argument("--pin", type=int, default=None, metavar="CPU", help="pin to this CPU")
+    o.add_argument("--mlock", action="store_true", help="mlockall(MCL_CURRENT | MCL_FUTURE)")
+    o.add_argument("--timer-slack", type=int, default=None, metavar="NS", help="prctl(PR_SET_TIMERSLACK) in ns")
+    o.add_argument("--no-gc-control", action="store_true", help="leave the garbage collector on in the loop")
+
+
+def options_from_args(args: argparse.Namespace) -> RealtimeOptions:
+    """``--realtime`` gives the deployed set; single options override it."""
+    base = RealtimeOptions.deployed() if args.realtime else RealtimeOptions()
+    return RealtimeOptions(
+        fifo=args.fifo if args.fifo is not None else base.fifo,
+        cpu=args.pin if args.pin is not None else base.cpu,
+        mlock=args.mlock or base.mlock,
+        timer_slack_ns=args.timer_slack if args.timer_slack is not None else base.timer_slack_ns,
+        gc_control=not args.no_gc_control)
