@@ -48,14 +48,6 @@ class RealtimeOptions:
         last = max(os.sched_getaffinity(0)) if cpu is None else cpu
         return cls(fifo=FIFO_PRIORITY, cpu=last, mlock=True, timer_slack_ns=1, gc_control=True)
 
-    def __post_init__(self) -> None:
-        if self.fifo is not None and not 1 <= self.fifo <= 99:
-            raise ValueError(f"SCHED_FIFO priority {self.fifo}: must be in 1..99")
-        if self.cpu is not None and self.cpu < 0:
-            raise ValueError(f"CPU {self.cpu}: must be >= 0")
-        if self.timer_slack_ns is not None and self.timer_slack_ns < 1:
-            raise ValueError(f"timer slack {self.timer_slack_ns} ns: must be >= 1 ns")
-
 
 def _libc() -> ctypes.CDLL:
     return ctypes.CDLL("libc.so.6", use_errno=True)
@@ -144,6 +136,12 @@ def add_realtime_arguments(parser: argparse.ArgumentParser, what: str = "the con
 
 def options_from_args(args: argparse.Namespace) -> RealtimeOptions:
     """``--realtime`` gives the deployed set; single options override it."""
+    if args.fifo is not None and not 1 <= args.fifo <= 99:
+        raise ValueError(f"--fifo {args.fifo}: SCHED_FIFO priorities are 1..99")
+    if args.pin is not None and args.pin not in os.sched_getaffinity(0):
+        raise ValueError(f"--pin {args.pin}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}")
+    if args.timer_slack is not None and args.timer_slack < 1:
+        raise ValueError(f"--timer-slack {args.timer_slack}: must be >= 1 ns")
     base = RealtimeOptions.deployed() if args.realtime else RealtimeOptions()
     return RealtimeOptions(
         fifo=args.fifo if args.fifo is not None else base.fifo,

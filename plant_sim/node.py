@@ -179,9 +179,10 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
 
     ``clock="real"``: publish / receive / advance on the wall clock every control
     period. Simulated time always advances by exactly one period per tick; if a tick
-    overruns its deadline it is counted (``overruns``) and the schedule is re-based
-    rather than bursting to catch up, so the achieved ``real_time_factor`` (simulated
-    / wall time) is reported honestly - never silently stretched.
+    overruns its deadline it is counted (``overruns``) and the next tick takes the next
+    slot of the wall-clock grid still ahead, rather than bursting to catch up (the grid's
+    phase stays put), so the achieved ``real_time_factor`` (simulated / wall time) is
+    reported honestly - never silently stretched.
 
     ``clock="lockstep"``: after publish(), wait (blocking recv in small slices) until the
     RCU's BrakeCmd for this Sync arrives or ``lockstep_timeout`` s pass; a timeout is
@@ -212,20 +213,21 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
 
         wc = WallClock()
         base = wc.now()
-        k0 = 0
+        k = 0                                    # wall-clock grid slot of this tick: base + k * period
         while not node.done and not stopped():
             node.publish()
-            deadline = base + (node.tick - k0 + 1) * period
             # let the RCU answer this Sync, then integrate, then start the next tick
-            wc.sleep_until(deadline - 0.2 * period)
+            wc.sleep_until(base + (k + 0.8) * period)
             node.receive()
             node.advance()
+            k += 1
             now = wc.now()
-            if now > deadline:
+            if now > base + k * period:
                 overruns += 1
-                base, k0 = now, node.tick        # re-base: no catch-up burst
-            else:
-                wc.sleep_until(deadline)
+                # no catch-up burst: the next tick takes the next slot still ahead, so the
+                # phase of the grid (which a free-running RCU is aligned to) stays put
+                k = int((now - base) // period) + 1
+            wc.sleep_until(base + k * period)
     else:
         while not node.done and not stopped():
             node.publish()

@@ -3,39 +3,51 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Callable
 
 import can
 
 
 class Recorder:
-    """Every frame on ``bus`` in arrival order (timestamps as the bus gives them)."""
+    """Every frame on ``bus`` in arrival order (timestamps as the bus gives them).
 
-    def __init__(self, bus: can.BusABC) -> None:
+    With ``sink`` each frame goes to ``sink(frame)`` instead of the list (a long run's
+    frames need not all stay in memory); ``count`` and ``seen(frame_id)`` work either way."""
+
+    def __init__(self, bus: can.BusABC, sink: Callable[[can.Message], None] | None = None) -> None:
         self.bus = bus
         self.frames: list[can.Message] = []
+        self.sink = sink
+        self.count = 0
+        self._seen_ids: set[int] = set()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
 
     def _run(self) -> None:
-        recv, out = self.bus.recv, self.frames
+        recv = self.bus.recv
+        put = self.sink if self.sink is not None else self.frames.append
+        seen = self._seen_ids
         while not self._stop.is_set():
             m = recv(timeout=0.05)
             if m is not None:
-                out.append(m)
+                put(m)
+                self.count += 1
+                if not m.is_error_frame:
+                    seen.add(m.arbitration_id)
 
     def start(self) -> "Recorder":
         self._thread.start()
         return self
 
-    def wait_for(self, frame_id: int, timeout: float) -> bool:
-        """True once a frame with ``frame_id`` has been recorded (polls, gives up after ``timeout`` s)."""
+    def wait_for(self, frame_id: int, timeout: float, give_up: Callable[[], bool] | None = None) -> bool:
+        """True once a frame with ``frame_id`` has been recorded; False after ``timeout`` s
+        or as soon as ``give_up()`` says the sender is gone."""
         end = time.monotonic() + timeout
-        seen = 0
         while time.monotonic() < end:
-            frames = self.frames
-            if any(m.arbitration_id == frame_id and not m.is_error_frame for m in frames[seen:]):
+            if frame_id in self._seen_ids:
                 return True
-            seen = len(frames)
+            if give_up is not None and give_up():
+                return False
             time.sleep(0.01)
         return False
 

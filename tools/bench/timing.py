@@ -19,8 +19,6 @@ the measurement twice, without and with N CPU-hog processes.
 from __future__ import annotations
 
 import argparse
-import ctypes
-import gc
 import json
 import os
 import platform
@@ -35,22 +33,16 @@ import can
 import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
+from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
 
 from tools.bench.recorder import Recorder
 
-PR_SET_TIMERSLACK = 29
 PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
+RSS_EVERY = 1.0         # s between RSS samples of each process
+RSS_WARMUP = 60.0       # s after which RSS must stay flat (or a quarter of a shorter run)
 QUANTILES = (("p50", 50.0), ("p99", 99.0), ("p99.9", 99.9), ("max", 100.0))
 SENSORS = ("Steering", "Imu", "WheelSpeeds")
 TX_MESSAGES = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "Sync", "BrakeCmd", "RcuStatus", "RcuEstimate")
-
-
-@dataclass(frozen=True)
-class RealtimeOptions:
-    fifo: int | None = None          # SCHED_FIFO priority for the controller thread
-    cpu: int | None = None           # pin the controller thread to this CPU
-    gc_control: bool = True          # gc.freeze() + gc.disable() in the loop
-    timer_slack_ns: int | None = None
 
 
 def percentiles(values_s, scale: float = 1e6) -> dict[str, float | int | None]:
@@ -61,39 +53,6 @@ def percentiles(values_s, scale: float = 1e6) -> dict[str, float | int | None]:
     out: dict[str, float | int | None] = {k: round(float(np.percentile(a, q)) * scale, 1) for k, q in QUANTILES}
     out["n"] = int(a.size)
     return out
-
-
-def apply_realtime(opts: RealtimeOptions) -> dict[str, str]:
-    """Apply the options to the calling thread; say what was applied and what refused."""
-    rep: dict[str, str] = {}
-    if opts.fifo is not None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo))
-            rep["sched_fifo"] = f"applied (priority {opts.fifo})"
-        except (PermissionError, OSError) as exc:
-            rep["sched_fifo"] = f"refused: {exc}"
-    else:
-        rep["sched_fifo"] = "not requested (SCHED_OTHER)"
-    if opts.cpu is not None:
-        try:
-            os.sched_setaffinity(0, {opts.cpu})
-            rep["cpu_affinity"] = f"applied (CPU {opts.cpu})"
-        except (PermissionError, OSError, ValueError) as exc:
-            rep["cpu_affinity"] = f"refused: {exc}"
-    else:
-        rep["cpu_affinity"] = f"not requested (CPUs {sorted(os.sched_getaffinity(0))})"
-    if opts.timer_slack_ns is not None:
-        try:
-            libc = ctypes.CDLL("libc.so.6", use_errno=True)
-            if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(opts.timer_slack_ns), 0, 0, 0) != 0:
-                raise OSError(ctypes.get_errno(), os.strerror(ctypes.get_errno()))
-            rep["timer_slack"] = f"applied ({opts.timer_slack_ns} ns)"
-        except OSError as exc:
-            rep["timer_slack"] = f"refused: {exc}"
-    else:
-        rep["timer_slack"] = "not requested (kernel default, 50 us)"
-    rep["gc"] = "disabled and frozen in the loop" if opts.gc_control else "left enabled"
-    return rep
 
 
 @dataclass
@@ -127,10 +86,8 @@ def controller_loop(rcu, rate_hz: float, duration: float, stop: threading.Event,
     cpu = res.cpu
     wall = res.wall
     starts = res.starts
-    if opts.gc_control:
-        gc.collect()
-        gc.freeze()      # everything alive now is never scanned again
-        gc.disable()
+    gc_ctx = loop_gc(opts)
+    gc_ctx.__enter__()
     try:
         sched = FixedRateScheduler(WallClock(), 1.0 / rate_hz, keep=n + 10)
         thread_time, perf, epoch = time.thread_time, time.perf_counter, time.time
@@ -150,63 +107,91 @@ def controller_loop(rcu, rate_hz: float, duration: float, stop: threading.Event,
     except Exception as exc:  # reported, the plant is stopped
         res.error = f"{type(exc).__name__}: {exc}"
     finally:
-        if opts.gc_control:
-            gc.enable()
-            gc.unfreeze()
+        gc_ctx.__exit__(None, None, None)
     return res
 
 
-def bus_timing(frames: list[can.Message], period: float, starts: list[float] | None = None) -> dict[str, Any]:
-    """Period jitter of each message and sensor -> BrakeCmd latency, from the bus alone.
+class BusTiming:
+    """Period jitter of each message, sensor -> BrakeCmd latency and E2E statuses, fed
+    one frame at a time (a ten-minute soak's frames need not stay in memory).
 
     With the controller's cycle start times (same clock as the bus timestamps) the
     latency is split into the data's age when the cycle starts (the phase between two
-    free-running loops: up to one period) and cycle start -> BrakeCmd on the bus."""
-    contract = load_contract()
-    dec = FrameDecoder(contract, consumed=None, max_counter_jump=15)
-    stamps: dict[str, list[float]] = {n: [] for n in TX_MESSAGES}
-    sensor_at: dict[str, float] = {}
-    tick_sensors: dict[int, dict[str, float]] = {}
-    used: set[int] = set()
-    latency: dict[str, list[float]] = {n: [] for n in SENSORS}
-    age: list[float] = []
-    processing: list[float] = []
-    st = np.asarray(starts if starts else [], dtype=float)
-    for m in frames:
-        spec = contract.by_id.get(m.arbitration_id) if not m.is_error_frame else None
-        if spec is None or spec.name not in stamps:
-            continue
+    free-running loops: up to one period) and cycle start -> BrakeCmd on the bus.
+    Every frame of every E2E-protected message is checked (CRC, counter): a counter
+    jump on the bus is a frame lost somewhere between sender and this recorder."""
+
+    def __init__(self, period: float, contract=None) -> None:
+        self.period = period
+        self.contract = contract or load_contract()
+        # a 4-bit counter: a jump of up to 14 frames is told apart (and counted lost)
+        self._dec = FrameDecoder(self.contract, consumed=None, max_counter_jump=15)
+        self.stamps: dict[str, list[float]] = {n: [] for n in TX_MESSAGES}
+        self.e2e: dict[str, dict[str, int]] = {}
+        self.lost: dict[str, int] = {}
+        self._sensor_at: dict[str, float] = {}
+        self._tick_sensors: dict[int, dict[str, float]] = {}
+        self._used: set[int] = set()
+        self._cmd: list[tuple[float, dict[str, float]]] = []   # (BrakeCmd time, its tick's sensor times)
+
+    def add(self, m: can.Message) -> None:
+        spec = self.contract.by_id.get(m.arbitration_id) if not m.is_error_frame else None
+        if spec is None:
+            return
+        r = self._dec.decode(m)
+        per = self.e2e.setdefault(spec.name, {})
+        per[r.status.value] = per.get(r.status.value, 0) + 1
+        if r.counter_jump:
+            self.lost[spec.name] = self.lost.get(spec.name, 0) + r.counter_jump
+        if spec.name not in self.stamps:
+            return
         ts = float(m.timestamp)
-        stamps[spec.name].append(ts)
+        self.stamps[spec.name].append(ts)
         if spec.name in SENSORS:
-            sensor_at[spec.name] = ts
-        elif spec.name == "Sync":
-            r = dec.decode(m)
-            if r.signals:
-                tick_sensors[int(r.signals["SyncCounter"])] = dict(sensor_at)
-        elif spec.name == "BrakeCmd":
-            r = dec.decode(m)
-            if r.signals:
-                echo = int(r.signals["SyncEcho"])
-                if echo not in used and echo in tick_sensors:
-                    used.add(echo)
-                    for n, t_s in tick_sensors[echo].items():
-                        latency[n].append(ts - t_s)
-                    i = int(np.searchsorted(st, ts, side="right")) - 1
-                    if i >= 0 and "Imu" in tick_sensors[echo]:
-                        age.append(st[i] - tick_sensors[echo]["Imu"])
-                        processing.append(ts - st[i])
-    jitter = {}
-    for n, ts in stamps.items():
-        d = np.diff(np.asarray(ts))
-        jitter[n] = {"frames": len(ts), "mean_period_ms": round(float(d.mean()) * 1e3, 4) if d.size else None,
-                     "abs_deviation_us": percentiles(np.abs(d - period)) if d.size else percentiles([])}
-    all_lat = [x for v in latency.values() for x in v]
-    return {"jitter": jitter, "latency_us": {"all_sensors": percentiles(all_lat),
-                                             **{n: percentiles(v) for n, v in latency.items()},
-                                             "imu_age_at_cycle_start": percentiles(age),
-                                             "cycle_start_to_brakecmd": percentiles(processing)},
-            "latency_samples": {n: v for n, v in latency.items()}}
+            self._sensor_at[spec.name] = ts
+        elif spec.name == "Sync" and r.signals:
+            tick = int(r.signals["SyncCounter"])
+            self._tick_sensors[tick] = dict(self._sensor_at)
+            self._tick_sensors.pop(tick - 64, None)      # ticks long answered: bounded memory
+        elif spec.name == "BrakeCmd" and r.signals:
+            echo = int(r.signals["SyncEcho"])
+            if echo not in self._used and echo in self._tick_sensors:
+                self._used.add(echo)
+                self._used.discard(echo - 64)
+                self._cmd.append((ts, self._tick_sensors[echo]))
+
+    def result(self, starts=None) -> dict[str, Any]:
+        latency: dict[str, list[float]] = {n: [] for n in SENSORS}
+        age: list[float] = []
+        processing: list[float] = []
+        st = np.asarray(starts if starts is not None else [], dtype=float)
+        for ts, sensors in self._cmd:
+            for n, t_s in sensors.items():
+                latency[n].append(ts - t_s)
+            i = int(np.searchsorted(st, ts, side="right")) - 1
+            if i >= 0 and "Imu" in sensors:
+                age.append(st[i] - sensors["Imu"])
+                processing.append(ts - st[i])
+        jitter = {}
+        for n, ts_ in self.stamps.items():
+            d = np.diff(np.asarray(ts_))
+            jitter[n] = {"frames": len(ts_), "mean_period_ms": round(float(d.mean()) * 1e3, 4) if d.size else None,
+                         "abs_deviation_us": percentiles(np.abs(d - self.period)) if d.size else percentiles([])}
+        all_lat = [x for v in latency.values() for x in v]
+        return {"jitter": jitter, "latency_us": {"all_sensors": percentiles(all_lat),
+                                                 **{n: percentiles(v) for n, v in latency.items()},
+                                                 "imu_age_at_cycle_start": percentiles(age),
+                                                 "cycle_start_to_brakecmd": percentiles(processing)},
+                "latency_samples": latency,
+                "e2e": {"statuses": self.e2e, "frames_lost_by_counter": self.lost}}
+
+
+def bus_timing(frames: list[can.Message], period: float, starts: list[float] | None = None) -> dict[str, Any]:
+    """:class:`BusTiming` over a list of frames."""
+    bt = BusTiming(period)
+    for m in frames:
+        bt.add(m)
+    return bt.result(starts)
 
 
 def contract_id(name: str) -> int:
@@ -258,6 +243,8 @@ class RunSpec:
     opts: RealtimeOptions
     maneuver: str = "constant"   # a steady 1 deg turn: the law works every cycle and nothing rolls over
     law: str = "paper"
+    processes: bool = False      # RCU and plant in their own OS processes
+    phase_us: float = 500.0      # processes: RCU cycle k starts this long after the plant's Sync k
 
 
 def measure(spec: RunSpec) -> dict[str, Any]:
@@ -290,8 +277,14 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                     "--clock", "real", "--json"), env=child_env())
             # measure only while the plant is live: wait for its first Sync (a process may take a
             # while to import, 20-40x longer inside the emulated VM)
-            if not recorder.wait_for(contract_id("Sync"), timeout=120.0):
-                raise RuntimeError("the plant sent no Sync within 120 s")
+            def plant_gone() -> bool:
+                if plant_thread is not None:
+                    return not plant_thread.is_alive()
+                return group is not None and group.unexpected_exit() is not None
+            if not recorder.wait_for(contract_id("Sync"), timeout=120.0, give_up=plant_gone):
+                why = plant_report.get("error") or (group.unexpected_exit().describe_exit()
+                                                    if group is not None and group.unexpected_exit() else "")
+                raise RuntimeError(f"the plant sent no Sync: {why}" if why else "the plant sent no Sync within 120 s")
             loop = controller_loop(rcu, spec.rate_hz, spec.duration, stop, spec.opts)
         except RuntimeError as exc:
             loop = LoopTiming(error=str(exc))
@@ -312,24 +305,176 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                 b.shutdown()
         wall = time.monotonic() - t0
     bt = bus_timing(frames, period, loop.starts)
-    imu_id = contract_id("Imu")
-    out = {
+    imu = [float(m.timestamp) for m in frames if m.arbitration_id == contract_id("Imu") and not m.is_error_frame]
+    samples = {"lateness": loop.lateness, "cpu": loop.cpu, "wall": loop.wall}
+    return _run_report(spec, wall, samples, vars(loop), bt, plant_report, len(frames), imu)
+
+
+def _run_report(spec: RunSpec, wall: float, samples: dict, loop: dict, bt: dict, plant: dict, frames: int,
+                imu_stamps) -> dict[str, Any]:
+    """One run's figures, the same keys whether the RCU was a thread or a process."""
+    period = 1.0 / spec.rate_hz
+    return {
         "load_processes": spec.load, "rate_hz": spec.rate_hz, "duration_s": spec.duration, "wall_s": round(wall, 2),
+        "loadavg_after": [round(x, 2) for x in os.getloadavg()],
         "controller": {
-            "wakeup_lateness_us": percentiles(loop.lateness), "cycle_cpu_us": percentiles(loop.cpu),
-            "cycle_wall_us": percentiles(loop.wall), "deadline_misses": loop.deadline_misses,
-            "skipped_cycles": loop.skipped, "ticks": loop.ticks, "budget_us": round(period * 1e6, 1),
-            "options": loop.options, "error": loop.error},
+            "wakeup_lateness_us": percentiles(samples["lateness"]), "cycle_cpu_us": percentiles(samples["cpu"]),
+            "cycle_wall_us": percentiles(samples["wall"]), "deadline_misses": loop.get("deadline_misses", 0),
+            "skipped_cycles": loop.get("skipped", 0), "ticks": loop.get("ticks", 0), "budget_us": round(period * 1e6, 1),
+            "options": loop.get("options", {}), "error": loop.get("error", "")},
         "latency_sensor_to_brakecmd_us": bt["latency_us"],
         "jitter": bt["jitter"],
-        "plant": plant_report,
-        "frames": len(frames),
-        "_samples": {"lateness": loop.lateness, "cpu": loop.cpu, "wall": loop.wall,
+        "e2e": bt["e2e"],
+        "plant": plant,
+        "frames": frames,
+        "_samples": {**{k: samples[k] for k in ("lateness", "cpu", "wall")},
                      "latency": [x for v in bt["latency_samples"].values() for x in v],
-                     "jitter_imu": list(np.diff([float(m.timestamp) for m in frames
-                                                 if m.arbitration_id == imu_id and not m.is_error_frame]) - period)},
+                     "jitter_imu": list(np.diff(np.asarray(imu_stamps, dtype=float)) - period)},
     }
+
+
+# ------------------------------------------------------------------ --processes
+
+PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
+
+
+def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -> list[str]:
+    from tools.bench.process_group import python_module_argv
+
+    o = spec.opts
+    rt: list[str] = []
+    if o.fifo is not None:
+        rt += ["--fifo", str(o.fifo)]
+    if o.cpu is not None:
+        rt += ["--pin", str(o.cpu)]
+    if o.mlock:
+        rt += ["--mlock"]
+    if o.timer_slack_ns is not None:
+        rt += ["--timer-slack", str(o.timer_slack_ns)]
+    if not o.gc_control:
+        rt += ["--no-gc-control"]
+    return python_module_argv("tools.bench.timing_node", *bus_args, "--rate", str(spec.rate_hz),
+                              "--duration", str(spec.duration), "--law", spec.law, "--phase-us", str(spec.phase_us),
+                              "--samples", str(samples), "--ready-file", str(ready), *rt)
+
+
+class RssSampler:
+    """RSS of named processes every ``RSS_EVERY`` s (from /proc)."""
+
+    def __init__(self) -> None:
+        self.t0 = time.monotonic()
+        self.series: dict[str, tuple[list[float], list[float]]] = {}
+
+    def sample(self, pids: dict[str, int]) -> None:
+        from tools.bench.timing_node import rss_bytes
+
+        t = time.monotonic() - self.t0
+        for name, pid in pids.items():
+            v = rss_bytes(pid)
+            if v is not None:
+                ts, vs = self.series.setdefault(name, ([], []))
+                ts.append(t)
+                vs.append(v / 2**20)
+
+
+def rss_summary(t, mib, duration: float) -> dict[str, Any]:
+    """First, last, peak RSS and its spread after the warm-up (the first minute, or a
+    quarter of a shorter run), in MiB."""
+    t, v = np.asarray(t, dtype=float), np.asarray(mib, dtype=float)
+    ok = np.isfinite(v)
+    t, v = t[ok], v[ok]
+    if v.size == 0:
+        return {"samples": 0}
+    warm = min(RSS_WARMUP, duration / 4)
+    after = v[t >= t[0] + warm] if np.any(t >= t[0] + warm) else v[-1:]
+    return {"samples": int(v.size), "first_mib": round(float(v[0]), 3), "last_mib": round(float(v[-1]), 3),
+            "max_mib": round(float(v.max()), 3), "warmup_s": round(warm, 1),
+            "spread_after_warmup_mib": round(float(after.max() - after.min()), 3)}
+
+
+def measure_processes(spec: RunSpec) -> dict[str, Any]:
+    """The RCU in a real-time process, the plant in an ordinary one, ``spec.load`` hogs."""
+    from dbc.bus import open_bus, resolve_bus_config
+
+    from tools.bench.hil import bus_argv_env, private_bus, _json_of
+    from tools.bench.process_group import ProcessGroup, python_module_argv
+
+    period = 1.0 / spec.rate_hz
+    choice = private_bus(resolve_bus_config(spec.interface, spec.channel))
+    bus_args, env = bus_argv_env(choice)
+    extra = {k: v for k, v in choice.config.items() if k not in ("interface", "channel")}
+    bt = BusTiming(period)
+    imu_id = contract_id("Imu")
+    imu: list[float] = []
+
+    def sink(m: can.Message) -> None:
+        bt.add(m)
+        if m.arbitration_id == imu_id:
+            imu.append(float(m.timestamp))
+
+    rss = RssSampler()
+    with CpuHogs(spec.load):
+        group = ProcessGroup()
+        samples_path, ready = group.workdir / "rcu.npz", group.workdir / "rcu.ready"
+        recorder = Recorder(open_bus(choice.interface, choice.channel, **extra), sink=sink).start()
+        t0 = time.monotonic()
+        error = ""
+        try:
+            rcu = group.start("rcu", _node_argv(spec, bus_args, samples_path, ready), env=env)
+            _wait_ready(rcu, ready, timeout=120.0)
+            plant = group.start("plant", python_module_argv(
+                "tools.cli", "plant", *bus_args, "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz),
+                "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json"), env=env)
+            pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
+            end = time.monotonic() + spec.duration + 150.0
+            while rcu.returncode() is None or plant.returncode() is None:
+                bad = group.unexpected_exit()
+                if bad is not None and bad.returncode() != 0:
+                    raise RuntimeError(bad.describe_exit())
+                if time.monotonic() > end:
+                    raise RuntimeError(f"the run did not end within {spec.duration + 150:.0f} s")
+                rss.sample({n: p for n, p in pids.items() if n == "recorder" or group.children[n].returncode() is None})
+                time.sleep(RSS_EVERY)
+        except RuntimeError as exc:
+            error = str(exc).splitlines()[0] if str(exc) else "failed"
+        finally:
+            group.stop_all(grace=2.0)
+            recorder.stop()
+            recorder.bus.shutdown()
+        wall = time.monotonic() - t0
+    node = _json_of(group.children["rcu"].stdout()) if "rcu" in group.children else {}
+    plant_rep = _json_of(group.children["plant"].stdout()) if "plant" in group.children else {}
+    error = error or node.get("error", "") or ("" if "ticks" in node else "the RCU process printed no summary")
+    data = dict(np.load(samples_path)) if samples_path.exists() else {}
+    samples = {k: data.get(k, np.array([])) for k in ("lateness", "cpu", "wall", "starts")}
+    loop = {**{k: node.get(k, 0) for k in ("deadline_misses", "skipped", "ticks")},
+            "options": node.get("options", {}), "error": error}
+    out = _run_report(spec, wall, samples, loop, bt.result(samples["starts"]),
+                      {k: plant_rep.get(k) for k in PLANT_KEYS if k in plant_rep}, recorder.count, imu)
+    series = dict(rss.series)
+    if "rss" in data and data["rss"].size:   # the RCU's own samples, taken inside its loop
+        series["rcu (in loop)"] = (list(data["rss_t"]), list(data["rss"] / 2**20))
+    out["processes"] = {
+        "bus": choice.describe(),
+        "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
+                "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
+                else None},
+        "plant": {"options": "ordinary process (SCHED_OTHER, any CPU)",
+                  "brake_unit": plant_rep.get("brake_unit"), "stopped_early": plant_rep.get("stopped_early")},
+        "rss": {n: rss_summary(ts, vs, spec.duration) for n, (ts, vs) in series.items()},
+    }
+    out["_samples"]["rss"] = series
     return out
+
+
+def _wait_ready(child, ready: Path, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while not ready.exists():
+        if child.returncode() is not None:
+            raise RuntimeError(child.describe_exit())
+        if time.monotonic() > end:
+            raise RuntimeError(f"the RCU process was not ready within {timeout:g} s")
+        time.sleep(0.02)
 
 
 def _plant_thread(bus: can.BusABC, spec: RunSpec, stop: threading.Event, out: dict) -> None:
@@ -388,6 +533,13 @@ def print_report(rep: dict, out=sys.stdout) -> None:
             print(_row(f"{n} period |deviation|", j.get("abs_deviation_us", {})), file=out)
         print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {c['ticks']} "
               f"(budget {c['budget_us']:.0f} us per cycle); plant: {run['plant']}", file=out)
+        lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
+        print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
+              f"load average after {run.get('loadavg_after')}", file=out)
+        for name, r in run.get("processes", {}).get("rss", {}).items():
+            if r.get("samples"):
+                print(f"  RSS {name:<14} {r['first_mib']:.1f} -> {r['last_mib']:.1f} MiB (max {r['max_mib']:.1f}); "
+                      f"spread after {r['warmup_s']:g} s: {r['spread_after_warmup_mib']:.3f} MiB", file=out)
         if c["error"]:
             print(f"  controller error: {c['error']}", file=out)
     print("\n  options: " + "; ".join(f"{k} {v}" for k, v in rep["runs"][0]["controller"]["options"].items()), file=out)
@@ -398,7 +550,8 @@ def plot(rep: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    with_rss = any(run["_samples"].get("rss") for run in rep["runs"])
+    fig, axes = plt.subplots(3 if with_rss else 2, 2, figsize=(12, 12 if with_rss else 8))
     panels = (("lateness", "controller wake-up lateness [us]", axes[0][0]),
               ("cpu", "CPU time per cycle [us]", axes[0][1]),
               ("latency", "sensor frame -> BrakeCmd latency [us]", axes[1][0]),
@@ -412,6 +565,16 @@ def plot(rep: dict, path: Path) -> None:
         ax.set_xlabel("us")
         ax.set_ylabel("cycles (log)")
         ax.legend()
+    if with_rss:
+        for ax, run in zip(axes[2], rep["runs"][-2:]):
+            for name, (ts, mib) in run["_samples"]["rss"].items():
+                ax.plot(ts, mib, label=name)
+            ax.set_title(f"RSS, {run['load_processes']} hog(s)")
+            ax.set_xlabel("s")
+            ax.set_ylabel("MiB")
+            ax.legend()
+        if len(rep["runs"]) == 1:
+            axes[2][1].axis("off")
     m = rep["machine"]
     fig.suptitle(f"trike timing, {rep['interface']} at {rep['rate_hz']:g} Hz - {m['cpu']}, kernel {m['kernel']}, "
                  f"Python {m['python']}" + (" (emulated)" if m["emulated"] else ""))
@@ -425,56 +588,82 @@ def plot(rep: dict, path: Path) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = """examples:
-  trike timing                                  # virtual bus, 100 Hz, 5 s
-  trike timing --rate 1000 --duration 10 --plot out/timing_1khz.png
-  trike timing --load 2 --json                  # twice: alone, then beside 2 CPU-hog processes
-  trike timing --fifo 50 --pin 1 --timer-slack 1000   # real-time options (reported when refused)
+  trike timing                                  # virtual bus, 100 Hz, 5 s, RCU a thread beside the plant
+  trike timing --processes --realtime --load 2 --duration 60      # RCU a real-time process, beside 2 hogs
+  trike timing --processes --rate 1000 --duration 60 --realtime   # 1 kHz
+  trike timing --processes --duration 600 --realtime --plot out/soak.png   # soak: RSS sampled and plotted
+  trike timing --fifo 50 --pin 1 --timer-slack 1 --mlock    # single real-time options (reported when refused)
   trike vcan-vm -- trike timing --interface socketcan --channel vcan0 --rate 100
 
-The controller loop is a FixedRateScheduler around Rcu.cycle(now) in this process; the
-plant runs on its wall clock beside it (a thread on virtual, a `trike plant` process on
-socketcan). Figures: wake-up lateness, CPU and wall time per cycle, period jitter of each
-message on the bus, sensor frame -> BrakeCmd latency (matched by BrakeCmd.SyncEcho; split into
-the data's age when the cycle starts, set by the phase between the two free-running loops, and
-cycle start -> BrakeCmd on the bus), deadline misses; p50/p99/p99.9/max. The loop starts once the
-plant's first Sync is on the bus. Never a pass/fail: the machine decides the numbers."""
+Without --processes the controller loop is a FixedRateScheduler around Rcu.cycle(now) in this
+process and the plant runs on its wall clock beside it (a thread on virtual, a `trike plant`
+process on socketcan). With --processes the RCU is its own OS process (tools/bench/timing_node.py;
+the real-time options apply to it alone), the plant another (an ordinary process), and this
+process records the bus (udp_multicast unless --interface says otherwise: a private port, TTL 0)
+and samples each process's RSS every second. Figures: wake-up lateness, CPU and wall time per
+cycle, period jitter of each message on the bus, sensor frame -> BrakeCmd latency (matched by
+BrakeCmd.SyncEcho; split into the data's age when the cycle starts and cycle start -> BrakeCmd on
+the bus), deadline misses, frames lost by E2E counter; p50/p99/p99.9/max. The loop starts once
+the plant's first Sync is on the bus (with --processes, its phase --phase-us after it). Never a
+pass/fail: the machine decides the numbers."""
     g = parser.add_argument_group("bus")
-    g.add_argument("--interface", "-i", default="virtual", help="virtual (default) or socketcan")
+    g.add_argument("--interface", "-i", default=None,
+                   help="virtual, socketcan or udp_multicast (default: python-can config, else virtual; "
+                        "udp_multicast with --processes)")
     g.add_argument("--channel", "-c", default=None, help="e.g. vcan0 (default vcan0 on socketcan, private on virtual)")
     r = parser.add_argument_group("run")
+    r.add_argument("--processes", action="store_true",
+                   help="the RCU in its own (real-time) process beside the plant process")
     r.add_argument("--rate", type=float, default=100.0, help="loop rate in Hz, 50-1000 (default 100)")
-    r.add_argument("--duration", type=float, default=5.0, help="seconds per run (default 5)")
+    r.add_argument("--duration", type=float, default=5.0, help="seconds per run (default 5; 600 for a soak)")
     r.add_argument("--load", type=int, default=0, metavar="N",
                    help="also measure beside N CPU-hog processes (default 0: one run, no load)")
     r.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
     r.add_argument("--maneuver", "-m", default="constant",
                    help="plant manoeuvre (default constant: a steady 1 deg turn, the law busy every cycle, "
                         "no rollover to end the run early)")
-    o = parser.add_argument_group("real-time options (applied to the controller thread, reported when refused)")
-    o.add_argument("--fifo", type=int, default=None, metavar="PRIO", help="SCHED_FIFO at this priority (1-99)")
-    o.add_argument("--pin", type=int, default=None, metavar="CPU", help="pin the controller thread to this CPU")
-    o.add_argument("--no-gc-control", action="store_true", help="leave the garbage collector on in the loop")
-    o.add_argument("--timer-slack", type=int, default=None, metavar="NS", help="prctl(PR_SET_TIMERSLACK) in ns")
+    r.add_argument("--phase-us", type=float, default=500.0,
+                   help="--processes: the RCU's cycle k starts this long after the plant's Sync k (default 500)")
+    add_realtime_arguments(parser, "the controller (its thread, or its process with --processes)")
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    out.add_argument("--plot", type=Path, default=None, help="histogram PNG")
+    out.add_argument("--plot", type=Path, default=None, help="histogram PNG (and RSS over time with --processes)")
+
+
+def _check(args: argparse.Namespace) -> None:
+    import math
+
+    from plant_sim.maneuvers import make_maneuver
+
+    if not 50 <= args.rate <= 1000:
+        raise ValueError(f"--rate {args.rate} Hz outside 50..1000 Hz")
+    if not (args.duration > 0 and math.isfinite(args.duration)) or args.load < 0:
+        raise ValueError("--duration must be > 0 and --load >= 0")
+    if not 0 <= args.phase_us < 1e6 / args.rate:
+        raise ValueError(f"--phase-us {args.phase_us}: must be in [0, one period)")
+    make_maneuver(args.maneuver, duration=args.duration + PLANT_MARGIN)   # a bad name fails here, not in a child
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 50 <= args.rate <= 1000:
-        raise ValueError(f"--rate {args.rate} Hz outside 50..1000 Hz")
-    if args.duration <= 0 or args.load < 0:
-        raise ValueError("--duration must be > 0 and --load >= 0")
-    channel = args.channel or ("vcan0" if args.interface == "socketcan" else f"trike-timing-{os.getpid()}")
-    opts = RealtimeOptions(args.fifo, args.pin, not args.no_gc_control, args.timer_slack)
-    rep: dict[str, Any] = {"interface": args.interface, "channel": channel, "rate_hz": args.rate,
-                           "duration_s": args.duration, "machine": machine(), "runs": []}
+    from dbc.bus import resolve_bus_config
+
+    _check(args)
+    opts = options_from_args(args)
+    choice = resolve_bus_config(args.interface, args.channel)
+    interface = choice.interface
+    if args.processes and interface == "virtual":
+        interface = "udp_multicast"      # python-can's virtual bus cannot cross processes
+        choice = resolve_bus_config(interface, args.channel)
+    channel = choice.channel if (args.channel or interface != "virtual") else f"trike-timing-{os.getpid()}"
+    rep: dict[str, Any] = {"interface": interface, "channel": channel, "rate_hz": args.rate,
+                           "duration_s": args.duration, "processes": args.processes, "machine": machine(), "runs": []}
     for load in sorted({0, args.load}):
         if not args.json:
-            print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)...",
-                  file=sys.stderr)
-        rep["runs"].append(measure(RunSpec(args.interface, channel, args.rate, args.duration, load, opts,
-                                           maneuver=args.maneuver, law=args.law)))
+            print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)"
+                  f"{' (RCU and plant as processes)' if args.processes else ''}...", file=sys.stderr)
+        spec = RunSpec(interface, channel, args.rate, args.duration, load, opts, maneuver=args.maneuver,
+                       law=args.law, processes=args.processes, phase_us=args.phase_us)
+        rep["runs"].append(measure_processes(spec) if args.processes else measure(spec))
     if args.plot:
         plot(rep, args.plot)
         rep["plot"] = str(args.plot)

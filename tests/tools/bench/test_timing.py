@@ -73,7 +73,7 @@ def test_realtime_options_are_reported_applied_or_refused():
                                                             timer_slack_ns=50_000)))
     assert rep["sched_fifo"].startswith("refused")     # priority 1000 is invalid everywhere
     assert rep["cpu_affinity"].startswith("refused")
-    assert rep["timer_slack"].startswith("applied") and rep["gc"] == "left enabled"
+    assert rep["timer_slack"].startswith("applied") and rep["gc"].startswith("not requested")
     rep = _in_thread(lambda: apply_realtime(RealtimeOptions()))
     assert all(v.startswith("not requested") for k, v in rep.items() if k != "gc")
 
@@ -118,11 +118,47 @@ def test_cli_json_is_one_object_with_every_figure(tmp_path, capsys):
         for key in ("wakeup_lateness_us", "cycle_cpu_us", "cycle_wall_us"):
             assert set(c[key]) == {"p50", "p99", "p99.9", "max", "n"} and c[key]["n"] > 0, key
         assert c["ticks"] > 0 and c["error"] == "" and set(c["options"]) == {"sched_fifo", "cpu_affinity",
-                                                                           "timer_slack", "gc"}
+                                                                           "mlockall", "timer_slack", "gc"}
         assert r["latency_sensor_to_brakecmd_us"]["all_sensors"]["n"] > 0
         assert {"Imu", "Sync", "BrakeCmd", "RcuStatus"} <= set(r["jitter"])
         assert r["frames"] > 0 and "_samples" not in r
     assert rep["machine"]["kernel"] and png.stat().st_size > 10_000
+
+
+def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
+    """--processes: the RCU and the plant are OS processes on udp_multicast; the JSON has
+    today's keys plus each process's applied options and RSS; a refused option says so."""
+    pytest.importorskip("msgpack")
+    png = tmp_path / "p.png"
+    rc = run(_args("--processes", "--duration", "1.5", "--fifo", "53", "--mlock", "--json", "--plot", str(png)))
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0 and rep["interface"] == "udp_multicast" and rep["processes"] is True
+    (r,) = rep["runs"]
+    c = r["controller"]
+    assert c["error"] == "" and c["ticks"] >= 140 and c["wakeup_lateness_us"]["n"] == c["cycle_cpu_us"]["n"] > 100
+    assert r["latency_sensor_to_brakecmd_us"]["all_sensors"]["n"] > 100 and isinstance(c["deadline_misses"], int)
+    p = r["processes"]
+    assert p["rcu"]["options"] == c["options"] and p["rcu"]["pid"] != os.getpid()
+    assert c["options"]["sched_fifo"].startswith(("applied", "refused"))
+    assert c["options"]["mlockall"].startswith(("applied", "refused"))
+    assert c["options"]["cpu_affinity"].startswith("not requested")
+    assert p["plant"]["options"].startswith("ordinary")
+    assert {"rcu", "plant", "recorder"} <= set(p["rss"]) and all(v["samples"] > 0 for v in p["rss"].values())
+    assert r["e2e"]["statuses"]["Sync"]["ok"] > 100 and r["plant"]["ticks"] > 100
+    assert png.stat().st_size > 10_000
+
+
+def test_bad_maneuver_fails_at_once_not_in_a_child():
+    with pytest.raises(ValueError, match="nope"):
+        run(_args("--processes", "--maneuver", "nope"))
+
+
+def test_first_slot_keeps_the_phase_and_lies_ahead():
+    from tools.bench.timing_node import first_slot
+
+    assert first_slot(10.0, 0.0005, 0.01, now=9.0) == pytest.approx(10.0005)
+    t0 = first_slot(10.0, 0.0005, 0.01, now=10.0337)
+    assert t0 > 10.0337 and (t0 - 10.0005) / 0.01 == pytest.approx(round((t0 - 10.0005) / 0.01))
 
 
 def test_bad_arguments_are_clear():
