@@ -69,21 +69,15 @@ def run(args: argparse.Namespace) -> int:
         realtime = apply_realtime(rt)   # after start-up: imports, calibration, bus
         if not args.json:
             print(f"trike controller: law={args.law} rate={args.rate:g} Hz clock={args.clock} "
-<<<<<<< HEAD
                   f"calibration={cal.source} bus={bus.trike_bus.describe()}", file=sys.stderr)
             print("trike controller: real-time options: " + "; ".join(f"{k} {v}" for k, v in realtime.items()),
                   file=sys.stderr)
         with loop_gc(rt):
             result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
-                                    duration=args.duration, contract=contract)
+                                    duration=args.duration, contract=contract,
+                                    on_idle=_sync_wait_hint(bus.channel_info))
         result["realtime"] = realtime
         result["bus"] = bus.trike_bus.describe()
-=======
-                  f"calibration={cal.source} bus={bus.channel_info}", file=sys.stderr)
-        result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
-                                duration=args.duration, contract=contract,
-                                on_idle=_sync_wait_hint(bus.channel_info))
->>>>>>> main
     finally:
         bus.shutdown()
     if args.json:
