@@ -3,8 +3,8 @@
 A case's key is a SHA-256 over its full configuration - every input of the run,
 with the vehicle and the calibration by their loaded CONTENT (so an edited file,
 or a file reached through a calibration's ``base``, is a different case) - and the
-project version (package version + git commit + a digest of uncommitted changes),
-so a result is reused by ``--resume`` only when the very same code would compute it.
+project version (package version + a digest of the code that computes a row), so a
+result is reused by ``--resume`` only when the very same code would compute it.
 """
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import dataclasses
 import functools
 import hashlib
 import json
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,24 +52,33 @@ class Case:
         return dataclasses.asdict(self)
 
 
+# What computes a row: a change in any of these files can change a result.
+RESULT_SOURCES = ("dbc", "firmware_py", "plant_sim", "tools/bench", "tools/sweep/task.py", "tools/sweep/case.py")
+
+
 @functools.lru_cache(maxsize=1)
 def project_version() -> str:
-    """``<package version>[+g<commit>[.d<diff digest>]]``: changes whenever the code could."""
+    """``<package version>+src.<digest>``: the digest is SHA-256 over the files that compute a
+    row (``RESULT_SOURCES``: code, DBC, bundled vehicles and calibrations), so it changes
+    exactly when a result could - not for a README or a test - and needs no git."""
     from importlib.metadata import PackageNotFoundError, version
     try:
         v = version("trike")
     except PackageNotFoundError:
         v = "0+unknown"
-    try:
-        run = functools.partial(subprocess.run, cwd=REPO_ROOT, capture_output=True, check=True, timeout=20)
-        head = run(["git", "rev-parse", "--short=12", "HEAD"]).stdout.decode().strip()
-        diff = run(["git", "diff", "HEAD", "--", "dbc", "firmware_py", "plant_sim", "tools"]).stdout
-    except (OSError, subprocess.SubprocessError):
-        return v
-    v += f"+g{head}"
-    if diff:
-        v += ".d" + hashlib.sha256(diff).hexdigest()[:10]
-    return v
+    return f"{v}+src.{source_digest(REPO_ROOT)}"
+
+
+def source_digest(repo: Path, sources: tuple[str, ...] = RESULT_SOURCES) -> str:
+    """12 hex digits of SHA-256 over the names and bytes of the .py/.dbc/.toml files of ``sources``."""
+    h = hashlib.sha256()
+    for src in sources:
+        root = repo / src
+        files = [root] if root.is_file() else sorted(p for p in root.rglob("*")
+                                                     if p.suffix in (".py", ".dbc", ".toml") and p.is_file())
+        for p in files:
+            h.update(str(p.relative_to(repo)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def _content(obj) -> object:

@@ -24,18 +24,30 @@ Outputs in --out: parts/ (one Parquet row per finished case, written at once), r
 sweep.json, boundary.png (boundary mode), heatmap_speed_loss.png, heatmap_brake_work.png.
 --json prints the sweep.json object: keys cases, boundary, ratios, never_worse_violations, errors, ..."""
 
-FLAG_KEYS = {"maneuvers": "dlc,fishhook", "speeds": "8,13.9,20", "amplitudes": "2:5:0.5",
-             "laws": "off,paper", "vehicles": "FILE,...", "calibrations": "FILE,...", "seeds": "0,1",
-             "mu": "0.9,0.5", "duration": "S", "bracket": "LO,HI", "tolerance": "DEG",
-             "coarse_points": "N", "reference_runs": "true|false"}
+FLAG_KEYS = {  # key: (metavar, help)
+    "maneuvers": ("dlc,fishhook", "manoeuvre names (default dlc)"),
+    "speeds": ("8,13.9,20", "initial speeds in m/s, list or start:stop:step (default 13.9)"),
+    "amplitudes": ("2:5:0.5", "grid steering amplitudes in deg at the road wheel"),
+    "laws": ("off,paper", "control laws (default: every registered law)"),
+    "vehicles": ("FILE,...", "vehicle TOML files or bundled names (default paper_table1)"),
+    "calibrations": ("FILE,...", "RCU calibration files or bundled names (default paper_table1)"),
+    "seeds": ("0,1", "sensor-noise seeds (default 0)"),
+    "mu": ("0.9,0.5", "road friction, overrides the vehicle's [tire] mu (default: the vehicle's)"),
+    "duration": ("S", "simulated seconds per run (default: the manoeuvre's)"),
+    "bracket": ("LO,HI", "boundary search bracket in deg (default 0.5,30)"),
+    "tolerance": ("DEG", "boundary resolution in deg (default 0.02)"),
+    "coarse_points": ("N", "amplitudes of the coarse scan before bisection (default 24)"),
+    "reference_runs": ("true|false", "an off run beside each closed-loop case, for the lateral deviation "
+                                     "(default true)"),
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
     parser.add_argument("spec", nargs="?", type=Path, help="sweep spec TOML (flags below override its keys)")
     g = parser.add_argument_group("spec keys as flags")
-    for key, meta in FLAG_KEYS.items():
-        g.add_argument("--" + key.replace("_", "-"), dest=key, metavar=meta, default=None)
+    for key, (meta, text) in FLAG_KEYS.items():
+        g.add_argument("--" + key.replace("_", "-"), dest=key, metavar=meta, default=None, help=text)
     g.add_argument("--boundary", action="store_const", const=True, default=None,
                    help="search lift- and rollover-onset amplitudes by bisection")
     e = parser.add_argument_group("engine and output")

@@ -31,8 +31,10 @@ def local_cluster(n_workers: int, processes: bool = True):
         # the scheduler's HTTP endpoint (health checks) moves off :8787 when another cluster
         # on the machine has it; that is fine, and not worth a warning
         warnings.filterwarnings("ignore", message="Port .* is already in use")
+        # CRITICAL only: a worker that loses its scheduler while the sweep stops (Ctrl-C) logs
+        # a heartbeat traceback; case errors reach the client through the futures anyway
         return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                            dashboard_address=None, silence_logs=logging.ERROR)
+                            dashboard_address=None, silence_logs=logging.CRITICAL)
 
 
 @contextlib.contextmanager

@@ -133,7 +133,7 @@ def _strings(v: Any, key: str) -> tuple[str, ...]:
 def _in_range(values: tuple[float, ...], key: str, lo: float, hi: float, unit: str) -> None:
     for x in values:
         if not lo <= x <= hi:
-            raise SpecError(f"{key}: {x:g} is out of range (allowed: {lo:g} .. {hi:g} {unit})".rstrip())
+            raise SpecError(f"{key}: {x:g} is out of range (allowed: {lo:g} .. {hi:g}{' ' + unit if unit else ''})")
 
 
 def _coerce(key: str, v: Any) -> Any:

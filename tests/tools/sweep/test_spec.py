@@ -75,3 +75,15 @@ def test_case_key_follows_content_and_version(tmp_path):
     edited.write_text(DEFAULT_VEHICLE.read_text().replace("h = 0.54", "h = 0.60"))
     assert case_key(Case("dlc", 13.9, 3.5, "paper", vehicle=str(same)), "v1") == case_key(c, "v1")
     assert case_key(Case("dlc", 13.9, 3.5, "paper", vehicle=str(edited)), "v1") != case_key(c, "v1")
+
+
+def test_version_digest_follows_the_code_that_computes_a_row_and_nothing_else(tmp_path):
+    from tools.sweep.case import source_digest
+    (tmp_path / "plant_sim").mkdir()
+    (tmp_path / "plant_sim" / "tire.py").write_text("MU = 0.9\n")
+    (tmp_path / "README.md").write_text("words\n")
+    d0 = source_digest(tmp_path, ("plant_sim",))
+    (tmp_path / "README.md").write_text("other words\n")
+    assert source_digest(tmp_path, ("plant_sim",)) == d0
+    (tmp_path / "plant_sim" / "tire.py").write_text("MU = 1.0\n")
+    assert source_digest(tmp_path, ("plant_sim",)) != d0
