@@ -10,12 +10,14 @@ threshold = 210 closed-loop runs of the manoeuvres' default durations (the envel
 kind of case), grouped as ``trike sweep`` groups them (the laws of one manoeuvre/speed/
 amplitude in one task: 70 tasks). ``serial`` runs the same tasks (``run_group``) one
 after the other in this process; ``cluster`` is ``run_session`` on an embedded
-LocalCluster, results written to a store as in a real sweep. Reported: wall time of
+LocalCluster, results written to a store as in a real sweep. The two alternate block by
+block (a block = one speed, 30 cases), the first side swapped each block, so a change in
+the machine's load during the run falls on both alike. Reported: wall time of
 each, the ratio with and without the cluster's start-up, the per-case cost (the
 workers' own clock around each run), and Dask's own per-task overhead measured with
-200 empty tasks on the same cluster. The machine's load average is printed before and
-after each part: other processes on a shared machine take cores from the cluster run
-(and from the serial run less, since it needs one), which depresses the ratio.
+200 empty tasks on the same cluster, and the share of a core each side actually got
+(case CPU time / wall time): other processes on a shared machine take cores from the
+cluster run more than from the serial one (it needs only one), which depresses the ratio.
 """
 from __future__ import annotations
 
@@ -38,6 +40,14 @@ def _noop(i: int) -> int:
     return i
 
 
+def _own_session() -> int:
+    """Run in a worker: make it a session (and so, with kernel autogroup, a CPU group) of its own."""
+    try:
+        return os.setsid()
+    except OSError:        # already a session leader
+        return os.getsid(0)
+
+
 def task_overhead(client, n: int = 200) -> float:
     """Seconds per empty task: submit n, gather them all (scheduler + comms + worker bookkeeping)."""
     client.gather(client.map(_noop, range(20), pure=False))       # warm
@@ -47,6 +57,7 @@ def task_overhead(client, n: int = 200) -> float:
 
 
 def run_serial(spec) -> tuple[float, list[dict]]:
+    """The sweep's tasks one after the other in this process; (wall s, rows)."""
     from tools.sweep.case import case_key, project_version
     from tools.sweep.engine import grid_cases, group_by_twin
     from tools.sweep.task import run_group
@@ -57,69 +68,106 @@ def run_serial(spec) -> tuple[float, list[dict]]:
     return time.perf_counter() - t0, rows
 
 
-def run_cluster(spec, workers: int) -> dict:
+def run_on_cluster(spec, client, out: Path) -> tuple[float, list[dict]]:
+    """The same sweep through ``trike sweep``'s engine and store; (wall s, rows)."""
+    from tools.sweep.session import run_session
+    from tools.sweep.store import ResultStore
+    t0 = time.perf_counter()
+    run_session(spec, ResultStore(out), client=client, quiet=True)
+    return time.perf_counter() - t0, ResultStore(out).read_rows()
+
+
+def bench(spec, workers: int, own_sessions: bool = False) -> dict:
+    """Serial and cluster, block by block (one block per speed), alternating which goes first,
+    so a change of the machine's load during the benchmark falls on both alike."""
+    from dataclasses import replace
+
     from distributed import Client
 
     from tools.sweep.cluster import local_cluster
-    from tools.sweep.session import run_session
-    from tools.sweep.store import ResultStore
-    out = Path(tempfile.mkdtemp(prefix="trike-bench-sweep-"))
+    tmp = Path(tempfile.mkdtemp(prefix="trike-bench-sweep-"))
+    t = {"serial": 0.0, "cluster": 0.0}
+    rows = {"serial": [], "cluster": []}
+    blocks = []
     try:
         t0 = time.perf_counter()
         with local_cluster(workers) as cl, Client(cl) as client:
             client.wait_for_workers(workers)
-            t_up = time.perf_counter()
-            res = run_session(spec, ResultStore(out), client=client, quiet=True)
-            t_done = time.perf_counter()
+            if own_sessions:
+                client.run(_own_session)
+            startup = time.perf_counter() - t0
+            for i, v in enumerate(spec.speeds):
+                block = replace(spec, speeds=(v,))
+                sides = ("serial", "cluster") if i % 2 == 0 else ("cluster", "serial")
+                took = {}
+                for side in sides:
+                    dt, r = run_serial(block) if side == "serial" else run_on_cluster(block, client, tmp / f"v{v}")
+                    took[side] = dt
+                    t[side] += dt
+                    rows[side] += r
+                blocks.append({"speed_mps": v, "serial_s": round(took["serial"], 2),
+                               "cluster_s": round(took["cluster"], 2), "loadavg_1min": os.getloadavg()[0]})
             overhead = task_overhead(client)
-        rows = ResultStore(out).read_rows()
-        return {"startup_s": t_up - t0, "sweep_s": t_done - t_up, "total_s": t_done - t0,
-                "cases": res["cases"], "rows": rows, "task_overhead_s": overhead}
     finally:
-        shutil.rmtree(out, ignore_errors=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"t": t, "rows": rows, "blocks": blocks, "startup_s": startup, "task_overhead_s": overhead}
+
+
+def _autogroup() -> str:
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip()
+    except OSError:
+        return "n/a"
+
+
+def _fingerprint(rows: list[dict]) -> list:
+    return sorted((r["case_key"], r.get("wheel_lift_s"), r.get("rolled_over"), r.get("brake_work_bar_s"))
+                  for r in rows)
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--duration", type=float, default=None, help="simulated s per case (default: the manoeuvre's)")
+    ap.add_argument("--own-sessions", action="store_true",
+                    help="each worker in a session of its own, like a worker on its own machine "
+                         "(with kernel autogroup, one session's processes share one CPU share)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     from tools.sweep.engine import grid_cases, group_by_twin
     from tools.sweep.spec import build_spec
     spec = build_spec({**SPEC, **({"duration": str(a.duration)} if a.duration else {})})
     n_cases, n_tasks = len(grid_cases(spec)), len(group_by_twin(grid_cases(spec)))
-    load = {"before_cluster": os.getloadavg()}
-    par = run_cluster(spec, a.workers)
-    load["after_cluster"] = os.getloadavg()
-    ser_s, ser_rows = run_serial(spec)
-    load["after_serial"] = os.getloadavg()
-    per_case = sorted(r["run_s"] for r in ser_rows)
+    load0 = os.getloadavg()
+    if a.own_sessions:
+        _own_session()     # the serial side too: every side one autogroup share of its own
+    b = bench(spec, a.workers, a.own_sessions)
+    ser_s, par_s = b["t"]["serial"], b["t"]["cluster"]
+    ser_rows, par_rows = b["rows"]["serial"], b["rows"]["cluster"]
+    per_case = sorted(r["cpu_s"] for r in ser_rows)
     cpu_serial = sum(r["cpu_s"] for r in ser_rows)
-    cpu_cluster = sum(r["cpu_s"] for r in par["rows"])
-    same = sorted((r["case_key"], r.get("wheel_lift_s"), r.get("brake_work_bar_s")) for r in ser_rows) == \
-        sorted((r["case_key"], r.get("wheel_lift_s"), r.get("brake_work_bar_s")) for r in par["rows"])
+    cpu_cluster = sum(r["cpu_s"] for r in par_rows)
     out = {
         "cases": n_cases, "tasks": n_tasks, "workers": a.workers, "cores": os.cpu_count(),
-        "serial_s": round(ser_s, 2), "cluster_sweep_s": round(par["sweep_s"], 2),
-        "cluster_startup_s": round(par["startup_s"], 2), "cluster_total_s": round(par["total_s"], 2),
-        "ratio": round(ser_s / par["sweep_s"], 3), "ratio_incl_startup": round(ser_s / par["total_s"], 3),
-        "per_case_s": {"median": per_case[len(per_case) // 2], "min": per_case[0], "max": per_case[-1],
-                       "mean": round(sum(per_case) / len(per_case), 4)},
-        "case_cpu_s_serial": round(cpu_serial, 2), "case_cpu_s_cluster": round(cpu_cluster, 2),
-        # the share of a core each side got for its cases: 1.0 on an idle machine; the ratio is
+        "own_sessions": a.own_sessions, "autogroup": _autogroup(),
+        "serial_s": round(ser_s, 2), "cluster_s": round(par_s, 2), "cluster_startup_s": round(b["startup_s"], 2),
+        "ratio": round(ser_s / par_s, 3), "ratio_incl_startup": round(ser_s / (par_s + b["startup_s"]), 3),
+        "case_cpu_s": {"median": per_case[len(per_case) // 2], "min": per_case[0], "max": per_case[-1],
+                       "mean": round(cpu_serial / len(per_case), 4)},
+        # the share of a core each side got for its cases (1.0 on an idle machine); the ratio is
         # workers x (cluster share / serial share) x (serial CPU / cluster CPU)
         "serial_cpu_share": round(cpu_serial / ser_s, 3),
-        "cluster_cpu_share": round(cpu_cluster / (a.workers * par["sweep_s"]), 3),
-        "dask_task_overhead_ms": round(1e3 * par["task_overhead_s"], 2),
-        "same_results": same, "loadavg_1_5_15": load,
+        "cluster_cpu_share": round(cpu_cluster / (a.workers * par_s), 3),
+        "dask_task_overhead_ms": round(1e3 * b["task_overhead_s"], 2),
+        "same_results": _fingerprint(ser_rows) == _fingerprint(par_rows),
+        "loadavg_before": load0, "loadavg_after": os.getloadavg(), "blocks": b["blocks"],
     }
     if a.json:
         print(json.dumps(out))
     else:
         for k, v in out.items():
-            print(f"{k:>24}: {v}")
-    return 0 if same else 1
+            print(f"{k:>22}: {v}")
+    return 0 if out["same_results"] else 1
 
 
 if __name__ == "__main__":

@@ -23,7 +23,8 @@ from tools.sweep.spec import SweepSpec, effective_laws
 from tools.sweep.store import ResultStore
 from tools.sweep.task import run_group
 
-GRID_PRIORITY, BISECT_PRIORITY = 0, 10
+# Dask runs higher priorities first: a site's bisection steps outrank its own and later sites' scans
+GRID_PRIORITY, BISECT_PRIORITY, SITE_PRIORITY_STEP = 1, 50, 100
 
 
 def _bases(spec: SweepSpec):
@@ -137,16 +138,24 @@ def run_sweep(spec: SweepSpec, client, store: ResultStore, version: str, progres
     grid = grid_cases(spec)
     sw.request(grid, lambda case, row: None, GRID_PRIORITY, submit)
 
-    def feed(search: BoundarySearch):
+    def feed(search: BoundarySearch, priority: int):
         def waiter(case: Case, row: dict) -> None:
             search.observe(case.amplitude_deg, outcome_level(row))
             if not search.done:
-                sw.request([search.case_at(a) for a in search.wanted()], waiter, BISECT_PRIORITY, submit)
+                sw.request([search.case_at(a) for a in search.wanted()], waiter, priority, submit)
         return waiter
 
-    # the coarse scans: all searches' amplitudes at once, grouped by law into tasks
-    coarse_requests = [(s.case_at(a), w) for s in searches for w in [feed(s)] for a in s.wanted()]
-    _request_grouped(sw, coarse_requests, submit)
+    # the coarse scans, site by site (a site = the searches that differ only in the law, whose
+    # coarse probes share tasks): an earlier site's tasks, and its bisection steps above all,
+    # go first, so sites complete one after another and a cut-short sweep has whole rows
+    sites: dict[Case, list[BoundarySearch]] = {}
+    for s in searches:
+        sites.setdefault(s.base.with_law("off"), []).append(s)
+    for i, members in enumerate(sites.values()):
+        base_priority = -SITE_PRIORITY_STEP * i
+        requests = [(s.case_at(a), w) for s in members for w in [feed(s, base_priority + BISECT_PRIORITY)]
+                    for a in s.wanted()]
+        _request_grouped(sw, requests, submit, base_priority)
     _update_total(sw, searches)
     for fut in futures:
         if fut.status == "finished":
@@ -161,7 +170,7 @@ def run_sweep(spec: SweepSpec, client, store: ResultStore, version: str, progres
     return sw
 
 
-def _request_grouped(sw: SweepRun, requests: list[tuple[Case, object]], submit) -> None:
+def _request_grouped(sw: SweepRun, requests: list[tuple[Case, object]], submit, priority: int) -> None:
     """Request many (case, waiter) pairs in one go so cases that differ only in law share a task."""
     pending: list[Case] = []
     waiters: dict[Case, list] = {}
@@ -172,7 +181,7 @@ def _request_grouped(sw: SweepRun, requests: list[tuple[Case, object]], submit) 
     def fan_out(case: Case, row: dict) -> None:
         for w in waiters.get(case, []):
             w(case, row)
-    sw.request(list(dict.fromkeys(pending)), fan_out, GRID_PRIORITY, submit)
+    sw.request(list(dict.fromkeys(pending)), fan_out, priority, submit)
 
 
 def _update_total(sw: SweepRun, searches: list[BoundarySearch]) -> None:
