@@ -45,6 +45,7 @@ from firmware_py.calibration import load_calibration  # noqa: E402
 from firmware_py.input_validation import CONSUMED  # noqa: E402
 from firmware_py.rcu import Rcu  # noqa: E402
 from firmware_py.state_estimator import StateEstimator  # noqa: E402
+from firmware_py.control_laws import LAW_NAMES
 
 BUDGET_US = {"100 Hz": 10_000.0, "1 kHz": 1_000.0}
 TARGET_P99_US = 200.0
@@ -367,7 +368,7 @@ def _load() -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cycles", type=int, default=10_000, help="recorded cycles per variant")
-    p.add_argument("--law", choices=("paper", "threshold", "off"), default="paper")
+    p.add_argument("--law", choices=LAW_NAMES, default="paper")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     load_before = _load()

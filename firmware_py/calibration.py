@@ -129,12 +129,36 @@ class ThresholdLaw:
 
 
 @dataclass(frozen=True)
+class PredictiveLaw:
+    """Our law (docs/control.md): predict a_y from the steering (bicycle steady state and
+    its first-order transient), act before the lift with a slip-limited outer-wheel pulse,
+    and in a held turn spend only the deceleration the RI margin allows (eq. 20)."""
+
+    lead_time: float = _p(0.05, 2, "s", "horizon of the a_y prediction: a pulse fires when the lift is predicted within it", lo_open=True)
+    ri_act: float = _p(0.3, 1.5, "-", "predicted |RI| at lead_time that fires a pulse")
+    ri_rearm: float = _p(0.0, 1.5, "-", "predicted and current |RI| below which a wheel may fire again")
+    ri_release: float = _p(0.05, 1.5, "-", "current |RI| that ends a pulse: beyond it the deceleration costs more margin than it buys")
+    ri_target: float = _p(0.0, 1.5, "-", "predicted |RI| a pulse aims at: its pressure is pulse_gain_bar times the excess")
+    pulse_gain_bar: float = _p(0, 1e4, "bar", "pulse pressure per unit of predicted |RI| above ri_target")
+    pulse_pressure_bar: float = _p(0, 200, "bar", "largest pulse pressure (before the tyre and slip limits)")
+    pulse_time_max: float = _p(0.01, 5, "s", "longest pulse")
+    hold_ri_on: float = _p(0.05, 1.5, "-", "current |RI| above which a held turn is braked within the margin (hold mode)")
+    hold_ri_limit: float = _p(0.05, 1.5, "-", "|RI| the hold mode's deceleration may raise the index to (eq. 20 with a_x)")
+    hold_pressure_max_bar: float = _p(0, 200, "bar", "cap of the hold mode's outer-wheel pressure")
+    tyre_friction: float = _p(0.05, 2, "-", "friction the wheel-load pressure cap assumes: P_i <= mu F_zi / brake_gain")
+    slip_max: float = _p(0.01, 1, "-", "kinematically corrected wheel slip above which the wheel's pressure is cut")
+    slip_release_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter cuts a slipping wheel's pressure")
+    slip_recover_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter gives pressure back")
+
+
+@dataclass(frozen=True)
 class ControlTuning:
     min_speed: float = _p(0.5, 20, "m/s", "below this the model is singular: no estimate, no control")
     min_speed_hysteresis: float = _p(0, 5, "m/s", "speed must exceed min_speed + this to re-arm")
     ri_with_accel_long: bool = _flag("keep eq. (20)'s a_x term in eqs. (26)/(29) (the paper sets a_x = 0)")
     paper: PaperLaw = field(default_factory=PaperLaw)
     threshold: ThresholdLaw = field(default_factory=ThresholdLaw)
+    predictive: PredictiveLaw = field(default_factory=PredictiveLaw)
 
 
 @dataclass(frozen=True)
@@ -265,6 +289,11 @@ def _check_all(cal: Calibration, src: str) -> None:
     if th.pressure_max_bar > cal.actuator.pressure_max_bar:
         raise CalibrationError(f"{src}: control.threshold.pressure_max_bar = {th.pressure_max_bar:g} exceeds "
                                f"actuator.pressure_max_bar = {cal.actuator.pressure_max_bar:g}")
+    pr = cal.control.predictive
+    for key, lo_key in (("ri_release", "ri_rearm"), ("ri_act", "ri_rearm"), ("ri_act", "ri_target")):
+        if not getattr(pr, lo_key) < getattr(pr, key):
+            raise CalibrationError(f"{src}: control.predictive.{lo_key} = {getattr(pr, lo_key):g} must be below "
+                                   f"control.predictive.{key} = {getattr(pr, key):g} (hysteresis)")
     if cal.validation.steer_angle_max > 1.0:  # BrakeCmd/Steering DBC range
         raise CalibrationError(f"{src}: validation.steer_angle_max beyond the DBC range of SteerAngle")
 
@@ -343,20 +372,21 @@ def _build_control(table: Any, src: str) -> ControlTuning:
     if not isinstance(table, dict):
         raise CalibrationError(f"{src}: [control] must be a table")
     t = dict(table)
-    paper = _build(PaperLaw, t.pop("paper", None) if "paper" in t else _missing(src, "control.paper"), "control.paper", src)
-    thr = _build(ThresholdLaw, t.pop("threshold", None) if "threshold" in t else _missing(src, "control.threshold"),
-                 "control.threshold", src)
-    plain = {f.name for f in dataclasses.fields(ControlTuning)} - {"paper", "threshold"}
+    fmap = {f.name: f for f in dataclasses.fields(ControlTuning)}
+    laws = {n: f.default_factory for n, f in fmap.items() if isinstance(f.default_factory, type)}
+    built = {n: _build(cls, t.pop(n) if n in t else _missing(src, f"control.{n}"), f"control.{n}", src)
+             for n, cls in laws.items()}
+    plain = set(fmap) - set(laws)
     unknown = sorted(set(t) - plain)
     if unknown:
         raise CalibrationError(f"{src}: unknown key(s) in [control]: {', '.join(unknown)}; "
-                               f"allowed: {', '.join(sorted(plain))}, [control.paper], [control.threshold]")
+                               f"allowed: {', '.join(sorted(plain))}, "
+                               + ", ".join(f"[control.{n}]" for n in laws))
     missing = sorted(plain - set(t))
     if missing:
         raise CalibrationError(f"{src}: missing key(s) in [control]: {', '.join(missing)}")
-    fmap = {f.name: f for f in dataclasses.fields(ControlTuning)}
     vals = {n: _check_value(fmap[n], t[n], f"control.{n}", src) for n in plain}
-    return ControlTuning(paper=paper, threshold=thr, **vals)
+    return ControlTuning(**built, **vals)
 
 
 def _missing(src: str, table: str) -> Any:

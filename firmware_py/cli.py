@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from .control_laws import LAW_NAMES
+
 EPILOG = """\
 examples:
   trike controller --interface socketcan --channel vcan0
@@ -30,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     parser.add_argument("--calibration", default=None, metavar="FILE",
                         help="calibration TOML (default: firmware_py/calibration/paper_table1.toml)")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
+    parser.add_argument("--law", choices=LAW_NAMES, default="paper",
                         help="control law (default: paper)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="loop rate, 50..1000 Hz (default: 100)")

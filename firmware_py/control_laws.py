@@ -11,7 +11,17 @@
   it yaws the vehicle out of the turn and slows it, lowering a_y. Optionally, if
   |RI| stays above ri_on for ``speed_reduction_delay``, both rear wheels get a
   symmetric pressure until release.
+- ``predictive`` (ours, derived in docs/control.md): predicts the a_y the current
+  steering will produce (bicycle steady state and its first-order transient at the
+  current speed), hence the RI ``lead_time`` ahead; fires a slip-limited pulse on the
+  OUTER rear wheel before the lift, while the index is still low (a delta trike's
+  deceleration lowers the lift threshold, eq. 20, so braking must end before the peak);
+  in a held turn it brakes the outer wheel only within the deceleration the RI margin
+  allows. Nothing on a straight road or in a gentle manoeuvre.
 - ``off``: never brakes (open loop, for comparison).
+
+The registry :data:`LAWS` is the one list of law names and their DBC codes
+(``RcuStatus.ControlLaw``): CLIs, the demo, the campaigns and the sweep import it.
 
 Every law returns a request; the one allocation stage applies limits and rate limits.
 Laws run only on validated data: the supervisor decides whether they run at all.
@@ -19,29 +29,33 @@ Laws run only on validated data: the supervisor decides whether they run at all.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Protocol
+from typing import Callable, NamedTuple, Protocol
 
 from .brake_allocation import NO_BRAKING, BrakeRequest
 from .calibration import Calibration
 
-# DBC RcuStatus.ControlLaw value table
-LAW_CODES = {"off": 0, "paper": 1, "threshold": 2}
-
 
 class LawInput(NamedTuple):
     """What a law may use (all validated): yaw rate (rad/s), rollover index (-),
-    speed (m/s), rear wheel slips (v_front - v_wheel)/v_front (-)."""
+    speed (m/s), rear wheel slips (v_front - v_wheel)/v_front (-), and the raw
+    measurements: road-wheel angle (rad) and its rate (rad/s), a_y and a_x (m/s^2),
+    actual rear pressures (bar, BrakeStatus)."""
 
     yaw_rate: float
     ri: float
     speed: float
     slip_left: float = 0.0
     slip_right: float = 0.0
+    steer_angle: float = 0.0
+    steer_rate: float = 0.0
+    accel_lat: float = 0.0
+    accel_long: float = 0.0
+    pressure_left: float = 0.0
+    pressure_right: float = 0.0
 
 
 class ControlLaw(Protocol):
     name: str
-    code: int
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest: ...
 
@@ -49,7 +63,7 @@ class ControlLaw(Protocol):
 
 
 class OffLaw:
-    name, code = "off", LAW_CODES["off"]
+    name = "off"
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
         return NO_BRAKING
@@ -61,7 +75,7 @@ class OffLaw:
 class PaperLaw:
     """M_z = k J psi_dot (N m); k in 1/s, J in kg m^2."""
 
-    name, code = "paper", LAW_CODES["paper"]
+    name = "paper"
 
     def __init__(self, k: float, J: float) -> None:
         self.k, self.J = k, J
@@ -74,6 +88,28 @@ class PaperLaw:
 
     def reset(self) -> None:
         pass
+
+
+class WheelSlipLimiter:
+    """Per-wheel pressure caps (bar) from the wheel slips: a wheel whose slip exceeds
+    ``slip_max`` has its cap cut at ``release`` bar/s, otherwise the cap recovers at
+    ``recover`` bar/s up to ``p_max``. A locked rear wheel transmits mu F_z but loses its
+    lateral force: the rear slides out and the yaw moment is lost."""
+
+    def __init__(self, slip_max: float, release: float, recover: float, p_max: float) -> None:
+        self.slip_max, self.release, self.recover, self.p_max = slip_max, release, recover, p_max
+        self.reset()
+
+    def reset(self) -> None:
+        self.cap = [self.p_max, self.p_max]
+
+    def update(self, slips: tuple[float, float], dt: float) -> list[float]:
+        for i, slip in enumerate(slips):
+            if slip > self.slip_max:
+                self.cap[i] = max(0.0, self.cap[i] - self.release * dt)
+            else:
+                self.cap[i] = min(self.p_max, self.cap[i] + self.recover * dt)
+        return self.cap
 
 
 class ThresholdLaw:
@@ -89,7 +125,7 @@ class ThresholdLaw:
     "tire slips" at high gain).
     """
 
-    name, code = "threshold", LAW_CODES["threshold"]
+    name = "threshold"
 
     def __init__(self, cal: Calibration) -> None:
         t = cal.control.threshold
@@ -105,7 +141,9 @@ class ThresholdLaw:
         self.reducing = False
         self.prev_abs_ri: float | None = None
         self.abs_ri_rate = 0.0  # 1/s, low-passed
-        self.cap = [self.p.pressure_max_bar, self.p.pressure_max_bar]   # slip limiter, bar
+        self.slip = WheelSlipLimiter(self.p.slip_max, self.p.slip_release_bar_per_s,
+                                     self.p.slip_recover_bar_per_s, self.p.pressure_max_bar)
+        self.cap = self.slip.cap   # bar, per wheel (left, right)
 
     def trigger(self, ri: float, dt: float) -> float:
         """``|RI| + T_p max(d|RI|/dt, 0)`` with a first-order low-pass on the rate."""
@@ -116,21 +154,13 @@ class ThresholdLaw:
         self.prev_abs_ri = r
         return r + self.p.prediction_time * max(self.abs_ri_rate, 0.0)
 
-    def _slip_limit(self, slips: tuple[float, float], dt: float) -> None:
-        p = self.p
-        for i, slip in enumerate(slips):
-            if slip > p.slip_max:
-                self.cap[i] = max(0.0, self.cap[i] - p.slip_release_bar_per_s * dt)
-            else:
-                self.cap[i] = min(p.pressure_max_bar, self.cap[i] + p.slip_recover_bar_per_s * dt)
-
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
         p = self.p
         if not math.isfinite(inp.ri):
             self.reset()
             return NO_BRAKING
         m = self.trigger(inp.ri, dt)
-        self._slip_limit((inp.slip_left, inp.slip_right), dt)
+        self.slip.update((inp.slip_left, inp.slip_right), dt)
         if not self.engaged and m > p.ri_on:
             self.engaged = True
         elif self.engaged and m < p.ri_off:
@@ -156,12 +186,175 @@ class ThresholdLaw:
                             cap_left_bar=self.cap[0], cap_right_bar=self.cap[1])
 
 
+
+class AyPredictor:
+    """a_y a time T ahead from the steering now, the bicycle model at the current speed.
+
+    The model's a_y/delta transfer function G(s) = N(s)/Delta(s) (eqs. 28, 30) is
+    replaced by its steady-state gain and its mean delay, i.e. a first-order lag::
+
+        G0  = N(0)/Delta(0)                                   (m/s^2 per rad)
+        tau = Delta'(0)/Delta(0) - N'(0)/N(0)                 (s)
+
+    With the steering extrapolated, u(t) = G0 (delta + delta_dot t), the lag
+    tau y' = u - y from the measured a_y = y0 gives in closed form::
+
+        y(T) = u0 + u_dot (T - tau) + (y0 - u0 + u_dot tau) exp(-T/tau)
+    """
+
+    def __init__(self, cal: Calibration) -> None:
+        from .bicycle_model import BicycleModel   # numpy: imported when the law is built
+
+        self.model = BicycleModel(cal.vehicle)
+
+    def gain_and_lag(self, v: float) -> tuple[float, float]:
+        """(G0 in m/s^2 per rad, tau in s) at speed v (m/s)."""
+        a11, a12, a21, a22 = self.model.a_entries(v)
+        c = self.model.continuous(v)
+        c1, c2 = float(c.C[0]), float(c.C[1])
+        h1, h2, d = float(c.H[0]), float(c.H[1]), float(c.D)
+        tr, det = a11 + a22, a11 * a22 - a12 * a21
+        n1 = h1 * c1 + h2 * c2 - d * tr
+        n0 = -h1 * a22 * c1 + h1 * a12 * c2 + h2 * a21 * c1 - h2 * a11 * c2 + d * det
+        return n0 / det, max(-tr / det - n1 / n0, 1e-3)
+
+    def predict(self, v: float, delta: float, delta_rate: float, a_y: float, horizon: float) -> float:
+        """a_y (m/s^2) ``horizon`` s ahead (class docstring)."""
+        g0, tau = self.gain_and_lag(v)
+        u0, du = g0 * delta, g0 * delta_rate
+        return u0 + du * (horizon - tau) + (a_y - u0 + du * tau) * math.exp(-horizon / tau)
+
+
+class PredictiveLaw:
+    """Predict the RI, act before the lift on the outer rear wheel (docs/control.md).
+
+    Each cycle, with RI(a_y, a_x) of eq. (26) with eq. (20)'s a_x term:
+
+    - ``RI_p = RI(a_y(t + lead_time), a_x)`` from :class:`AyPredictor`;
+    - **pulse**: if ``|RI_p| >= ri_act`` while ``|RI| < ri_release``, the outer wheel of
+      the predicted turn (``RI_p < 0``: load on the right, brake right) gets
+      ``min(pulse_pressure_bar, pulse_gain_bar (|RI_p| - ri_target))`` until the index of
+      the measured a_y reaches ``ri_release`` or after ``pulse_time_max``. Early in
+      the turn the rear is still evenly loaded, so the deceleration costs little lift
+      margin, while the yaw moment out of the turn and the speed taken off lower the peak
+      a_y. A wheel fires once per risk episode and re-arms when ``|RI_p|`` and ``|RI|``
+      fall below ``ri_rearm``.
+    - **hold**: in a turn above ``hold_ri_on`` the outer wheel is braked with the force the
+      RI margin allows: ``RI = S / (1 + h a_x/(g l_f))`` must stay below
+      ``hold_ri_limit``, so ``|a_x| <= (g l_f/h)(1 - |S|/hold_ri_limit)``, ``F = m |a_x|``.
+    - every wheel: ``P_i <= mu F_zi / brake_gain`` with ``F_zi`` from RI (eq. 19), and a
+      :class:`WheelSlipLimiter` on the slip corrected for the path of each rear wheel
+      (``slip_l - r b_l / v``, ``slip_r + r b_r / v``).
+    """
+
+    name = "predictive"
+
+    def __init__(self, cal: Calibration) -> None:
+        from .rollover_index import RolloverIndex
+
+        self.p = cal.control.predictive
+        v = cal.vehicle
+        self.b_l, self.b_r, self.m = v.b_l, v.b_r, v.m
+        self.gain = cal.actuator.brake_gain
+        self.rear_load = v.m * v.g * v.l_f / (v.l_f + v.l_r)   # N, eq. (21)
+        self.ax_per_margin = v.g * v.l_f / v.h                   # m/s^2, eq. (20)
+        self.use_ax = cal.control.ri_with_accel_long
+        self.index = RolloverIndex.from_vehicle(v)
+        self.predictor = AyPredictor(cal)
+        self.p_max = cal.actuator.pressure_max_bar
+        self.reset()
+
+    def reset(self) -> None:
+        self.slip = WheelSlipLimiter(self.p.slip_max, self.p.slip_release_bar_per_s,
+                                     self.p.slip_recover_bar_per_s, self.p_max)
+        self.armed = [True, True]    # left, right
+        self.pulse_side = 0          # +1 left wheel, -1 right wheel, 0 none
+        self.pulse_time = 0.0
+        self.ri_predicted = 0.0
+
+    def _tyre_caps(self, ri: float) -> tuple[float, float]:
+        """mu F_zi / brake_gain (bar), F_zl,r = rear_load (1 +- RI)/2 (eq. 19)."""
+        r = min(max(ri, -1.0), 1.0)
+        k = self.p.tyre_friction * self.rear_load * 0.5 / self.gain
+        return k * (1.0 + r), k * (1.0 - r)
+
+    def _pulse(self, ri: float, ri_p: float, dt: float) -> int:
+        """Side of the pulse (+1 left, -1 right, 0 none) after this cycle's decision."""
+        p = self.p
+        if self.pulse_side:
+            self.pulse_time += dt
+            if abs(ri) >= p.ri_release or self.pulse_time >= p.pulse_time_max:
+                self.pulse_side = 0
+        for i in (0, 1):
+            if not self.armed[i] and abs(ri_p) < p.ri_rearm and abs(ri) < p.ri_rearm:
+                self.armed[i] = True
+        if not self.pulse_side and abs(ri_p) >= p.ri_act and abs(ri) < p.ri_release:
+            side = -1 if ri_p < 0 else 1      # RI_p < 0: load on the right: brake right
+            i = 0 if side > 0 else 1
+            if self.armed[i]:
+                self.armed[i] = False
+                self.pulse_side, self.pulse_time = side, 0.0
+        return self.pulse_side
+
+    def _hold_pressure(self, ri: float, a_x: float) -> float:
+        """Outer-wheel pressure (bar) the RI margin allows in a held turn."""
+        p = self.p
+        if abs(ri) < p.hold_ri_on or p.hold_pressure_max_bar <= 0:
+            return 0.0
+        f_now = 1.0 + a_x / self.ax_per_margin if self.use_ax else 1.0
+        s = abs(ri) * max(f_now, 0.1)      # |RI| the same a_y gives at a_x = 0
+        ax_budget = self.ax_per_margin * max(0.0, 1.0 - s / p.hold_ri_limit)
+        return min(self.m * ax_budget / self.gain, p.hold_pressure_max_bar)
+
+    def step(self, inp: LawInput, dt: float) -> BrakeRequest:
+        if not (math.isfinite(inp.ri) and inp.speed > 0):
+            self.reset()
+            return NO_BRAKING
+        p = self.p
+        v, r = inp.speed, inp.yaw_rate
+        a_x = inp.accel_long if self.use_ax else 0.0
+        ay_p = self.predictor.predict(v, inp.steer_angle, inp.steer_rate, inp.accel_lat, p.lead_time)
+        ri_p = self.ri_predicted = self.index.from_accel(ay_p, a_x)
+        caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt)
+        # the pulse ends on the index of the measured a_y: the model's index (eq. 29)
+        # leads it through the steering feed-through and would cut the pulse short
+        ri_now = self.index.from_accel(inp.accel_lat, a_x)
+        side = self._pulse(ri_now, ri_p, dt)
+        if side:    # pressure in proportion to the predicted excess over the target
+            pressure = min(p.pulse_pressure_bar, p.pulse_gain_bar * max(abs(ri_p) - p.ri_target, 0.0))
+        else:
+            pressure = self._hold_pressure(inp.ri, a_x)
+            side = (-1 if inp.ri < 0 else 1) if pressure > 0 else 0
+        if not side:
+            return NO_BRAKING
+        tl, tr = self._tyre_caps(inp.ri)
+        m_z = self.b_l * self.gain * pressure if side > 0 else -self.b_r * self.gain * pressure
+        return BrakeRequest(yaw_moment=m_z, cap_left_bar=min(tl, caps[0]), cap_right_bar=min(tr, caps[1]))
+
+
+class LawEntry(NamedTuple):
+    """One control law: its DBC code (``RcuStatus.ControlLaw``), how to build it, a line."""
+
+    code: int
+    make: Callable[[Calibration], ControlLaw]
+    summary: str
+
+
+#: THE registry of control laws; codes = the DBC value table of RcuStatus.ControlLaw
+LAWS: dict[str, LawEntry] = {
+    "off": LawEntry(0, lambda cal: OffLaw(), "open loop, never brakes"),
+    "paper": LawEntry(1, lambda cal: PaperLaw(cal.control.paper.k, cal.vehicle.J),
+                      "the paper's M_z = k J psi_dot (Section IV)"),
+    "threshold": LawEntry(2, ThresholdLaw, "PI on |RI| above a hysteresis, outer rear wheel"),
+    "predictive": LawEntry(3, PredictiveLaw, "predicted RI, slip-limited outer-wheel pulse before the lift"),
+}
+LAW_NAMES: tuple[str, ...] = tuple(LAWS)
+LAW_CODES: dict[str, int] = {n: e.code for n, e in LAWS.items()}
+
+
 def make_law(name: str, cal: Calibration) -> ControlLaw:
-    """``paper`` | ``threshold`` | ``off``."""
-    if name == "paper":
-        return PaperLaw(cal.control.paper.k, cal.vehicle.J)
-    if name == "threshold":
-        return ThresholdLaw(cal)
-    if name == "off":
-        return OffLaw()
-    raise ValueError(f"unknown control law {name!r}; choose paper, threshold or off")
+    """Build the law ``name`` (a key of :data:`LAWS`)."""
+    entry = LAWS.get(name)
+    if entry is None:
+        raise ValueError(f"unknown control law {name!r}; choose {', '.join(LAW_NAMES)}")
+    return entry.make(cal)

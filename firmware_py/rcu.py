@@ -406,10 +406,12 @@ class Rcu:
             slip_r = (v_ref - wv.get("WheelSpeedRearRight", v_ref)) / v_ref
             slip_r = 0.0 if 0.0 > slip_r else slip_r
             slip_r = 1.0 if 1.0 < slip_r else slip_r
+            meas = (delta, mons["Steering"].values.get("SteerRate", 0.0), ay_meas,
+                    imu_v.get("AccelLong", 0.0), p_l, p_r)
             if dec.use_measured:
-                inp = LawInput(r_meas, e.ri_measured, v, slip_l, slip_r)
+                inp = LawInput(r_meas, e.ri_measured, v, slip_l, slip_r, *meas)
             else:
-                inp = LawInput(e.yaw_rate, e.ri_control, v, slip_l, slip_r)
+                inp = LawInput(e.yaw_rate, e.ri_control, v, slip_l, slip_r, *meas)
             req = self._law.step(inp, dt)
             self._demand = self._alloc.step(req, dt, dec.pressure_scale)
         else:

@@ -1,7 +1,8 @@
 """``trike demo``: the paper's Section V on the embedded virtual bus.
 
 Table I vehicle, 13.9 m/s, the ``dlc`` manoeuvre at the amplitude that lifts a rear
-wheel without control; three runs: ``off``, ``paper`` (k = -80) and ``threshold``.
+wheel without control; one run per law of the registry: ``off``, ``paper`` (k = -80),
+``threshold`` and ``predictive``.
 """
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from firmware_py.control_laws import LAW_NAMES
 from tools.bench.closed_loop import SimConfig, run_closed_loop
 from tools.bench.sim import METRIC_ROWS, format_value
 
-LAWS = ("off", "paper", "threshold")
+LAWS = LAW_NAMES    # off first: the open-loop reference path of the others
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike demo --out /tmp/demo --json
   trike demo --seed 2 --speed 12
 
-Writes summary.json = {"runs": {"off": {...}, "paper": {...}, "threshold": {...}}, "config": {...}}
+Writes summary.json = {"runs": {"off": {...}, "paper": {...}, "threshold": {...}, "predictive": {...}},
+"config": {...}}
 with the per-run keys of `trike sim --json`."""
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default ./out/demo)")
     parser.add_argument("--speed", type=float, default=13.9, help="initial speed in m/s (default 13.9)")
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
             ref_path = (res.series.x, res.series.y)
         results[law] = res
         write_candump(out / f"run_{law}.log", res.frames)
-    print(f"\r  3 runs done in {time.perf_counter() - t0:.1f} s" + " " * 30, file=sys.stderr)
+    print(f"\r  {len(LAWS)} runs done in {time.perf_counter() - t0:.1f} s" + " " * 30, file=sys.stderr)
 
     from tools.bench.figures import plot_demo
     figs = plot_demo({k: r.series for k, r in results.items()}, out, subtitle=f", {base.speed} m/s")

@@ -6,6 +6,7 @@ import json
 import sys
 from pathlib import Path
 
+from firmware_py.control_laws import LAW_NAMES
 from tools.bench.closed_loop import SimConfig, run_with_reference
 
 METRIC_ROWS = [
@@ -44,7 +45,7 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
     g.add_argument("--vehicle", type=Path, default=None, help="plant vehicle TOML (default paper_table1)")
     g.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
     if law:
-        g.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+        g.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
 

@@ -35,6 +35,7 @@ import can
 import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
+from firmware_py.control_laws import LAW_NAMES
 
 from tools.bench.recorder import Recorder
 
@@ -446,7 +447,7 @@ plant's first Sync is on the bus. Never a pass/fail: the machine decides the num
     r.add_argument("--duration", type=float, default=5.0, help="seconds per run (default 5)")
     r.add_argument("--load", type=int, default=0, metavar="N",
                    help="also measure beside N CPU-hog processes (default 0: one run, no load)")
-    r.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+    r.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     r.add_argument("--maneuver", "-m", default="constant",
                    help="plant manoeuvre (default constant: a steady 1 deg turn, the law busy every cycle, "
                         "no rollover to end the run early)")

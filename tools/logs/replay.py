@@ -51,6 +51,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from firmware_py.control_laws import LAW_NAMES
 from tools.logs.fast_decode import SignalDecoder
 from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
 
@@ -455,7 +456,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they differ."""
     parser.add_argument("log", type=Path, help="recorded log (candump -L or any python-can format)")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default=None,
+    parser.add_argument("--law", choices=LAW_NAMES, default=None,
                         help="control law (default: the one recorded in RcuStatus.ControlLaw)")
     parser.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: from the Sync period)")
     parser.add_argument("--clock", choices=("sync", "log"), default="sync",

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Callable
 
 from dbc.codec import load_contract
+from firmware_py.control_laws import LAW_NAMES
 
 from tools.safety import fault_scenarios as fs
 from tools.safety.fault_injection import KINDS, FaultInjector, FaultKind, load_scenarios
@@ -205,7 +206,7 @@ Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error
     parser.add_argument("--quick", action="store_true",
                         help=f"CI subset: every scenario on dlc ({QUICK_DURATION:g} s runs) plus the three baselines")
     parser.add_argument("--duration", type=float, default=None, help="cap each run at this many simulated seconds")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
+    parser.add_argument("--law", choices=LAW_NAMES, default="paper",
                         help="control law under test (default paper: always active, so faults always matter)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate in Hz (default 100)")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default Table I)")

@@ -1,0 +1,344 @@
+"""The physical limit of rear-brake rollover mitigation: an oracle that knows the manoeuvre.
+
+No RCU, no bus: the plant itself (:class:`plant_sim.simulation.Plant`) is run with a
+rear-brake *schedule* decided in advance, and scipy searches the schedule. A schedule
+is one rectangular pressure pulse per rear wheel -- (onset s, level bar, duration s) --
+the demand the brake hydraulics then follow (dead time, lag, rate limit). Two forms:
+
+- ``preview``: a pulse may start at any time, even before the steering input does;
+- ``causal``: no pulse before the steering input starts (the first instant with
+  delta != 0), which is all an RCU can know.
+
+Two questions, at a speed v0:
+
+- **lowest peak |RI|** at a given amplitude, with the speed loss ``v0 - min speed`` at
+  most ``speed_loss_max`` (3 m/s): minimise ``J = peak |RI| + lift time (s) +
+  10 max(0, v0 - v_min - speed_loss_max)`` (a lifted run has peak |RI| = 1; its lift
+  time orders such runs);
+- **best lift-onset amplitude**: the largest amplitude at which some schedule within
+  that speed loss keeps every wheel down, by bisection on the amplitude with the same
+  search inside.
+
+The search is Nelder-Mead (``scipy.optimize.minimize``, bounded) from starts placed from
+the open-loop run (each wheel's pulse ends where its side's |RI| first peaks); it is
+deterministic. It is a local search over a few parameters, so its figures are lower
+bounds of the true limit (a better schedule may exist), upper bounds of what a causal
+controller can reach only in the causal form.
+
+    python -m tools.bench.oracle --speeds 8,13.9,20 --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+FORMS = ("preview", "causal")
+CONTROL_PERIOD = 0.01          # s, the demand is updated at the RCU's default rate
+PARAMS_PER_WHEEL = 3           # onset s, level bar, duration s
+
+
+@dataclass(frozen=True)
+class Case:
+    """One manoeuvre at one speed and amplitude on one plant vehicle."""
+
+    maneuver: str = "dlc"
+    speed: float = 13.9
+    amplitude_deg: float = 3.5
+    vehicle: str | None = None
+    speed_loss_max: float = 3.0
+    level_max_bar: float = 40.0
+
+
+@dataclass(frozen=True)
+class Outcome:
+    peak_abs_ri: float
+    lift_time_s: float
+    rolled_over: bool
+    min_speed_mps: float
+    brake_work_bar_s: float
+
+    @property
+    def lifted(self) -> bool:
+        return self.lift_time_s > 0 or self.rolled_over
+
+
+@dataclass
+class Schedule:
+    """(onset s, level bar, duration s) for the left and the right rear wheel."""
+
+    left: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    right: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def demand(self, t: float) -> tuple[float, float]:
+        return tuple(lvl if on <= t < on + dur else 0.0 for on, lvl, dur in (self.left, self.right))
+
+    def as_vector(self) -> list[float]:
+        return [*self.left, *self.right]
+
+    @classmethod
+    def from_vector(cls, x: Sequence[float]) -> "Schedule":
+        return cls(tuple(float(v) for v in x[:3]), tuple(float(v) for v in x[3:6]))
+
+
+def _maneuver(case: Case):
+    from plant_sim.maneuvers import make_maneuver
+
+    return make_maneuver(case.maneuver, amplitude_deg=case.amplitude_deg, speed=case.speed)
+
+
+def steering_start(case: Case, step: float = 0.001) -> float:
+    """First time (s) the manoeuvre's steering is non-zero: the causal bound on onsets."""
+    m = _maneuver(case)
+    n = int(m.duration / step)
+    return next((k * step for k in range(n) if m.delta(k * step) != 0.0), m.duration)
+
+
+def evaluate(case: Case, schedule: Schedule) -> Outcome:
+    """Run the plant open loop with ``schedule`` to the manoeuvre's end (or rollover)."""
+    from plant_sim.simulation import Plant
+
+    m = _maneuver(case)
+    plant = Plant(case.vehicle, m, seed=0)
+    v_min, work = plant.speed, 0.0
+    for k in range(int(round(m.duration / CONTROL_PERIOD))):
+        plant.apply_brake_demand(*schedule.demand(k * CONTROL_PERIOD))
+        plant.step(CONTROL_PERIOD)
+        v_min = min(v_min, plant.speed)
+        work += (plant.brakes.left + plant.brakes.right) * CONTROL_PERIOD
+        if plant.rolled_over:
+            break
+    st = plant.stats
+    return Outcome(st["max_abs_ri"], st["lift_time_total"], plant.rolled_over, v_min, work)
+
+
+def cost(case: Case, out: Outcome) -> float:
+    """J of the module docstring (lower is better)."""
+    excess = max(0.0, case.speed - out.min_speed_mps - case.speed_loss_max)
+    return out.peak_abs_ri + out.lift_time_s + (5.0 if out.rolled_over else 0.0) + 10.0 * excess
+
+
+def _first_peaks(case: Case) -> dict[int, float]:
+    """Time of the first |RI| peak on each side in the open-loop run (+1: RI > 0)."""
+    from plant_sim.simulation import Plant
+
+    m = _maneuver(case)
+    plant = Plant(case.vehicle, m, seed=0)
+    peaks: dict[int, float] = {}
+    best: dict[int, tuple[float, float]] = {}
+    for k in range(int(round(m.duration / CONTROL_PERIOD))):
+        plant.step(CONTROL_PERIOD)
+        ri = plant.truth().ri
+        side = 1 if ri > 0 else -1
+        if side in peaks or plant.rolled_over:
+            if plant.rolled_over:
+                break
+            continue
+        b = best.get(side, (0.0, 0.0))
+        if abs(ri) > b[0]:
+            best[side] = (abs(ri), plant.t)
+        elif abs(ri) < b[0] - 0.1 and b[0] > 0.3:
+            peaks[side] = b[1]
+    for side, (_, t) in best.items():
+        peaks.setdefault(side, t)
+    return peaks
+
+
+def _bounds(case: Case, form: str, t0: float, t_end: float) -> list[tuple[float, float]]:
+    lo = t0 if form == "causal" else 0.0
+    one = [(lo, t_end), (0.0, case.level_max_bar), (0.0, 2.0)]
+    return one + one
+
+
+def _starts(case: Case, form: str, t0: float) -> list[list[float]]:
+    """Initial schedules: each wheel's pulse ends at the first peak of the side it loads
+    (RI > 0: load on the left wheel), two lengths and two levels."""
+    peaks = _first_peaks(case)
+    lo = t0 if form == "causal" else 0.0
+    starts = []
+    for dur, lvl in ((0.3, 6.0), (0.6, 4.0)):
+        x = []
+        for side in (+1, -1):               # left wheel is the loaded one when RI > 0
+            t_pk = peaks.get(side, t0 + 0.5)
+            x += [max(lo, t_pk - dur - 0.2), lvl, dur]
+        starts.append(x)
+    return starts
+
+
+@dataclass
+class Best:
+    schedule: Schedule
+    outcome: Outcome
+    cost: float
+    evaluations: int = 0
+
+
+def optimise(case: Case, form: str, max_evaluations: int = 150) -> Best:
+    """Best schedule for ``case`` in ``form`` (preview | causal): Nelder-Mead from each start."""
+    from scipy.optimize import minimize
+
+    if form not in FORMS:
+        raise ValueError(f"form {form!r}: choose {', '.join(FORMS)}")
+    t0 = steering_start(case)
+    t_end = _maneuver(case).duration
+    bounds = _bounds(case, form, t0, t_end)
+    none = Schedule()
+    out0 = evaluate(case, none)
+    best = Best(none, out0, cost(case, out0), 1)
+
+    def f(x) -> float:
+        s = Schedule.from_vector(x)
+        o = evaluate(case, s)
+        best.evaluations += 1
+        c = cost(case, o)
+        if c < best.cost:
+            best.schedule, best.outcome, best.cost = s, o, c
+        return c
+
+    for x0 in _starts(case, form, t0):
+        x0 = [min(max(v, lo), hi) for v, (lo, hi) in zip(x0, bounds)]
+        minimize(f, x0, method="Nelder-Mead", bounds=bounds,
+                 options={"maxfev": max_evaluations // 2, "xatol": 0.005, "fatol": 1e-4,
+                          "initial_simplex": _simplex(x0, bounds)})
+    return best
+
+
+def _simplex(x0: list[float], bounds: list[tuple[float, float]]) -> list[list[float]]:
+    """A first simplex with steps of a physical size: 0.1 s, 2 bar, 0.1 s."""
+    steps = [0.1, 2.0, 0.1] * 2
+    pts = [list(x0)]
+    for i, d in enumerate(steps):
+        x = list(x0)
+        lo, hi = bounds[i]
+        x[i] = x[i] + d if x[i] + d <= hi else x[i] - d
+        x[i] = min(max(x[i], lo), hi)
+        pts.append(x)
+    return pts
+
+
+def open_loop_onset(case: Case, lo: float = 0.5, hi: float = 30.0, tol: float = 0.02) -> float:
+    """Smallest amplitude (deg) at which the uncontrolled plant lifts a wheel."""
+    def lifts(a: float) -> bool:
+        return evaluate(_with(case, amplitude_deg=a), Schedule()).lifted
+    return _bisect(lifts, lo, hi, tol)
+
+
+def lift_onset(case: Case, form: str, lo: float, hi: float, tol: float = 0.05,
+               max_evaluations: int = 80) -> tuple[float, Best | None]:
+    """Largest amplitude (deg) some schedule keeps every wheel down at (bisection; at
+    ``lo`` it must hold, e.g. the open-loop onset minus a little)."""
+    found: dict[float, Best] = {}
+
+    def lifts(a: float) -> bool:
+        b = optimise(_with(case, amplitude_deg=a), form, max_evaluations)
+        found[a] = b
+        ok = not b.outcome.lifted and case.speed - b.outcome.min_speed_mps <= case.speed_loss_max + 1e-9
+        return not ok
+    a = _bisect(lifts, lo, hi, tol)
+    held = [x for x, b in found.items() if x < a and not b.outcome.lifted]
+    return a, (found[max(held)] if held else None)
+
+
+def _with(case: Case, **kw) -> Case:
+    return Case(**{**asdict(case), **kw})
+
+
+def _bisect(fails, lo: float, hi: float, tol: float) -> float:
+    """Smallest x in [lo, hi] with fails(x), to ``tol`` (hi if none fails at hi)."""
+    if not fails(hi):
+        return hi
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if fails(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+@dataclass
+class SpeedReport:
+    speed: float
+    amplitude_deg: float
+    open_loop_onset_deg: float
+    open_loop: dict
+    forms: dict = field(default_factory=dict)
+
+
+def run_report(maneuver: str, speeds: Sequence[float], amplitude_ratio: float, vehicle: str | None,
+               onset: bool, max_evaluations: int, progress=None) -> list[SpeedReport]:
+    """For each speed: the amplitude ``amplitude_ratio`` x the open-loop onset (3.5/3.19
+    at 13.9 m/s, the paper's demo), its lowest peak |RI| per form, and (``onset``) the
+    best lift-onset amplitude per form."""
+    reports = []
+    for v in speeds:
+        base = Case(maneuver, v, 1.0, vehicle)
+        a_off = open_loop_onset(base)
+        amp = 3.5 if (maneuver == "dlc" and abs(v - 13.9) < 1e-9) else round(amplitude_ratio * a_off, 2)
+        case = _with(base, amplitude_deg=amp)
+        rep = SpeedReport(v, amp, a_off, asdict(evaluate(case, Schedule())))
+        for form in FORMS:
+            b = optimise(case, form, max_evaluations)
+            row = {"peak_abs_ri": b.outcome.peak_abs_ri, "lifted": b.outcome.lifted,
+                   "min_speed_mps": b.outcome.min_speed_mps, "brake_work_bar_s": b.outcome.brake_work_bar_s,
+                   "schedule": {"left": list(b.schedule.left), "right": list(b.schedule.right)},
+                   "evaluations": b.evaluations}
+            if onset:
+                a, _ = lift_onset(base, form, a_off, 2.0 * a_off, max_evaluations=max_evaluations // 2)
+                row["lift_onset_deg"] = a
+            rep.forms[form] = row
+            if progress:
+                progress(f"{maneuver} {v:g} m/s {form}: peak |RI| {b.outcome.peak_abs_ri:.3f}"
+                         + (f", lift onset {row['lift_onset_deg']:.2f} deg" if onset else ""))
+        reports.append(rep)
+    return reports
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tools.bench.oracle", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--maneuver", default="dlc")
+    ap.add_argument("--speeds", default="8,13.9,20", help="comma-separated m/s (default 8,13.9,20)")
+    ap.add_argument("--amplitude-ratio", type=float, default=3.5 / 3.19,
+                    help="amplitude / open-loop lift onset at speeds other than 13.9 (default 3.5/3.19)")
+    ap.add_argument("--vehicle", default=None, help="plant vehicle TOML (default paper_table1)")
+    ap.add_argument("--no-onset", action="store_true", help="skip the lift-onset bisection (faster)")
+    ap.add_argument("--evaluations", type=int, default=150, help="plant runs per optimisation (default 150)")
+    ap.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    ap.add_argument("--out", type=Path, default=None, help="also write the JSON report to this file")
+    args = ap.parse_args(argv)
+    try:
+        speeds = [float(s) for s in args.speeds.split(",") if s.strip()]
+    except ValueError:
+        print(f"oracle: --speeds {args.speeds!r}: expected comma-separated numbers", file=sys.stderr)
+        return 2
+    if not speeds or any(not (math.isfinite(v) and 3.0 <= v <= 40.0) for v in speeds):
+        print(f"oracle: --speeds {args.speeds!r}: each speed must be in [3, 40] m/s", file=sys.stderr)
+        return 2
+    say = (lambda msg: print(msg, file=sys.stderr, flush=True))
+    reps = run_report(args.maneuver, speeds, args.amplitude_ratio, args.vehicle, not args.no_onset,
+                      args.evaluations, progress=say)
+    obj = {"maneuver": args.maneuver, "speeds": [asdict(r) for r in reps]}
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(obj, indent=2) + "\n")
+    if args.json:
+        json.dump(obj, sys.stdout)
+        print()
+    else:
+        for r in reps:
+            print(f"{args.maneuver} {r.speed:g} m/s, {r.amplitude_deg:.2f} deg (open-loop onset {r.open_loop_onset_deg:.2f}):"
+                  f" open loop peak |RI| {r.open_loop['peak_abs_ri']:.3f}")
+            for form, row in r.forms.items():
+                extra = f", lift onset {row['lift_onset_deg']:.2f} deg" if "lift_onset_deg" in row else ""
+                print(f"  {form:<8} peak |RI| {row['peak_abs_ri']:.3f}, min speed {row['min_speed_mps']:.2f} m/s,"
+                      f" brake work {row['brake_work_bar_s']:.1f} bar s{extra}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
