@@ -56,13 +56,24 @@ class LawInput(NamedTuple):
 
 class ControlLaw(Protocol):
     name: str
+    code: int
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest: ...
 
     def reset(self) -> None: ...
 
 
-class OffLaw:
+class _Registered:
+    """A law's DBC code (``RcuStatus.ControlLaw``), from the registry :data:`LAWS`."""
+
+    name: str
+
+    @property
+    def code(self) -> int:
+        return LAWS[self.name].code
+
+
+class OffLaw(_Registered):
     name = "off"
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
@@ -72,7 +83,7 @@ class OffLaw:
         pass
 
 
-class PaperLaw:
+class PaperLaw(_Registered):
     """M_z = k J psi_dot (N m); k in 1/s, J in kg m^2."""
 
     name = "paper"
@@ -103,16 +114,20 @@ class WheelSlipLimiter:
     def reset(self) -> None:
         self.cap = [self.p_max, self.p_max]
 
-    def update(self, slips: tuple[float, float], dt: float) -> list[float]:
+    def update(self, slips: tuple[float, float], dt: float,
+               applied: tuple[float, float] | None = None) -> list[float]:
+        """Caps after ``dt``; with ``applied`` (the actual pressures, bar) a slipping
+        wheel's cap is cut from what it has now, not from a cap far above it."""
         for i, slip in enumerate(slips):
             if slip > self.slip_max:
-                self.cap[i] = max(0.0, self.cap[i] - self.release * dt)
+                c = self.cap[i] if applied is None else min(self.cap[i], applied[i])
+                self.cap[i] = max(0.0, c - self.release * dt)
             else:
                 self.cap[i] = min(self.p_max, self.cap[i] + self.recover * dt)
         return self.cap
 
 
-class ThresholdLaw:
+class ThresholdLaw(_Registered):
     """Predictive trigger with hysteresis, PI on the excess, outer rear wheel, slip-limited.
 
     The trigger looks ahead: ``m = |RI| + T_p max(d|RI|/dt, 0)`` (the rising part of a
@@ -225,15 +240,19 @@ class AyPredictor:
         return u0 + du * (horizon - tau) + (a_y - u0 + du * tau) * math.exp(-horizon / tau)
 
 
-class PredictiveLaw:
+class PredictiveLaw(_Registered):
     """Predict the RI, act before the lift on the outer rear wheel (docs/control.md).
 
     Each cycle, with RI(a_y, a_x) of eq. (26) with eq. (20)'s a_x term:
 
-    - ``RI_p = RI(a_y(t + lead_time), a_x)`` from :class:`AyPredictor`;
+    - ``RI_p = RI(a_y(t + lead_time), a_x')`` from :class:`AyPredictor`, with ``a_x'``
+      the measured a_x less the deceleration of the law's own brakes
+      (``brake_gain (P_l + P_r) / m``): a pulse ends before the turn's peak, and
+      counting its deceleration would make the law feed on itself;
     - **pulse**: if ``|RI_p| >= ri_act`` while ``|RI| < ri_release``, the outer wheel of
       the predicted turn (``RI_p < 0``: load on the right, brake right) gets
-      ``min(pulse_pressure_bar, pulse_gain_bar (|RI_p| - ri_target))`` until the index of
+      ``min(pulse_pressure_bar, pulse_gain_bar (max |RI_p| - ri_target))`` (the largest
+      prediction since the pulse began) until the index of
       the measured a_y reaches ``ri_release`` or after ``pulse_time_max``. Early in
       the turn the rear is still evenly loaded, so the deceleration costs little lift
       margin, while the yaw moment out of the turn and the speed taken off lower the peak
@@ -270,6 +289,7 @@ class PredictiveLaw:
         self.armed = [True, True]    # left, right
         self.pulse_side = 0          # +1 left wheel, -1 right wheel, 0 none
         self.pulse_time = 0.0
+        self.pulse_ri = 0.0          # largest |RI_p| of the pulse so far
         self.ri_predicted = 0.0
 
     def _tyre_caps(self, ri: float) -> tuple[float, float]:
@@ -293,7 +313,7 @@ class PredictiveLaw:
             i = 0 if side > 0 else 1
             if self.armed[i]:
                 self.armed[i] = False
-                self.pulse_side, self.pulse_time = side, 0.0
+                self.pulse_side, self.pulse_time, self.pulse_ri = side, 0.0, 0.0
         return self.pulse_side
 
     def _hold_pressure(self, ri: float, a_x: float) -> float:
@@ -314,14 +334,19 @@ class PredictiveLaw:
         v, r = inp.speed, inp.yaw_rate
         a_x = inp.accel_long if self.use_ax else 0.0
         ay_p = self.predictor.predict(v, inp.steer_angle, inp.steer_rate, inp.accel_lat, p.lead_time)
-        ri_p = self.ri_predicted = self.index.from_accel(ay_p, a_x)
-        caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt)
+        # the prediction is for after the pulse: without the deceleration of our own brakes
+        own = self.gain * (max(inp.pressure_left, 0.0) + max(inp.pressure_right, 0.0)) / self.m
+        ax_p = min(a_x + own, max(a_x, 0.0))
+        ri_p = self.ri_predicted = self.index.from_accel(ay_p, ax_p)
+        caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt,
+                                (inp.pressure_left, inp.pressure_right))
         # the pulse ends on the index of the measured a_y: the model's index (eq. 29)
         # leads it through the steering feed-through and would cut the pulse short
         ri_now = self.index.from_accel(inp.accel_lat, a_x)
         side = self._pulse(ri_now, ri_p, dt)
-        if side:    # pressure in proportion to the predicted excess over the target
-            pressure = min(p.pulse_pressure_bar, p.pulse_gain_bar * max(abs(ri_p) - p.ri_target, 0.0))
+        if side:    # pressure in proportion to the pulse's largest predicted excess over the target
+            self.pulse_ri = max(self.pulse_ri, abs(ri_p))
+            pressure = min(p.pulse_pressure_bar, p.pulse_gain_bar * max(self.pulse_ri - p.ri_target, 0.0))
         else:
             pressure = self._hold_pressure(inp.ri, a_x)
             side = (-1 if inp.ri < 0 else 1) if pressure > 0 else 0
