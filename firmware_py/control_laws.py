@@ -233,6 +233,16 @@ class AyPredictor:
         n0 = -h1 * a22 * c1 + h1 * a12 * c2 + h2 * a21 * c1 - h2 * a11 * c2 + d * det
         return n0 / det, max(-tr / det - n1 / n0, 1e-3)
 
+    def moment_gain(self, v: float) -> float:
+        """Steady-state a_y per yaw moment (m/s^2 per N m) at speed v: H x_M + 0, with
+        A x_M + B = 0 (eqs. 28, 30); negative: a moment out of the turn lowers a_y."""
+        a11, a12, a21, a22 = self.model.a_entries(v)
+        c = self.model.continuous(v)
+        det = a11 * a22 - a12 * a21
+        bj = float(c.B[1])
+        x1, x2 = a12 * bj / det, -a11 * bj / det      # -A^-1 [0, bj]
+        return float(c.H[0]) * x1 + float(c.H[1]) * x2
+
     def predict(self, v: float, delta: float, delta_rate: float, a_y: float, horizon: float) -> float:
         """a_y (m/s^2) ``horizon`` s ahead (class docstring)."""
         g0, tau = self.gain_and_lag(v)
@@ -252,12 +262,17 @@ class PredictiveLaw(_Registered):
     - **pulse**: if ``|RI_p| >= ri_act`` while ``|RI| < ri_release``, the outer wheel of
       the predicted turn (``RI_p < 0``: load on the right, brake right) gets
       ``min(pulse_pressure_bar, pulse_gain_bar (max |RI_p| - ri_target))`` (the largest
-      prediction since the pulse began) until the index of
-      the measured a_y reaches ``ri_release`` or after ``pulse_time_max``. Early in
+      prediction since the pulse began), times ``min(1, rho(v))``, until the index of the measured a_y or of the
+      steady state of the steering now (``G0 delta``) reaches ``ri_release``, or after
+      ``pulse_time_max``. Early in
       the turn the rear is still evenly loaded, so the deceleration costs little lift
       margin, while the yaw moment out of the turn and the speed taken off lower the peak
       a_y. A wheel fires once per risk episode and re-arms when ``|RI_p|`` and ``|RI|``
       fall below ``ri_rearm``.
+      ``rho(v) = accel_gain |da_y/dM_z| b m g l_f / h`` compares, per newton on the outer
+      wheel at |RI| = 1, the margin its yaw moment buys with the margin its deceleration
+      costs (eq. 20): 0.34 at 8 m/s, 1.0 at 13.9 m/s, 2.0 at 20 m/s for Table I. At low
+      speed a pulse still on at the peak does harm, so it is weaker.
     - **hold**: in a turn above ``hold_ri_on`` the outer wheel is braked with the force the
       RI margin allows: ``RI = S / (1 + h a_x/(g l_f))`` must stay below
       ``hold_ri_limit``, so ``|a_x| <= (g l_f/h)(1 - |S|/hold_ri_limit)``, ``F = m |a_x|``.
@@ -281,7 +296,15 @@ class PredictiveLaw(_Registered):
         self.index = RolloverIndex.from_vehicle(v)
         self.predictor = AyPredictor(cal)
         self.p_max = cal.actuator.pressure_max_bar
+        # rho(v) = lift margin the outer wheel's yaw moment buys / margin its deceleration
+        # costs, per newton at |RI| = 1: accel_gain |da_y/dM_z| b / (h / (m g l_f))
+        self._rho_k = self.index.accel_gain * min(v.b_l, v.b_r) * v.m * v.g * v.l_f / v.h
         self.reset()
+
+    def benefit_ratio(self, v: float) -> float:
+        """rho(v) (module docs): below 1 a brake force on at the turn's peak costs more
+        lift margin than its yaw moment buys; the pulse pressure is scaled by min(1, rho)."""
+        return self._rho_k * abs(self.predictor.moment_gain(v))
 
     def reset(self) -> None:
         self.slip = WheelSlipLimiter(self.p.slip_max, self.p.slip_release_bar_per_s,
@@ -340,13 +363,16 @@ class PredictiveLaw(_Registered):
         ri_p = self.ri_predicted = self.index.from_accel(ay_p, ax_p)
         caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt,
                                 (inp.pressure_left, inp.pressure_right))
-        # the pulse ends on the index of the measured a_y: the model's index (eq. 29)
-        # leads it through the steering feed-through and would cut the pulse short
+        # the pulse ends once the measured a_y's index, or the steady state of the steering
+        # already applied, reaches ri_release: a step steer reaches its peak within the
+        # brakes' release time, and a pulse still on at the peak lowers the lift threshold
         ri_now = self.index.from_accel(inp.accel_lat, a_x)
-        side = self._pulse(ri_now, ri_p, dt)
+        ri_ss = self.index.from_accel(self.predictor.gain_and_lag(v)[0] * inp.steer_angle)
+        side = self._pulse(ri_now if abs(ri_now) >= abs(ri_ss) else ri_ss, ri_p, dt)
         if side:    # pressure in proportion to the pulse's largest predicted excess over the target
             self.pulse_ri = max(self.pulse_ri, abs(ri_p))
             pressure = min(p.pulse_pressure_bar, p.pulse_gain_bar * max(self.pulse_ri - p.ri_target, 0.0))
+            pressure *= min(1.0, self.benefit_ratio(v))
         else:
             pressure = self._hold_pressure(inp.ri, a_x)
             side = (-1 if inp.ri < 0 else 1) if pressure > 0 else 0
