@@ -32,8 +32,9 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
-from dbc.codec import Contract, DecodedFrame, DecodeStatus
+from dbc.codec import BENCH_NODE, RCU_NODE, Contract, DecodedFrame, DecodeStatus, default_contract
 from dbc.e2e import E2EReceiver, E2EState
 
 from .calibration import Calibration
@@ -60,8 +61,9 @@ class Fault(enum.IntFlag):
     SYNC_LOST = 1 << 15
 
 
-REQUIRED = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus")
-CONSUMED = ("Sync",) + REQUIRED
+CONSUMED = default_contract().consumed_by(RCU_NODE)
+# the sensor messages control needs (the bench's Sync tick is consumed, not a sensor)
+REQUIRED = tuple(n for n in CONSUMED if BENCH_NODE not in default_contract()[n].senders)
 TIMEOUT_BIT = {"Steering": int(Fault.STEER_TIMEOUT), "Imu": int(Fault.IMU_TIMEOUT),
                "WheelSpeeds": int(Fault.WSS_TIMEOUT), "BrakeStatus": int(Fault.BRAKE_STATUS_TIMEOUT)}
 E2E_BIT = {"Steering": int(Fault.STEER_E2E), "Imu": int(Fault.IMU_E2E),
@@ -186,6 +188,27 @@ class _Debounced:
         return self.fault
 
 
+class Inputs(NamedTuple):
+    """The last accepted value of every signal the RCU uses, as of one cycle (SI units:
+    rad, rad/s, m/s^2, m/s; pressures in bar). A value is only to be used when its
+    message is valid (:attr:`Health.valid`); before any frame it reads 0.
+    ``speed`` is :meth:`InputValidator.speed`; ``imu_fresh``: an IMU frame was
+    accepted in this cycle (a new measurement for the filter)."""
+
+    steer_angle: float
+    yaw_rate: float
+    accel_lat: float
+    accel_long: float
+    wheel_front: float
+    wheel_rear_left: float
+    wheel_rear_right: float
+    pressure_left: float
+    pressure_right: float
+    speed: float
+    imu_fresh: bool
+    steer_rate: float = 0.0     # rad/s, the steering sensor's own rate (the predictive law)
+
+
 @dataclass
 class Health:
     """Result of :meth:`InputValidator.evaluate` for one cycle."""
@@ -194,9 +217,9 @@ class Health:
     faults: int                    # RcuFaults bits set by validation
     critical: bool                 # a required input is lost or wrong -> FAILSAFE
     degraded: bool                 # a warning-level problem -> DEGRADED
-    steer_suspect: bool            # yaw rate disagrees with the steering model
     all_seen: bool                 # every required message has been valid at least once
     reasons: list[str]
+    inputs: Inputs                 # the validated values (use each only if its message is valid)
     new_timeouts: list[str] = field(default_factory=list)   # messages lost in this cycle
 
     @property
@@ -210,7 +233,7 @@ class InputValidator:
     def __init__(self, cal: Calibration, contract: Contract) -> None:
         self.cal = cal
         vc = cal.validation
-        self.v = vc
+        self.params = vc
         checks = {
             "Steering": [_Check("SteerAngle", -vc.steer_angle_max, vc.steer_angle_max, vc.steer_angle_rate_max),
                          _Check("SteerRate", -vc.steer_rate_max, vc.steer_rate_max, math.inf)],
@@ -310,9 +333,6 @@ class InputValidator:
         return kind
 
     # --- per cycle -------------------------------------------------------------------
-    def value(self, message: str, signal: str, default: float = 0.0) -> float:
-        return self.monitors[message].values.get(signal, default)
-
     def evaluate(self, now: float) -> Health:
         """Timeouts, E2E state, content faults and stuck signals at cycle time ``now``."""
         faults = 0
@@ -374,10 +394,21 @@ class InputValidator:
                 faults |= F_ACTUATOR
                 degraded = True
                 reasons.append("brake unit reports command timeout/rejection")
-        return Health(valid, faults, critical, degraded, False, all_seen, reasons, new_timeouts)
+        return Health(valid, faults, critical, degraded, all_seen, reasons, self._snapshot(), new_timeouts)
+
+    def _snapshot(self) -> Inputs:
+        mons = self.monitors
+        steer, imu = mons["Steering"].values, mons["Imu"].values
+        wheels, brakes = mons["WheelSpeeds"].values, mons["BrakeStatus"].values
+        get = dict.get
+        return Inputs(get(steer, "SteerAngle", 0.0), get(imu, "YawRate", 0.0), get(imu, "AccelLat", 0.0),
+                      get(imu, "AccelLong", 0.0), get(wheels, "WheelSpeedFront", 0.0),
+                      get(wheels, "WheelSpeedRearLeft", 0.0), get(wheels, "WheelSpeedRearRight", 0.0),
+                      get(brakes, "PressureLeft", 0.0), get(brakes, "PressureRight", 0.0),
+                      self.speed(), mons["Imu"].fresh, get(steer, "SteerRate", 0.0))
 
     def _feed_stuck(self, now: float) -> None:
-        vc = self.v
+        vc = self.params
         mons = self.monitors
         imu, steer, wss = mons["Imu"], mons["Steering"], mons["WheelSpeeds"]
         v = self.speed()
@@ -424,10 +455,6 @@ class InputValidator:
                 elif stuck:
                     stuck.discard(name)
 
-    def _judge(self, name: str, s: _Stuck, now: float, witness_moved: bool) -> None:
-        if witness_moved and now - s.since >= self.v.stuck_time - 1e-9:
-            self.stuck_signals.add(name)
-
     def speed(self) -> float:
         """Vehicle speed from the wheel speeds: the front wheel (not driven, never braked
         by the RCU, never the lifting one; the paper takes v_wf ~ v_CoG), unless it reads
@@ -448,7 +475,7 @@ class InputValidator:
                      pressure_max_bar: float) -> tuple[bool, bool]:
         """Yaw-rate plausibility (step 5). ``dm`` is this cycle's discrete model (or
         None below the minimum speed). Returns (imu_inconsistent, steer_suspect)."""
-        vc = self.v
+        vc = self.params
         imu, steer = self.monitors["Imu"], self.monitors["Steering"]
         if not (speed_ok and dm is not None and imu.values and steer.values):
             self.yaw_vs_accel.reset()
