@@ -135,6 +135,12 @@ def read_toml(path: Path, error: type = ParamError, what: str = "parameter file"
             return tomllib.load(fh)
     except FileNotFoundError:
         raise error(f"{what} {path} not found") from None
+    except IsADirectoryError:
+        raise error(f"{what} {path} is a directory, not a file") from None
+    except OSError as exc:      # unreadable, a socket, a path under a file...
+        raise error(f"{what} {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a TOML text file (binary data)") from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{path}: not valid TOML: {exc}") from None
 

@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not (RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ):
         raise ValueError(f"--rate {args.rate:g}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
-    if args.duration is not None and args.duration <= 0:
+    if args.duration is not None and not args.duration > 0:   # also NaN
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     cal = load_calibration(args.calibration)
     contract = load_contract()

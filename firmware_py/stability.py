@@ -22,7 +22,6 @@ k = -80 at 13.9 m/s, i.e. T > 2/97.9 s).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -175,40 +174,11 @@ def stable_region(vehicle: CalibratedVehicle, speeds: Sequence[float]) -> Stable
                         np.array([r.k_max_trace for r in rows]), np.array([r.paper_bound for r in rows]))
 
 
-def plot_stable_region(vehicle: CalibratedVehicle, path: str, k: float | None = None,
-                       v_min: float = 3.0, v_max: float = 25.0, n: int = 221) -> str:
-    """Plot the stable region of k over speed (Routh-Hurwitz) and the paper's bound."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    v = np.linspace(v_min, v_max, n)
-    r = stable_region(vehicle, v)
-    kmax = np.minimum(r.k_max_det, r.k_max_trace)
-    lo = min(-150.0, (k or 0) * 1.5, float(r.paper_bound.min()) * 1.2)
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    ax.fill_between(v, lo, kmax, color="tab:green", alpha=0.18, label="stable: k < k_max (Routh-Hurwitz)")
-    ax.plot(v, r.k_max_det, color="tab:green", lw=2, label="det(A_r) > 0 bound")
-    ax.plot(v, r.k_max_trace, color="tab:blue", lw=1.5, ls="--", label="tr(A_r) < 0 bound")
-    ax.plot(v, r.paper_bound, color="tab:red", lw=1.5, ls=":", label="paper eq. (32) (sign slip)")
-    if k is not None:
-        ax.axhline(k, color="k", lw=1, label=f"k = {k:g}")
-    ax.set_xlabel("speed v (m/s)")
-    ax.set_ylabel("gain k (1/s)")
-    ax.set_ylim(lo, max(float(kmax.max()) * 1.05, 10.0))
-    ax.set_title("Stable gains of M_z = k J psi_dot (A from eq. 17)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
-
-
-def speeds_all_stable(vehicle: CalibratedVehicle, k: float, v_min: float, v_max: float, n: int = 100) -> bool:
-    """True if k is inside the stable range at every speed of [v_min, v_max]."""
-    return all(k < routh_hurwitz(vehicle, float(v)).k_max for v in np.linspace(v_min, v_max, n))
-
-
-def _finite(x: float) -> float | None:
-    return x if math.isfinite(x) else None
+def first_unstable_speed(vehicle: CalibratedVehicle, k: float, v_min: float, v_max: float,
+                         n: int = 200) -> float | None:
+    """The lowest speed of ``n`` in [v_min, v_max] (m/s) where ``M_z = k J psi_dot`` is
+    unstable (k >= k_max, Routh-Hurwitz), or None if it is stable at all of them."""
+    for v in np.linspace(v_min, v_max, n):
+        if not k < routh_hurwitz(vehicle, float(v)).k_max:
+            return float(v)
+    return None

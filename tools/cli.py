@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from tools.cli_args import exit_code_for
 
 # name -> (module, summary). Order = order in `trike --help`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -21,7 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),
-    "stability": ("firmware_py.stability_cli", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
+    "stability": ("tools.bench.stability", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
     "vcan-vm": ("tools.bench.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
 }
 
@@ -44,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] not in SUBCOMMANDS:
         top = _top_parser()
         if argv and argv[0] not in ("-h", "--help"):
-            top.print_usage(sys.stderr)
-            print(f"trike: unknown subcommand {argv[0]!r}; choose from {', '.join(SUBCOMMANDS)}", file=sys.stderr)
+            print(f"trike: unknown subcommand {argv[0]!r}; choose from {', '.join(SUBCOMMANDS)} "
+                  "(see trike --help)", file=sys.stderr)
             return 2
         top.print_help()
         return 0
@@ -58,18 +61,34 @@ def main(argv: list[str] | None = None) -> int:
             print(f"trike {name}: not built yet ({module_name} is missing)", file=sys.stderr)
             return 2
         raise
-    parser = argparse.ArgumentParser(prog=f"trike {name}", description=summary,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog=f"trike {name}", description=summary,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
     try:
-        return int(module.run(args) or 0)
+        rc = int(module.run(args) or 0)
+        sys.stdout.flush()     # a closed pipe shows here, not at interpreter exit
+        return rc
     except KeyboardInterrupt:
         print(f"trike {name}: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError) as exc:  # config errors: a clear message, no traceback
-        print(f"trike {name}: error: {exc}", file=sys.stderr)
-        return 2
+    except BrokenPipeError:    # `trike ... | head -1`: the reader had enough; exit quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141             # 128 + SIGPIPE, what a killed writer reports
+    except Exception as exc:
+        verdict = exit_code_for(exc)
+        if verdict is None or os.environ.get("TRIKE_DEBUG"):
+            raise              # a bug: keep the traceback
+        code, line = verdict
+        print(f"trike {name}: error: {line}", file=sys.stderr)
+        return code
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with usage errors on one line (the usage itself is one --help away)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 if __name__ == "__main__":

@@ -229,7 +229,7 @@ def test_firmware_never_imports_plant_sim():
             elif isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
             assert not any(n.split(".")[0] == "plant_sim" for n in names), f"{py} imports plant_sim"
-    code = ("import sys, firmware_py.rcu, firmware_py.cli, firmware_py.stability_cli, firmware_py.stability;"
+    code = ("import sys, firmware_py.rcu, firmware_py.cli, firmware_py.stability;"
             "bad = [m for m in sys.modules if m.split('.')[0] in ('plant_sim', 'tools')];"
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], cwd=root.parent).returncode == 0

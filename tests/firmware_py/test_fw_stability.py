@@ -48,16 +48,10 @@ def test_discrete_checks():
     json.dumps(a)  # JSON-able
 
 
-def test_cli_json(capsys, tmp_path):
-    from firmware_py import stability_cli
-    import argparse
-    p = argparse.ArgumentParser()
-    stability_cli.add_arguments(p)
-    plot = tmp_path / "region.png"
-    assert stability_cli.run(p.parse_args(["--speed", "13.9", "20", "--json", "--plot", str(plot)])) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["k_max"] == pytest.approx(18.32, abs=0.005)
-    assert out["paper_bound"] == pytest.approx(-44.47, abs=0.005)
-    assert len(out["eigenvalues"]) == 2 and len(out["results"]) == 2
-    assert out["results"][1]["k_max"] == pytest.approx(13.00, abs=0.005)
-    assert plot.stat().st_size > 1000
+def test_first_unstable_speed_is_where_k_crosses_k_max():
+    # Table I: k_max falls with speed (83.3 at 3 m/s, 18.3 at 13.9, 5.7 at 60)
+    assert st.first_unstable_speed(P, -80.0, 3.0, 60.0) is None
+    v = st.first_unstable_speed(P, 18.0, 3.0, 60.0, n=571)
+    assert v is not None and 13.9 < v < 14.5
+    assert st.routh_hurwitz(P, v).k_max <= 18.0 < st.routh_hurwitz(P, v - 0.1).k_max
+    assert st.first_unstable_speed(P, 100.0, 3.0, 60.0) == 3.0

@@ -40,8 +40,12 @@ def _progress(law: str):
 
 
 def run(args: argparse.Namespace) -> int:
+    from plant_sim.maneuvers import make_maneuver
+    from tools.cli_args import output_dir
+
     base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed)
-    out: Path = args.out
+    make_maneuver(base.maneuver, amplitude_deg=base.amplitude_deg, speed=base.speed)   # bad values: exit 2 now
+    out: Path = output_dir(args.out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     from tools.logs.logio import write_candump
 

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -111,3 +112,31 @@ def plot_demo(runs: dict[str, RunSeries], out_dir: Path, subtitle: str = "") -> 
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     return paths
+
+
+def plot_stable_region(vehicle, path: str, k: float | None = None,
+                       v_min: float = 3.0, v_max: float = 25.0, n: int = 221) -> str:
+    """Plot the stable region of k over speed (Routh-Hurwitz) and the paper's bound."""
+    from firmware_py.stability import stable_region
+
+    v = np.linspace(v_min, v_max, n)
+    r = stable_region(vehicle, v)
+    kmax = np.minimum(r.k_max_det, r.k_max_trace)
+    lo = min(-150.0, (k or 0) * 1.5, float(r.paper_bound.min()) * 1.2)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    ax.fill_between(v, lo, kmax, color="tab:green", alpha=0.18, label="stable: k < k_max (Routh-Hurwitz)")
+    ax.plot(v, r.k_max_det, color="tab:green", lw=2, label="det(A_r) > 0 bound")
+    ax.plot(v, r.k_max_trace, color="tab:blue", lw=1.5, ls="--", label="tr(A_r) < 0 bound")
+    ax.plot(v, r.paper_bound, color="tab:red", lw=1.5, ls=":", label="paper eq. (32) (sign slip)")
+    if k is not None:
+        ax.axhline(k, color="k", lw=1, label=f"k = {k:g}")
+    ax.set_xlabel("speed v (m/s)")
+    ax.set_ylabel("gain k (1/s)")
+    ax.set_ylim(lo, max(float(kmax.max()) * 1.05, 10.0))
+    ax.set_title("Stable gains of M_z = k J psi_dot (A from eq. 17)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -26,6 +26,7 @@ from tools.bench.process_group import ProcessGroup, child_env, python_module_arg
 from tools.bench.recorder import Recorder
 from tools.bench.run_summary import summarize
 from tools.bench.sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
+from tools.cli_args import output_file, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +49,8 @@ virtual bus cannot cross processes); on socketcan they are separate OS processes
     h = parser.add_argument_group("hil")
     h.add_argument("--clock", choices=("lockstep", "real"), default="lockstep", help="default lockstep")
     h.add_argument("--log", type=Path, default=None, help="candump -L log of every frame on the bus")
-    h.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds (default 600)")
+    h.add_argument("--timeout", type=positive("s"), default=600.0,
+                   help="give up after this many wall seconds (default 600)")
     h.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -212,6 +214,8 @@ def _json_of(text: str) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
+    if args.log:
+        output_file(args.log, "--log")
     interface = args.interface
     channel = args.channel or ("vcan0" if interface == "socketcan" else f"trike-hil-{os.getpid()}")
     t0 = time.monotonic()

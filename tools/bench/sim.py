@@ -74,9 +74,14 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.cli_args import output_file
     cfg = config_from_args(args)
     if not 50 <= cfg.rate_hz <= 1000:
         raise ValueError(f"--rate {cfg.rate_hz} Hz outside 50..1000 Hz")
+    if args.log:
+        output_file(args.log, "--log")
+    if args.plot:
+        output_file(args.plot, "--plot")
     res, _ = run_with_reference(cfg)
     if args.log:
         from tools.logs.logio import write_candump

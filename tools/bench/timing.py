@@ -463,8 +463,13 @@ plant's first Sync is on the bus. Never a pass/fail: the machine decides the num
 def run(args: argparse.Namespace) -> int:
     if not 50 <= args.rate <= 1000:
         raise ValueError(f"--rate {args.rate} Hz outside 50..1000 Hz")
-    if args.duration <= 0 or args.load < 0:
+    if not args.duration > 0 or args.load < 0:   # also NaN
         raise ValueError("--duration must be > 0 and --load >= 0")
+    from plant_sim.maneuvers import make_maneuver
+    from tools.cli_args import output_file
+    make_maneuver(args.maneuver)          # an unknown manoeuvre is a usage error, before any node starts
+    if args.plot:
+        output_file(args.plot, "--plot")
     channel = args.channel or ("vcan0" if args.interface == "socketcan" else f"trike-timing-{os.getpid()}")
     opts = RealtimeOptions(args.fifo, args.pin, not args.no_gc_control, args.timer_slack)
     rep: dict[str, Any] = {"interface": args.interface, "channel": channel, "rate_hz": args.rate,

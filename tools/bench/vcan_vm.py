@@ -995,7 +995,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = DESCRIPTION
     parser.epilog = EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
+    from tools.cli_args import positive
+    parser.add_argument("--timeout", type=positive("s"), default=DEFAULT_TIMEOUT, metavar="S",
                         help=f"kill the VM after S seconds (default {DEFAULT_TIMEOUT:g})")
     parser.add_argument("--setup-only", action="store_true",
                         help="only fetch/build/cache the VM assets, then exit")

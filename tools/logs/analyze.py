@@ -964,6 +964,7 @@ def format_report(rep: dict) -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tools.cli_args import in_range
     parser.epilog = """examples:
   trike analyze run.log                          # table on the terminal
   trike analyze run.log --json > report.json     # one JSON object (keys: see tools/logs/analyze.py)
@@ -975,7 +976,7 @@ Input: candump -L text (can-utils or python-can, 6/9-digit fractions, R/T suffix
 CAN FD and error frames; .gz too). Unparseable lines are counted and listed, never fatal."""
     parser.add_argument("log", type=Path, help="log file (.log/.candump/.txt[.gz] = candump -L; .asc .blf .csv .trc .mf4 via python-can)")
     parser.add_argument("--dbc", type=Path, default=None, help="DBC (default dbc/trike.dbc)")
-    parser.add_argument("--bitrate", type=int, default=None, help="bit rate for the bus load (default: the DBC's Baudrate, else 500000)")
+    parser.add_argument("--bitrate", type=in_range(1, 10_000_000, "bit/s", kind=int), default=None, help="bit rate for the bus load (default: the DBC's Baudrate, else 500000)")
     parser.add_argument("--out", type=Path, default=None, help="directory for the figures")
     parser.add_argument("--format", dest="fmt", default=None, help="force the reader: candump, asc, blf, csv, trc, mf4")
     parser.add_argument("--reestimate", action="store_true", help="recompute RI offline by running the firmware on the sensor frames")
@@ -984,6 +985,9 @@ CAN FD and error frames; .gz too). Unparseable lines are counted and listed, nev
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.cli_args import output_dir
+    if args.out is not None:
+        output_dir(args.out, "--out")
     fmt = args.fmt
     if fmt and fmt != "candump" and not fmt.startswith("."):
         fmt = "." + fmt

@@ -300,6 +300,8 @@ def iter_log_chunks(path: str | os.PathLike, *, chunk_bytes: int = DEFAULT_CHUNK
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"no such log: {p}")
+    if p.is_dir():
+        raise IsADirectoryError(f"log {p} is a directory, not a file")
     if fmt == "candump" or (fmt is None and is_candump_path(p)):
         from tools.logs.fast_decode import iter_candump_chunks
         yield from iter_candump_chunks(p, chunk_bytes=chunk_bytes, max_issues=max_issues)

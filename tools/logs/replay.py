@@ -52,11 +52,13 @@ import can
 import numpy as np
 
 from tools.logs.fast_decode import SignalDecoder
-from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
+from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays, iter_log_chunks
 
 INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
 OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")
 IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
+MIN_COMPARED_CYCLES = 10        # a gate that compared fewer cycles has not tested anything
+MAX_UNPARSED_FRACTION = 0.001   # of the log's lines; more means the wrong format or a damaged file
 _channels = __import__("itertools").count()
 
 
@@ -93,13 +95,20 @@ def _detect(frames: FrameArrays, dec: SignalDecoder) -> tuple[str | None, float 
             choices = dec.db.get_message_by_name("RcuStatus").get_signal_by_name("ControlLaw").choices or {}
             name = choices.get(code)
             law = str(name).lower() if name is not None else None
-    rate = None
+    rate, source = None, None
     r = rows.get("Sync")
     if r is not None and r.size > 2:
-        p = float(np.median(np.diff(frames.ts_ns[r]))) / 1e9
+        # the log's own simulated time first: wall-clock stamps of an emulated or loaded
+        # machine say nothing about the control period
+        sim = dec.messages["Sync"].decode_data(frames.data[r], {"SimTime"})["SimTime"].astype(np.float64)
+        p = float(np.median(np.diff(sim)))
+        source = "Sync.SimTime"
+        if not p > 0:
+            p = float(np.median(np.diff(frames.ts_ns[r]))) / 1e9
+            source = "log timestamps"
         if p > 0:
-            rate = round(1.0 / p, 3)
-    return law, rate
+            rate = round(1.0 / p, 6)
+    return law, rate, source
 
 
 class ReplayEngine:
@@ -139,11 +148,71 @@ class ReplayEngine:
         self.cmd_id = self.contract["BrakeCmd"].frame_id
         self.inputs_fed = 0
         self.cycles = 0
+        self.status_id = self.contract["RcuStatus"].frame_id
+        self._misses = (0, 0)          # (last logged DeadlineMisses mod 4096, unwrapped total)
+        self._held: list[tuple[can.Message, int | None]] = []   # --clock log: inputs not yet seen
+        self._t0_ns: int | None = None                            # --clock log: first BrakeCmd's log time
 
     def close(self) -> None:
         self.bus.shutdown()
         if self.feeder is not None:
             self.feeder.shutdown()
+
+    def _hold(self, msg: can.Message) -> None:
+        """``--clock log``: a logged input waits until a cycle is known to have seen it."""
+        sync = None
+        if msg.arbitration_id == self.sync_id and not msg.is_extended_id and msg.dlc == 8:
+            sync = int(self.contract["Sync"].cantools_message.decode(bytes(msg.data))["SyncCounter"])
+        self._held.append((msg, sync))
+
+    def _release_seen(self, echo: int) -> None:
+        """Deliver the held inputs the cycle whose BrakeCmd echoes Sync ``echo`` had seen.
+
+        A free-running RCU drains its inputs when a cycle starts; a burst that arrived
+        while it computed is logged before the BrakeCmd but was used a cycle later. The
+        BrakeCmd's SyncEcho says which Sync the cycle had seen: everything up to that Sync
+        is delivered, the rest held. Without any held Sync there is nothing to go by: all
+        is delivered (a mid-burst drain stays beyond what the log can tell)."""
+        held = self._held
+        syncs = [k for k, (_, c) in enumerate(held) if c is not None]
+        match = [k for k in syncs if held[k][1] == echo]
+        n = match[-1] + 1 if match else (0 if syncs else len(held))
+        deliver = self.feeder.send if self.feeder is not None else self.bus.rx.append
+        for msg, _ in held[:n]:
+            deliver(msg)
+        del held[:n]
+
+    def _log_cycle(self, fa: FrameArrays, i: int, status_rows: np.ndarray) -> None:
+        """``--clock log``: one cycle at the log time of the BrakeCmd at row ``i``, with the
+        inputs it had seen (:meth:`_release_seen`), after reporting the deadline misses
+        that cycle's logged RcuStatus shows (the machine's, not the firmware's: a replay
+        cannot make them up)."""
+        if fa.dlc[i] == 8:
+            cmd = self.contract["BrakeCmd"].cantools_message.decode(fa.data[i, :8].tobytes(), decode_choices=False)
+            self._release_seen(int(cmd["SyncEcho"]))
+        j = int(np.searchsorted(status_rows, i))
+        if j < status_rows.size:
+            msg = self.contract["RcuStatus"].cantools_message
+            dm = int(msg.decode(fa.data[status_rows[j], :8].tobytes(), decode_choices=False)["DeadlineMisses"])
+            last, total = self._misses
+            self._misses = (dm, total + (dm - last) % 4096)
+            self.rcu.report_deadline_misses(self._misses[1])
+        self.rcu.cycle(self._cycle_time(int(fa.ts_ns[i])))
+        self.cycles += 1
+
+    def _cycle_time(self, ts_ns: int) -> float:
+        """The cycle's time on the RCU's own grid: its fixed-rate scheduler runs cycle n
+        at t0 + n T, and the BrakeCmd is logged a compute time (plus bus latency) later;
+        rounding to the grid recovers n T exactly as long as that lag stays under T/2."""
+        if self._t0_ns is None:
+            self._t0_ns = ts_ns
+        period = 1.0 / self.rate_hz
+        return round((ts_ns - self._t0_ns) / 1e9 / period) * period
+
+    def _status_rows(self, fa: FrameArrays, std: np.ndarray) -> np.ndarray:
+        if self.clock != "log":
+            return np.zeros(0, np.int64)
+        return np.flatnonzero(std & (fa.can_id == self.status_id) & (fa.dlc == 8))
 
     def _feed_virtual(self, fa: FrameArrays) -> list[can.Message]:
         """Every logged frame but the RCU's own, sent on a virtual bus that the Rcu
@@ -154,16 +223,19 @@ class ReplayEngine:
         send = self.feeder.send
         recv = self.feeder.recv
         log_clock = self.clock == "log"
+        status_rows = self._status_rows(fa, std)
         for i in range(len(fa)):
             f = int(fa.can_id[i])
             if own[i]:
                 if log_clock and f == self.cmd_id:
-                    self.rcu.cycle(int(fa.ts_ns[i]) / 1e9)
-                    self.cycles += 1
+                    self._log_cycle(fa, i, status_rows)
                     while (m := recv(timeout=0)) is not None:
                         out.append(m)
                 continue
-            send(fa.message(i))
+            if log_clock:
+                self._hold(fa.message(i))
+            else:
+                send(fa.message(i))
             if std[i] and f in self.input_ids:
                 self.inputs_fed += 1
             if not log_clock and std[i] and f == self.sync_id:
@@ -181,16 +253,20 @@ class ReplayEngine:
         sel = np.flatnonzero(std & np.isin(fa.can_id, ids))
         rx = self.bus.rx
         cid = fa.can_id
+        status_rows = self._status_rows(fa, std)
         for i in sel.tolist():
             f = int(cid[i])
             if f == self.cmd_id and self.clock == "log":
                 if f not in self.input_ids:
-                    self.rcu.cycle(int(fa.ts_ns[i]) / 1e9)
-                    self.cycles += 1
+                    self._log_cycle(fa, i, status_rows)
                     continue
             n = int(fa.dlc[i])
-            rx.append(can.Message(timestamp=int(fa.ts_ns[i]) / 1e9, arbitration_id=f, is_extended_id=False,
-                                  dlc=n, data=fa.data[i, :min(n, 8)].tobytes()))
+            msg = can.Message(timestamp=int(fa.ts_ns[i]) / 1e9, arbitration_id=f, is_extended_id=False,
+                              dlc=n, data=fa.data[i, :min(n, 8)].tobytes())
+            if self.clock == "log":
+                self._hold(msg)
+            else:
+                rx.append(msg)
             self.inputs_fed += 1
             if f == self.sync_id and self.clock == "sync":
                 self.cycles += self.rcu.service_sync()
@@ -284,32 +360,60 @@ class _Comparator:
 
 def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None, rate_hz: float | None = None,
                clock: str = "sync", tolerances: dict[str, float] | None = None, default_tolerance: float = 0.0,
-               compare_all: bool = False, dbc=None, bus: str = "virtual") -> dict:
-    """Replay ``path`` through the firmware and compare; returns the report dict."""
+               compare_all: bool = False, dbc=None, bus: str = "virtual",
+               min_cycles: int = MIN_COMPARED_CYCLES, max_unparsed: float = MAX_UNPARSED_FRACTION) -> dict:
+    """Replay ``path`` through the firmware and compare; returns the report dict.
+
+    ``passed`` is True only when there was something to compare and nothing differed:
+    ``reasons`` lists every cause of a failure (no frames, no inputs, no RCU outputs,
+    fewer than ``min_cycles`` compared cycles, more than ``max_unparsed`` of the lines
+    unparsed, frame counts that differ, signals beyond tolerance).
+    """
     import cantools
     from dbc import DBC_PATH
     from dbc.codec import load_contract
 
     contract = load_contract(dbc)
     dec = SignalDecoder(cantools.database.load_file(str(dbc or DBC_PATH)))
+    seen = {"frames": 0, "fd": 0, "unparsed": 0, "lines": 0}
+
+    def classic(ch) -> FrameArrays:
+        """The chunk's classic CAN frames (the contract has no CAN FD frame); counts kept."""
+        seen["unparsed"] += ch.n_unparsed
+        seen["lines"] += ch.lines
+        fa = ch.frames
+        fd = (fa.flags & FLAG_FD) != 0
+        if fd.any():
+            seen["fd"] += int(fd.sum())
+            fa = fa.take(np.flatnonzero(~fd))
+        seen["frames"] += len(fa)
+        return fa
+
     chunks = iter_log_chunks(path)
     first = next(chunks, None)
-    det_law, det_rate = _detect(first.frames, dec) if first is not None else (None, None)
+    first_fa = classic(first) if first is not None else None
+    det_law, det_rate, rate_source = _detect(first_fa, dec) if first_fa is not None else (None, None, None)
     law = law or det_law or "paper"
     rate = rate_hz or det_rate or 100.0
+    rate_source = "--rate" if rate_hz else (rate_source or "default (no Sync period in the log)")
     eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract, bus=bus)
     cmp = _Comparator(dec, tolerances or {}, default_tolerance, () if compare_all else IGNORED)
+    unknown = sorted(k for k in (tolerances or {}) if k not in cmp.sig and not any(
+        s.endswith("." + k) for s in cmp.sig))
+    if unknown:
+        eng.close()
+        raise ValueError(f"--tolerance: unknown signal(s) {', '.join(unknown)}; compared: {', '.join(cmp.sig)}")
 
-    def step(ch):
-        cmp.add_log(ch.frames)
-        cmp.add_replay(eng.feed(ch.frames), contract)
+    def step(fa: FrameArrays) -> None:
+        cmp.add_log(fa)
+        cmp.add_replay(eng.feed(fa), contract)
         cmp.compare()
 
     try:
-        if first is not None:
-            step(first)
+        if first_fa is not None:
+            step(first_fa)
             for ch in chunks:
-                step(ch)
+                step(classic(ch))
     finally:
         eng.close()
     frames = {n: {"log": cmp.n_log[n], "replay": cmp.n_rep[n], "compared": cmp.n_cmp[n]} for n in OUTPUTS}
@@ -318,18 +422,54 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
     for v in cmp.sig.values():
         if not math.isfinite(v["max_abs_dev"]):
             v["max_abs_dev"] = None if math.isnan(v["max_abs_dev"]) else 1e300
+    reasons = _verdict_reasons(seen, eng, frames, cmp.sig, min_cycles, max_unparsed)
     counts_ok = all(v["log"] == v["replay"] for v in frames.values())
-    within = all(v["n_diff"] == 0 for v in cmp.sig.values())
     return {
         "log": str(path), "law": law, "calibration": str(getattr(eng.calibration, "source", "") or calibration),
-        "rate_hz": rate, "clock": clock, "bus": bus, "inputs_fed": eng.inputs_fed, "cycles": eng.cycles,
+        "rate_hz": rate, "rate_source": rate_source, "clock": clock, "bus": bus, "inputs_fed": eng.inputs_fed,
+        "cycles": eng.cycles, "log_frames": seen["frames"], "fd_frames_ignored": seen["fd"],
+        "unparsed_lines": seen["unparsed"],
         "frames": frames,
         "signals": {k: {"max_abs_dev": v["max_abs_dev"], "n_diff": v["n_diff"], "tolerance": v["tolerance"],
                         "first_diff": v["first_diff"]} for k, v in cmp.sig.items()},
         "first_difference": firsts[0] if firsts else None,
-        "identical_payloads": bool(cmp.identical and counts_ok),
-        "passed": bool(counts_ok and within),
+        "identical_payloads": bool(cmp.identical and counts_ok and not reasons),
+        "passed": not reasons,
+        "reasons": reasons,
     }
+
+
+def _verdict_reasons(seen: dict, eng: "ReplayEngine", frames: dict, sig: dict, min_cycles: int,
+                     max_unparsed: float) -> list[str]:
+    """Every reason the replay does not prove the firmware reproduces the log (empty = pass)."""
+    reasons = []
+    lines = max(seen["lines"], seen["frames"] + seen["unparsed"] + seen["fd"])
+    if seen["unparsed"] > max_unparsed * lines:
+        reasons.append(f"{seen['unparsed']} of {lines} lines could not be parsed (limit {100 * max_unparsed:g} %): "
+                       "not a CAN log in this format, or a damaged one")
+    if seen["frames"] == 0:
+        fd = f" ({seen['fd']} CAN FD frames ignored: the contract has classic frames only)" if seen["fd"] else ""
+        reasons.append("the log has no classic CAN frame" + fd)
+    elif eng.inputs_fed == 0:
+        reasons.append(f"no input frame ({', '.join(INPUTS)}) in the log: nothing to feed the firmware")
+    n_out = sum(v["log"] for v in frames.values())
+    if n_out == 0:
+        reasons.append(f"no RCU output frame ({', '.join(OUTPUTS)}) in the log: nothing to compare")
+    elif frames["BrakeCmd"]["compared"] < min_cycles:
+        reasons.append(f"only {frames['BrakeCmd']['compared']} cycles compared (BrakeCmd frames), "
+                       f"fewer than the minimum {min_cycles}")
+    for n, v in frames.items():
+        if v["log"] != v["replay"] and n_out:
+            extra = v["log"] - v["compared"] or v["replay"] - v["compared"]
+            who = "log" if v["log"] > v["replay"] else "replay"
+            reasons.append(f"{n}: log {v['log']} frames, replay {v['replay']} ({extra} trailing in the {who} "
+                           "after the last compared one)")
+    for k, v in sig.items():
+        if v["n_diff"]:
+            fd = v["first_diff"]
+            reasons.append(f"{k} beyond tolerance in {v['n_diff']} frames (first at line {fd['line']}, "
+                           f"t = {fd['t_s']:.3f} s: log {fd['log']:g}, replay {fd['replay']:g})")
+    return reasons
 
 
 class OfflineReestimator:
@@ -363,7 +503,7 @@ class OfflineReestimator:
                 import cantools
                 from dbc import DBC_PATH
                 dec = SignalDecoder(cantools.database.load_file(str(DBC_PATH)))
-                law, rate = _detect(fa, dec)
+                law, rate, _ = _detect(fa, dec)
                 self.engine = ReplayEngine(self.calibration, law=self.law or law or "paper", rate_hz=rate or 100.0)
                 self._dec = dec
             except ImportError as exc:
@@ -420,17 +560,25 @@ def _parse_tolerances(items: list[str]) -> tuple[float, dict[str, float]]:
             part = part.strip()
             if not part:
                 continue
-            if "=" in part:
-                k, v = part.split("=", 1)
-                per[k.strip()] = float(v)
+            k, v = part.split("=", 1) if "=" in part else (None, part)
+            try:
+                tol = float(v)
+            except ValueError:
+                raise ValueError(f"--tolerance {part!r}: {v!r} is not a number") from None
+            if not (math.isfinite(tol) and tol >= 0):
+                raise ValueError(f"--tolerance {part!r}: must be a finite number >= 0 (physical units)")
+            if k is None:
+                default = tol
             else:
-                default = float(part)
+                per[k.strip()] = tol
     return default, per
 
 
 def format_report(rep: dict) -> str:
-    L = [f"replay {rep['log']}: law {rep['law']}, {rep['rate_hz']:g} Hz, clock {rep['clock']}, "
-         f"{rep['inputs_fed']} input frames, {rep['cycles']} cycles"]
+    L = [f"replay {rep['log']}: law {rep['law']}, {rep['rate_hz']:g} Hz (from {rep['rate_source']}), "
+         f"clock {rep['clock']}, {rep['log_frames']} frames, {rep['inputs_fed']} input frames, {rep['cycles']} cycles"
+         + (f", {rep['unparsed_lines']} unparsed lines" if rep["unparsed_lines"] else "")
+         + (f", {rep['fd_frames_ignored']} CAN FD frames ignored" if rep["fd_frames_ignored"] else "")]
     for n, d in rep["frames"].items():
         mark = "" if d["log"] == d["replay"] else "   <-- count differs"
         L.append(f"  {n:<12} log {d['log']:>7}  replay {d['replay']:>7}  compared {d['compared']:>7}{mark}")
@@ -439,12 +587,17 @@ def format_report(rep: dict) -> str:
         fdiff = v["first_diff"]
         fd = "" if fdiff is None else f"frame {fdiff['index']} (line {fdiff['line']}, t={fdiff['t_s']:.3f} s): log {fdiff['log']:g}, replay {fdiff['replay']:g}"
         L.append(f"  {k:<34}{(v['max_abs_dev'] if v['max_abs_dev'] is not None else math.nan):>12.6g}{v['tolerance']:>11g}{v['n_diff']:>11}  {fd}")
-    L.append("PASS: the firmware reproduces the log" + (" bit for bit" if rep["identical_payloads"] else " within tolerance")
-             if rep["passed"] else "FAIL: the firmware's outputs differ from the log beyond tolerance")
+    if rep["passed"]:
+        L.append("PASS: the firmware reproduces the log"
+                 + (" bit for bit" if rep["identical_payloads"] else " within tolerance"))
+    else:
+        L.append("FAIL: " + rep["reasons"][0] + "".join(f"\n      {r}" for r in rep["reasons"][1:]))
     return "\n".join(L)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from firmware_py.rcu import RATE_MAX_HZ, RATE_MIN_HZ
+    from tools.cli_args import in_range
     parser.epilog = """examples:
   trike replay tests/data/ref_dlc_paper.log                 # exact: any change of a decision fails
   trike replay run.log --law threshold --json                # override the law recorded in RcuStatus
@@ -452,12 +605,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike replay run.log --tolerance RiControl=0.002 --tolerance PressureDemandLeft=0.5
   trike replay hil.log --clock log                           # free-running (not lock-step) logs
 
-Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they differ."""
+--clock log promises less than --clock sync: a free-running RCU drained its inputs at the
+start of each cycle on its own timer, so a frame that arrived while it computed is logged
+before its BrakeCmd but was used one cycle later, and its deadline misses came from the
+machine. The replay feeds each cycle the inputs logged before the cycle's BrakeCmd and
+the DeadlineMisses the log's RcuStatus reports: it reproduces a free-running log exactly
+only where no input frame raced a cycle; elsewhere expect differences (see the report).
+
+Exit status: 0 = outputs within tolerance, frame counts equal and at least --min-cycles
+cycles compared; 1 = a difference, or nothing (or too little) to compare: the reasons
+are printed. 2 = usage error."""
     parser.add_argument("log", type=Path, help="recorded log (candump -L or any python-can format)")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
     parser.add_argument("--law", choices=("paper", "threshold", "off"), default=None,
                         help="control law (default: the one recorded in RcuStatus.ControlLaw)")
-    parser.add_argument("--rate", type=float, default=None, help="control rate in Hz (default: from the Sync period)")
+    parser.add_argument("--rate", type=in_range(RATE_MIN_HZ, RATE_MAX_HZ, "Hz"), default=None,
+                        help="control rate in Hz (default: from the period of Sync.SimTime)")
     parser.add_argument("--clock", choices=("sync", "log"), default="sync",
                         help="sync: one cycle per Sync at its SimTime (lock-step logs); log: one cycle per logged BrakeCmd")
     parser.add_argument("--bus", choices=("virtual", "direct"), default="virtual",
@@ -465,6 +628,10 @@ Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they diffe
                              "filters, as trike sim runs it (default); direct: only the RCU's input frames, queued in-process")
     parser.add_argument("--tolerance", action="append", default=[],
                         help="absolute tolerance: a number for all signals, or SIGNAL=TOL / MSG.SIGNAL=TOL (repeatable); default 0 = exact")
+    parser.add_argument("--min-cycles", type=in_range(1, 1e12, kind=int), default=MIN_COMPARED_CYCLES,
+                        help=f"fail unless at least this many cycles were compared (default {MIN_COMPARED_CYCLES})")
+    parser.add_argument("--max-unparsed", type=in_range(0, 1), default=MAX_UNPARSED_FRACTION, metavar="FRACTION",
+                        help=f"fail if more than this fraction of lines is unparsed (default {MAX_UNPARSED_FRACTION:g})")
     parser.add_argument("--compare-all", action="store_true", help="also compare CRC, Counter and DeadlineMisses")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
@@ -472,7 +639,11 @@ Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they diffe
 def run(args: argparse.Namespace) -> int:
     default, per = _parse_tolerances(args.tolerance)
     rep = replay_log(args.log, calibration=args.calibration, law=args.law, rate_hz=args.rate, clock=args.clock,
-                     tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus)
+                     tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus,
+                     min_cycles=args.min_cycles, max_unparsed=args.max_unparsed)
+    if rep["rate_source"] == "log timestamps":
+        print(f"trike replay: warning: rate {rep['rate_hz']:g} Hz inferred from the log's timestamps (no usable "
+              "Sync.SimTime); give --rate if the log's clock was not the control clock", file=sys.stderr)
     if args.json:
         json.dump(rep, sys.stdout, allow_nan=False, default=str)
         print()

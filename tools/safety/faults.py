@@ -25,6 +25,7 @@ from typing import Callable
 
 from dbc.codec import load_contract
 
+from tools.cli_args import positive
 from tools.safety import fault_scenarios as fs
 from tools.safety.fault_injection import KINDS, FaultInjector, FaultKind, load_scenarios
 from tools.safety.safety_goals import CaseOutcome, CaseRecorder, TickRecord, summarise
@@ -204,7 +205,8 @@ Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error
                         help="run the scenarios of this TOML/JSON file instead of the catalogue")
     parser.add_argument("--quick", action="store_true",
                         help=f"CI subset: every scenario on dlc ({QUICK_DURATION:g} s runs) plus the three baselines")
-    parser.add_argument("--duration", type=float, default=None, help="cap each run at this many simulated seconds")
+    parser.add_argument("--duration", type=positive("s"), default=None,
+                        help="cap each run at this many simulated seconds")
     parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
                         help="control law under test (default paper: always active, so faults always matter)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate in Hz (default 100)")
@@ -297,6 +299,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not 50 <= args.rate <= 1000:
         raise ValueError(f"--rate {args.rate} Hz outside 50..1000 Hz")
+    # configuration errors are usage errors before any case runs, never "goal violated"
+    from firmware_py.calibration import load_calibration
+    from plant_sim.params import load_vehicle
+    load_calibration(args.calibration)
+    load_vehicle(args.vehicle)
     cases = select_cases(args)
     say = (lambda s: print(s, file=sys.stderr, flush=True))
     say(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")

@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.add_argument("--speed", type=float, nargs="+", default=[13.9], metavar="V",
                         help="speed(s) in m/s (default: 13.9, Table I)")
-    parser.add_argument("--k", type=float, default=None, metavar="K",
+    parser.add_argument("--k", type=_finite_number, default=None, metavar="K",
                         help="gain k in 1/s (default: control.paper.k of the calibration, -80)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="loop rate for the discrete-time check (default: 100)")
@@ -42,9 +42,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def _finite_number(text: str) -> float:
+    x = float(text)
+    if not math.isfinite(x):
+        raise ValueError(f"{text} is not a finite number")
+    return x
+
+
 def run(args: argparse.Namespace) -> int:
-    from .calibration import load_calibration
-    from .stability import analyse, plot_stable_region
+    from firmware_py.calibration import load_calibration
+    from firmware_py.stability import analyse
+    from tools.cli_args import output_file
+
+    if args.plot:
+        output_file(args.plot, "--plot")
 
     cal = load_calibration(args.calibration)
     k = cal.control.paper.k if args.k is None else args.k
@@ -57,7 +68,11 @@ def run(args: argparse.Namespace) -> int:
     out = dict(results[0])
     out["results"] = results
     out["calibration"] = cal.source
-    out["plot"] = plot_stable_region(cal.vehicle, args.plot, k=k) if args.plot else None
+    if args.plot:
+        from tools.bench.figures import plot_stable_region
+        out["plot"] = plot_stable_region(cal.vehicle, args.plot, k=k)
+    else:
+        out["plot"] = None
     if args.json:
         print(json.dumps(out))
         return 0
