@@ -51,11 +51,12 @@ from pathlib import Path
 import can
 import numpy as np
 
-from tools.logs.fast_decode import SignalDecoder
+from dbc.batch import BatchDecoder
+from dbc.codec import RCU_NODE, default_contract
 from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays, iter_log_chunks
 
-INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
-OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")
+INPUTS = default_contract().consumed_by(RCU_NODE)
+OUTPUTS = default_contract().sent_by(RCU_NODE)
 IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
 MIN_COMPARED_CYCLES = 10        # a gate that compared fewer cycles has not tested anything
 MAX_UNPARSED_FRACTION = 0.001   # of the log's lines; more means the wrong format or a damaged file
@@ -83,7 +84,7 @@ class ReplayBus(can.BusABC):
         super().shutdown()
 
 
-def _detect(frames: FrameArrays, dec: SignalDecoder) -> tuple[str | None, float | None]:
+def _detect(frames: FrameArrays, dec: BatchDecoder) -> tuple[str | None, float | None]:
     """Law (from RcuStatus.ControlLaw) and control rate (from the Sync period) of a log."""
     law = None
     rows = dec.split(frames)
@@ -278,7 +279,7 @@ class ReplayEngine:
 class _Comparator:
     """Pairs the k-th sent frame of each output message with the k-th logged one."""
 
-    def __init__(self, dec: SignalDecoder, tolerances: dict[str, float], default_tol: float,
+    def __init__(self, dec: BatchDecoder, tolerances: dict[str, float], default_tol: float,
                  ignored: tuple[str, ...]) -> None:
         self.dec = dec
         self.pending_log = {n: [] for n in OUTPUTS}     # list of (ts, line, data[m,8]) blocks
@@ -369,12 +370,10 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
     fewer than ``min_cycles`` compared cycles, more than ``max_unparsed`` of the lines
     unparsed, frame counts that differ, signals beyond tolerance).
     """
-    import cantools
-    from dbc import DBC_PATH
     from dbc.codec import load_contract
 
     contract = load_contract(dbc)
-    dec = SignalDecoder(cantools.database.load_file(str(dbc or DBC_PATH)))
+    dec = BatchDecoder(contract)
     seen = {"frames": 0, "fd": 0, "unparsed": 0, "lines": 0}
 
     def classic(ch) -> FrameArrays:
@@ -500,9 +499,7 @@ class OfflineReestimator:
         dec = None
         if self.engine is None:
             try:
-                import cantools
-                from dbc import DBC_PATH
-                dec = SignalDecoder(cantools.database.load_file(str(DBC_PATH)))
+                dec = BatchDecoder(default_contract())
                 law, rate, _ = _detect(fa, dec)
                 self.engine = ReplayEngine(self.calibration, law=self.law or law or "paper", rate_hz=rate or 100.0)
                 self._dec = dec
