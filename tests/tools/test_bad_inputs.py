@@ -125,6 +125,13 @@ ROWS: list[tuple[str, int, str]] = [
     ("stability --plot {dir}", 2, "--plot"),
     ("stability --calibration {k80}", 2, "control.paper.k"),
     ("sim --calibration {k80}", 2, "control.paper.k"),
+    # --- sweep (spec checks happen before any Dask cluster starts)
+    ("sweep {missing} --out {out}", 2, "missing"),
+    ("sweep {binary} --out {out}", 2, "binary"),
+    ("sweep --speeds nan --out {out}", 2, "speed"),
+    ("sweep --maneuvers nope --out {out}", 2, "nope"),
+    ("sweep --vehicles {binary} --amplitudes 3 --out {out}", 2, "binary"),
+    ("sweep --out {file}", 2, "afile"),
     # --- vcan-vm (never boots a VM on these)
     ("vcan-vm", 2, "command"),
     ("vcan-vm --timeout -1 -- true", 2, "--timeout"),
