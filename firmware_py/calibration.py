@@ -101,8 +101,8 @@ class ActuatorParams:
 class PaperLaw:
     """The paper's law M_z = k J psi_dot (Section IV)."""
 
-    k: float = _p(-1000, 1000, "1/s", "gain k (paper: -80); must be stable by Routh-Hurwitz at every speed "
-                  "from control.min_speed to 60 m/s unless allow_unstable")
+    k: float = _p(-1000, 1000, "1/s", "gain k (paper: -80); the paper law refuses a k that Routh-Hurwitz "
+                  "calls unstable at a speed from control.min_speed to 60 m/s, unless allow_unstable")
     allow_unstable: bool = _flag("load a k that makes the closed loop unstable at some speed (studies of "
                                  "instability only: never on a vehicle)", default=False)
 
@@ -220,27 +220,8 @@ def _check_all(cal: Calibration, src: str) -> None:
     if th.pressure_max_bar > cal.actuator.pressure_max_bar:
         raise CalibrationError(f"{src}: control.threshold.pressure_max_bar = {th.pressure_max_bar:g} exceeds "
                                f"actuator.pressure_max_bar = {cal.actuator.pressure_max_bar:g}")
-    _check_paper_gain(cal, src)
     if cal.validation.steer_angle_max > 1.0:  # BrakeCmd/Steering DBC range
         raise CalibrationError(f"{src}: validation.steer_angle_max beyond the DBC range of SteerAngle")
-
-
-STABILITY_CHECK_TOP_SPEED = 60.0   # m/s (216 km/h): above any delta three-wheeler's top speed
-
-
-def _check_paper_gain(cal: Calibration, src: str) -> None:
-    """k of the paper's law must keep the yaw loop stable wherever the law acts."""
-    from .stability import first_unstable_speed   # stability imports this module
-
-    law = cal.control.paper
-    if law.allow_unstable:
-        return
-    v = first_unstable_speed(cal.vehicle, law.k, cal.control.min_speed, STABILITY_CHECK_TOP_SPEED)
-    if v is not None:
-        raise CalibrationError(
-            f"{src}: control.paper.k = {law.k:g} 1/s makes the closed loop unstable from {v:.1f} m/s "
-            f"(Routh-Hurwitz, see trike stability; the paper's -80 is stable). "
-            f"Set control.paper.allow_unstable = true only to study the unstable law")
 
 
 def _merge(base: dict, over: dict) -> dict:

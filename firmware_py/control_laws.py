@@ -174,6 +174,8 @@ class ThresholdLaw:
 def make_law(name: str, cal: Calibration) -> ControlLaw:
     """``paper`` | ``threshold`` | ``off``."""
     if name == "paper":
+        from .stability import check_paper_gain   # the loop it closes must be stable
+        check_paper_gain(cal)
         return PaperLaw(cal.control.paper.k, cal.vehicle.J)
     if name == "threshold":
         return ThresholdLaw(cal)

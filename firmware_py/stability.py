@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from .bicycle_model import BicycleModel
-from .calibration import CalibratedVehicle
+from .calibration import Calibration, CalibratedVehicle, CalibrationError
 
 
 @dataclass(frozen=True)
@@ -182,3 +182,21 @@ def first_unstable_speed(vehicle: CalibratedVehicle, k: float, v_min: float, v_m
         if not k < routh_hurwitz(vehicle, float(v)).k_max:
             return float(v)
     return None
+
+
+STABILITY_CHECK_TOP_SPEED = 60.0   # m/s (216 km/h): above any delta three-wheeler's top speed
+
+
+def check_paper_gain(cal: Calibration) -> None:
+    """The paper law's k must keep the yaw loop stable wherever the law acts, from
+    ``control.min_speed`` to :data:`STABILITY_CHECK_TOP_SPEED`; else CalibrationError,
+    unless ``control.paper.allow_unstable`` says the unstable law is wanted."""
+    law = cal.control.paper
+    if law.allow_unstable:
+        return
+    v = first_unstable_speed(cal.vehicle, law.k, cal.control.min_speed, STABILITY_CHECK_TOP_SPEED)
+    if v is not None:
+        raise CalibrationError(
+            f"{cal.source}: control.paper.k = {law.k:g} 1/s makes the closed loop unstable from {v:.1f} m/s "
+            f"(Routh-Hurwitz, see trike stability; the paper's -80 is stable). "
+            f"Set control.paper.allow_unstable = true only to study the unstable law")

@@ -95,12 +95,16 @@ def test_every_key_is_documented():
 
 def test_unstable_paper_gain_is_rejected_unless_explicitly_allowed(tmp_path):
     """k = +80: trike stability calls the loop unstable (k_max 83 at 3 m/s, 18 at 13.9):
-    loading it must fail with the speed, unless allow_unstable says it is on purpose."""
+    the paper law must refuse it with the speed, unless allow_unstable says it is on
+    purpose; the analysis tool may still load it (to show why)."""
+    from firmware_py.control_laws import make_law
     p = _write(tmp_path, 'base = "paper_table1.toml"\n[control.paper]\nk = 80.0\n')
+    cal = load_calibration(p)
     with pytest.raises(CalibrationError, match=r"control.paper.k = 80 .* unstable from 3.3 m/s.*allow_unstable"):
-        load_calibration(p)
+        make_law("paper", cal)
+    make_law("threshold", cal)                      # k is not used by the threshold law
     ok = _write(tmp_path, 'base = "paper_table1.toml"\n[control.paper]\nk = 80.0\nallow_unstable = true\n', "u.toml")
-    assert load_calibration(ok).control.paper.k == 80.0
+    assert make_law("paper", load_calibration(ok)).k == 80.0
     # a positive gain below k_max everywhere up to 60 m/s (5.7 1/s) is stable, hence accepted
     small = _write(tmp_path, 'base = "paper_table1.toml"\n[control.paper]\nk = 5.0\n', "s.toml")
-    assert load_calibration(small).control.paper.k == 5.0
+    assert make_law("paper", load_calibration(small)).k == 5.0

@@ -123,8 +123,8 @@ ROWS: list[tuple[str, int, str]] = [
     ("stability --calibration {binary}", 2, "binary"),
     ("stability --calibration {missing}", 2, "missing"),
     ("stability --plot {dir}", 2, "--plot"),
-    ("stability --calibration {k80}", 2, "control.paper.k"),
     ("sim --calibration {k80}", 2, "control.paper.k"),
+    ("faults --calibration {k80} --quick", 2, "control.paper.k"),
     # --- sweep (spec checks happen before any Dask cluster starts)
     ("sweep {missing} --out {out}", 2, "missing"),
     ("sweep {binary} --out {out}", 2, "binary"),

@@ -301,8 +301,9 @@ def run(args: argparse.Namespace) -> int:
     check_control_rate(args.rate, "--rate")
     # configuration errors are usage errors before any case runs, never "goal violated"
     from firmware_py.calibration import load_calibration
+    from firmware_py.control_laws import make_law
     from plant_sim.params import load_vehicle
-    load_calibration(args.calibration)
+    make_law(args.law, load_calibration(args.calibration))
     load_vehicle(args.vehicle)
     cases = select_cases(args)
     say = (lambda s: print(s, file=sys.stderr, flush=True))
