@@ -77,9 +77,9 @@ def profile2_crc_batch(data: np.ndarray, data_ids, length: int = 8) -> np.ndarra
 
 def _self_check() -> None:
     """The batch CRC must be the reference CRC (a fast path is derived, then checked)."""
-    rng = np.random.default_rng(0)
-    rows = rng.integers(0, 256, (16, 8), dtype=np.uint8)
-    ids = tuple(int(x) for x in rng.integers(0, 256, COUNTER_MODULO))
+    rows = ((np.arange(128, dtype=np.int64).reshape(16, 8) * 97 + 13) % 256).astype(np.uint8)
+    rows[:, 1] = (rows[:, 1] & 0xF0) | np.arange(COUNTER_MODULO)        # every counter value
+    ids = tuple((k * 151 + 7) % 256 for k in range(COUNTER_MODULO))
     got = profile2_crc_batch(rows, ids)
     for row, c in zip(rows, got):
         if int(c) != profile2_crc_reference(bytes(row), ids):

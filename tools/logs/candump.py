@@ -123,7 +123,14 @@ def parse_candump_line(raw: bytes) -> tuple[int, int, int, bytes, int, str]:
     return ts_ns, can_id, len(payload), payload, flags, m["chan"].decode(errors="replace")
 
 
+_DEFAULT_FORMAT_RE = re.compile(rb"^(\(\S+\)\s+)?\S+\s+[0-9A-Fa-f]{3,8}\s+\[\d+\]")
+DEFAULT_FORMAT_HINT = ("candump's default/-t screen format, not a log: record with 'candump -L' "
+                       "(or 'candump -l', which writes candump -L lines to a file)")
+
+
 def _why_not(s: bytes) -> str:
+    if _DEFAULT_FORMAT_RE.match(s):
+        return DEFAULT_FORMAT_HINT
     if not s.startswith(b"("):
         return "does not start with '(timestamp)'"
     if b")" not in s:

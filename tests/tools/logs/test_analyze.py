@@ -183,6 +183,8 @@ def _strip(rep: dict) -> dict:
         rep.pop(k, None)
     rep["error_frames"] = {"count": rep["error_frames"]["count"]}   # classes do not survive ASC/BLF
     rep["unparsed_lines"] = rep["unparsed_lines"]["count"]
+    rep.pop("channel")                       # channel names are the format's ("vcan0", "0")
+    rep["channels"] = list(rep["channels"].values())
 
     def drop_lines(x):
         if isinstance(x, dict):
