@@ -4,7 +4,7 @@
   order): ``time_s,channel,message,signal,value`` -- ``time_s`` the frame's absolute time
   with 9 decimals (exact: the log's nanoseconds), ``value`` the physical value as
   cantools decodes it (``repr``: shortest exact float).
-- ``.parquet`` (needs pyarrow, ``pip install trike[parquet]``): the same columns, ``time``
+- ``.parquet`` (pyarrow): the same columns, ``time``
   as ``timestamp[ns]``, names dictionary-encoded, one row group per chunk.
 - ``.mf4`` (needs asammdf, ``pip install trike[mf4]``): one channel group per message,
   its signals as channels with their DBC units, the frame times as the time base.
@@ -118,7 +118,7 @@ class ParquetExporter(Exporter):
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
-            raise ValueError("--export .parquet needs pyarrow: pip install 'trike[parquet]'") from None
+            raise ValueError("--export .parquet needs pyarrow: pip install pyarrow") from None
         super().__init__(path, contract)
         self.pa = pa
         self.schema = pa.schema([("time", pa.timestamp("ns")), ("channel", pa.dictionary(pa.int32(), pa.string())),
