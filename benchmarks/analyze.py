@@ -1,145 +1,138 @@
-"""Log decoding throughput: python-can ``LogReader`` + cantools ``decode_message`` on every
-frame, against the numpy candump parser + vectorised decode of every signal
-(``tools.logs.candump``, ``dbc.batch``), side by side on the same 1 M-frame ``candump -L`` log.
+"""``trike analyze`` against python-can ``LogReader`` + cantools, whole commands side by side.
 
-The log has the message mix of a ``trike sim`` run (11 DBC messages per 10 ms tick, E2E
-protected, a sine-steer manoeuvre; :func:`tools.logs.logsynth.write_synth_candump`). Both sides
-produce every signal value of every frame; the fast side is also checked against cantools
-on a sample of frames. Also times ``tools.logs.analyze.analyze_log`` on the same log (the whole
-report: timing, E2E CRC and counters, bus load, rollover view).
+On the same ``candump -L`` log (default 400 000 frames, the message mix of a ``trike sim``
+run: 11 DBC messages per 10 ms tick, E2E protected, a sine-steer manoeuvre;
+:func:`tools.logs.logsynth.write_synth_candump`), in one run, each side a fresh process:
 
-    .venv/bin/python benchmarks/analyze.py [--frames N] [--baseline-frames M] [--keep]
+- baseline: ``python -c`` that imports python-can and cantools, loads trike.dbc, reads the
+  log with ``can.LogReader`` and decodes every frame with ``db.decode_message`` -- the
+  least a script must do to get every signal value;
+- trike: ``trike analyze LOG --json`` -- every signal decoded *and* the whole report
+  (timing, E2E CRC and counters, bus load, the rollover view).
 
-The baseline is measured on the first ``--baseline-frames`` lines (default: all of them)
-and reported in frames/s, so a shorter baseline gives the same ratio faster.
-Goal (issue 6): fast >= 20x baseline.
+Ratios are on the child processes' CPU time (``os.wait4``), so other load on the shared
+machine skews them less; wall times in brackets. Also: start-up (``trike analyze`` on a
+100-frame log, best of 5; goal <= 0.3 s), the decode-only throughput of the parser and
+the batch decoder, and with ``--rss-frames N`` the peak RSS of ``trike analyze`` on an
+N-frame log (streaming: it must stay bounded, e.g. N = 10 000 000).
+
+    .venv/bin/python benchmarks/analyze.py [--frames 400000] [--rss-frames 10000000]
+
+Goals (issue 16): whole command >= 20x (50x aimed), start-up <= 0.3 s.
 """
 from __future__ import annotations
 
 import argparse
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-import can  # noqa: E402
-import cantools  # noqa: E402
-import numpy as np  # noqa: E402
+GOAL_RATIO = 20.0
+GOAL_STARTUP_S = 0.3
+TRIKE = [sys.executable, "-m", "tools.cli", "analyze"]
 
-from dbc import DBC_PATH  # noqa: E402
-from dbc.batch import BatchDecoder  # noqa: E402
-from dbc.codec import default_contract  # noqa: E402
-from tools.logs.candump import iter_candump_chunks  # noqa: E402
-from tools.logs.logsynth import write_synth_candump  # noqa: E402
+BASELINE = """
+import sys, can, cantools
+db = cantools.database.load_file(sys.argv[2])
+decode = db.decode_message
+n = 0
+for msg in can.LogReader(sys.argv[1]):
+    try:
+        decode(msg.arbitration_id, msg.data, decode_choices=False)
+    except (KeyError, cantools.database.DecodeError):
+        pass
+    n += 1
+print(n)
+"""
 
-GOAL = 20.0
 
-
-def baseline(path: Path, db, limit: int | None) -> tuple[int, float, float]:
-    """python-can LogReader + cantools decode_message (numbers, scaled) on every frame."""
-    decode = db.decode_message
-    n = 0
-    c = time.process_time()
+def run_child(argv: list[str]) -> tuple[float, float, int, str]:
+    """(cpu s, wall s, max RSS KiB, stdout) of one child process."""
     t = time.perf_counter()
-    for msg in can.LogReader(str(path)):
-        try:
-            decode(msg.arbitration_id, msg.data, decode_choices=False)
-        except (KeyError, cantools.database.DecodeError):
-            pass
-        n += 1
-        if limit is not None and n >= limit:
-            break
-    return n, time.perf_counter() - t, time.process_time() - c
+    p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    out = p.stdout.read()
+    _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t
+    p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(argv[:5])}... failed with exit {p.returncode}")
+    return ru.ru_utime + ru.ru_stime, wall, ru.ru_maxrss, out
 
 
-def fast(path: Path, dec: BatchDecoder) -> tuple[int, int, float, float, tuple]:
-    """Our parser + vectorised extraction of every signal of every message."""
-    n = 0
-    values = 0
-    c = time.process_time()
-    t = time.perf_counter()
-    last = {}
-    for ch in iter_candump_chunks(path):
-        out = dec.decode(ch.frames)
-        n += len(ch.frames)
-        for name, dm in out.items():
-            values += len(dm) * len(dm.signals)
-        last = (ch.frames, out)
-    return n, values, time.perf_counter() - t, time.process_time() - c, last
-
-
-def check_sample(db, last) -> int:
-    frames, out = last
-    checked = 0
-    for name, dm in out.items():
-        m = db.get_message_by_name(name)
-        for j in range(0, len(dm), max(1, len(dm) // 200)):
-            r = int(dm.rows[j])
-            ref = m.decode(bytes(frames.data[r, :m.length]), decode_choices=False)
-            for s, v in ref.items():
-                if dm.signals[s][j] != v:
-                    raise SystemExit(f"MISMATCH {name}.{s} row {r}: {dm.signals[s][j]} != {v}")
-                checked += 1
-    return checked
+def decode_only(path: Path) -> tuple[int, float]:
+    """In-process: frames and CPU s of the numpy parser + batch decode of every signal."""
+    from dbc.batch import BatchDecoder
+    from dbc.codec import default_contract
+    from tools.logs.candump import iter_candump_chunks
+    dec = BatchDecoder(default_contract())
+    best = None
+    for _ in range(3):
+        n, c = 0, time.process_time()
+        for ch in iter_candump_chunks(path):
+            dec.decode(ch.frames)
+            n += len(ch.frames)
+        c = time.process_time() - c
+        best = c if best is None else min(best, c)
+    return n, best
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=1_000_000)
-    ap.add_argument("--baseline-frames", type=int, default=None, help="frames for the baseline (default: all)")
-    ap.add_argument("--log", type=Path, default=None, help="use (or create) this log instead of a temporary one")
-    ap.add_argument("--keep", action="store_true", help="keep the generated log")
+    ap.add_argument("--frames", type=int, default=400_000)
+    ap.add_argument("--rss-frames", type=int, default=0, help="also measure peak RSS on a log of this many frames")
+    ap.add_argument("--keep", action="store_true", help="keep the generated logs")
     args = ap.parse_args(argv)
 
-    tmpdir = None
-    if args.log is None:
-        tmpdir = tempfile.mkdtemp(prefix="trike-bench-")
-        path = Path(tmpdir) / "bench.log"
-    else:
-        path = args.log
-    if not path.exists():
-        t = time.perf_counter()
-        n = write_synth_candump(path, args.frames)
-        print(f"generated {n} frames ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - t:.1f} s: {path}")
-    db = cantools.database.load_file(str(DBC_PATH))
-    dec = BatchDecoder(default_contract())
+    from dbc import DBC_PATH
+    from tools.logs.logsynth import write_synth_candump
+    tmp = Path(tempfile.mkdtemp(prefix="trike-bench-"))
+    log, tiny = tmp / "bench.log", tmp / "tiny.log"
+    n = write_synth_candump(log, args.frames)
+    write_synth_candump(tiny, 100)
+    print(f"log: {n} frames, {log.stat().st_size / 1e6:.1f} MB; load average {os.getloadavg()[0]:.1f} "
+          f"on {os.cpu_count()} CPUs ({platform.machine()}, Python {platform.python_version()})")
 
-    # warm the page cache and the imports for both sides
-    with open(path, "rb") as f:
-        while f.read(1 << 24):
-            pass
-    runs = [fast(path, dec) for _ in range(3)]
-    nf, values, tf, cf, last = min(runs, key=lambda r: r[3])
-    checked = check_sample(db, last)
-    nb, tb, cb = baseline(path, db, args.baseline_frames)
+    run_child(TRIKE + [str(tiny), "--json", "--quiet"])      # warm the page cache and .pyc files
+    starts = [run_child(TRIKE + [str(tiny), "--json", "--quiet"]) for _ in range(5)]
+    st_cpu, st_wall = min(s[0] for s in starts), min(s[1] for s in starts)
+    base = run_child([sys.executable, "-c", BASELINE, str(log), str(DBC_PATH)])
+    ours = [run_child(TRIKE + [str(log), "--json", "--quiet"]) for _ in range(3)]
+    o_cpu, o_wall = min(o[0] for o in ours), min(o[1] for o in ours)
+    assert int(base[3]) == n
+    ratio, wall_ratio = base[0] / o_cpu, base[1] / o_wall
+    nd, cd = decode_only(log)
 
-    from tools.logs.analyze import analyze_log
-    t = time.perf_counter()
-    rep = analyze_log(path)
-    ta = time.perf_counter() - t
-
-    rb, rf = nb / cb, nf / cf
-    ratio = rf / rb
-    wall_ratio = (nf / tf) / (nb / tb)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-          f"numpy {np.__version__}, python-can {can.__version__}, cantools {cantools.__version__}")
-    print("(frames/s on CPU time of this process, so other load on the machine does not skew it; wall time in brackets)")
-    print(f"baseline  LogReader + cantools decode_message: {nb:>9} frames in {cb:7.3f} s CPU = {rb:>12,.0f} frames/s"
-          f"  [wall {tb:.3f} s]")
-    print(f"fast      numpy parse + vectorised decode    : {nf:>9} frames in {cf:7.3f} s CPU = {rf:>12,.0f} frames/s"
-          f"  [wall {tf:.3f} s]  ({values:,} signal values; {checked} checked against cantools)")
-    print(f"ratio     {ratio:.1f}x on CPU time, {wall_ratio:.1f}x on wall time   "
-          f"(goal >= {GOAL:.0f}x: {'met' if ratio >= GOAL else 'NOT met'})")
-    print(f"analyze   full report on the same log          : {rep['frames']:>9} frames in {ta:7.3f} s = "
-          f"{rep['frames'] / ta:>12,.0f} frames/s")
-    if tmpdir and not args.keep:
-        path.unlink()
-        os.rmdir(tmpdir)
-    return 0 if ratio >= GOAL else 1
+    print("whole commands, CPU s of the child process [wall s]:")
+    print(f"  baseline  LogReader + cantools decode_message : {base[0]:7.3f} s  [{base[1]:7.3f} s]  "
+          f"{n / base[0]:>10,.0f} frames/s")
+    print(f"  trike analyze LOG --json (full report)        : {o_cpu:7.3f} s  [{o_wall:7.3f} s]  "
+          f"{n / o_cpu:>10,.0f} frames/s  (best of 3)")
+    print(f"  ratio {ratio:.1f}x on CPU, {wall_ratio:.1f}x on wall   (goal >= {GOAL_RATIO:.0f}x: "
+          f"{'met' if ratio >= GOAL_RATIO else 'NOT met'}; aim 50x)")
+    print(f"start-up: trike analyze on a 100-frame log: {st_cpu:.3f} s CPU [{st_wall:.3f} s wall] (best of 5; "
+          f"goal <= {GOAL_STARTUP_S} s: {'met' if st_cpu <= GOAL_STARTUP_S else 'NOT met'} on CPU)")
+    print(f"decode only (numpy parser + batch decode of every signal, in-process): {nd / cd:,.0f} frames/s")
+    if args.rss_frames:
+        big = tmp / "big.log"
+        nb = write_synth_candump(big, args.rss_frames)
+        cpu, wall, rss, _ = run_child(TRIKE + [str(big), "--json", "--quiet"])
+        small_rss = max(o[2] for o in ours)
+        print(f"streaming: {nb:,} frames ({big.stat().st_size / 1e9:.2f} GB) in {cpu:.1f} s CPU [{wall:.1f} s wall], "
+              f"peak RSS {rss / 1024:.0f} MiB (on {n:,} frames: {small_rss / 1024:.0f} MiB)")
+        if not args.keep:
+            big.unlink()
+    if not args.keep:
+        for p in (log, tiny):
+            p.unlink()
+        tmp.rmdir()
+    return 0 if ratio >= GOAL_RATIO and st_cpu <= GOAL_STARTUP_S else 1
 
 
 if __name__ == "__main__":

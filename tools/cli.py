@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
     "hil": ("tools.bench.hil", "plant and controller as separate processes on a bus, logged"),
     "analyze": ("tools.logs.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
+    "monitor": ("tools.monitor.cli", "live terminal view of a trike bus or a log: RCU mode, RI gauges, brakes, rates, E2E"),
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),

@@ -31,11 +31,12 @@ with the per-run keys of `trike sim --json`."""
     parser.add_argument("--amplitude", type=float, default=None, help="dlc amplitude in degrees (default: lifts a wheel open loop)")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print summary.json's object on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
-def _progress(law: str):
+def _progress(bar, law: str):
     def show(t: float, total: float) -> None:
-        print(f"\r  running {law:<9} t = {t:5.2f} / {total:.2f} s", end="", file=sys.stderr, flush=True)
+        bar.advance(0, note=f"{law} t = {t:5.2f} / {total:.2f} s")
     return show
 
 
@@ -45,17 +46,21 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     from tools.logs.logio import write_candump
 
+    from tools.progress import Progress
+
     t0 = time.perf_counter()
     results = {}
-    print(f"trike demo: paper Section V - dlc at {base.speed} m/s, Table I, laws {', '.join(LAWS)}", file=sys.stderr)
     ref_path = None
-    for law in LAWS:
-        res = run_closed_loop(replace(base, law=law), reference_path=ref_path, progress=_progress(law))
-        if law == "off":
-            ref_path = (res.series.x, res.series.y)
-        results[law] = res
-        write_candump(out / f"run_{law}.log", res.frames)
-    print(f"\r  3 runs done in {time.perf_counter() - t0:.1f} s" + " " * 30, file=sys.stderr)
+    with Progress("trike demo", total=len(LAWS), unit="runs", quiet=getattr(args, "quiet", False)) as bar:
+        bar.message(f"trike demo: paper Section V - dlc at {base.speed} m/s, Table I, laws {', '.join(LAWS)}")
+        for law in LAWS:
+            res = run_closed_loop(replace(base, law=law), reference_path=ref_path, progress=_progress(bar, law))
+            if law == "off":
+                ref_path = (res.series.x, res.series.y)
+            results[law] = res
+            write_candump(out / f"run_{law}.log", res.frames)
+            bar.advance(1, note=f"{law} done")
+        bar.message(f"  {len(LAWS)} runs done in {time.perf_counter() - t0:.1f} s")
 
     from tools.bench.figures import plot_demo
     figs = plot_demo({k: r.series for k, r in results.items()}, out, subtitle=f", {base.speed} m/s")

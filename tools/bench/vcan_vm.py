@@ -1001,6 +1001,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only fetch/build/cache the VM assets, then exit")
     parser.add_argument("--console", action="store_true",
                         help="also stream the VM's serial console (kernel/init messages)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr (errors still are)")
     parser.add_argument("cmd", nargs=argparse.REMAINDER, metavar="-- CMD ...",
                         help="the command to run inside the VM")
 
@@ -1009,19 +1010,22 @@ def run(args: argparse.Namespace) -> int:
     cmd = list(args.cmd)
     if cmd[:1] == ["--"]:
         cmd = cmd[1:]
-    say: Progress = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    from tools.progress import Progress as ProgressLines
+    bar = ProgressLines("vcan-vm", quiet=getattr(args, "quiet", False))
+    say: Progress = bar.message                                       # the one progress convention
+    shout: Progress = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731  (errors: always)
     try:
         if args.setup_only:
             assets = ensure_vm_assets(say)
             say(f"vcan-vm: assets ready in {assets}")
             return 0
         if not cmd:
-            say("trike vcan-vm: no command given (usage: trike vcan-vm [--timeout S] -- CMD ...)")
+            shout("trike vcan-vm: no command given (usage: trike vcan-vm [--timeout S] -- CMD ...)")
             return 2
         return run_in_vm(cmd, args.timeout, Path.cwd(), progress=say,
                          console=_binary(sys.stderr) if args.console else None)
     except VcanVMError as e:
-        say(f"trike vcan-vm: error: {e}")
+        shout(f"trike vcan-vm: error: {e}")
         return e.exit_code
     except KeyboardInterrupt:
         return 130

@@ -76,7 +76,8 @@ from tools.logs.accumulator import Accumulator, FrameBatch, Timebase
 from tools.logs.bus_stats import BusLoad, ErrorFrames, LogTotals, MessageStats, UnknownIds
 from tools.logs.frames import LogChunk
 from tools.logs.logio import is_candump_path, iter_log_chunks
-from tools.logs.rollover_view import BrakeInterventions, CommandLatency, ModesAndFaults, RolloverIndex, WheelLift
+from tools.logs.rollover_view import (BrakeInterventions, CommandLatency, ModesAndFaults, OfflineRi, RolloverIndex,
+                                      WheelLift)
 
 #: the whole-log accumulators, in feed order; each ``build(contract, options)`` may decline
 ACCUMULATORS: tuple[type[Accumulator], ...] = (ErrorFrames, UnknownIds, RolloverIndex, BrakeInterventions,
@@ -84,19 +85,6 @@ ACCUMULATORS: tuple[type[Accumulator], ...] = (ErrorFrames, UnknownIds, Rollover
 #: the accumulators kept per channel (a counter or a bus load is a property of one bus)
 PER_CHANNEL: tuple[type[Accumulator], ...] = (MessageStats, BusLoad)
 PROGRESS_FRAMES = 1_000_000     # logs above this many frames show progress
-
-
-class OfflineRi(Accumulator):
-    """RI recomputed by running the firmware on the log's sensor frames (``--reestimate``)."""
-
-    def __init__(self, reestimator) -> None:
-        self.re = reestimator
-
-    def feed(self, batch: FrameBatch) -> None:
-        self.re.feed(batch.frames, batch.accepted)
-
-    def report(self, time: Timebase) -> dict:
-        return {"ri_offline": self.re.summary()}
 
 
 class LogAnalyzer:
@@ -401,8 +389,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"trike analyze: no frame in {args.log}: line {first['line']}: {first['reason']}", file=sys.stderr)
         return 1
     if args.json:
-        json.dump(rep, sys.stdout, allow_nan=False)
-        print()
+        sys.stdout.write(json.dumps(rep, allow_nan=False) + "\n")   # one write: json.dump writes piecewise
     else:
         print(format_report(rep))
     return 0

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tools.logs.analyze import OfflineRi
 from tools.logs.bus_stats import MessageStats
-from tools.logs.rollover_view import RI_THRESHOLDS, BrakeInterventions, RolloverIndex, WheelLift
+from tools.logs.rollover_view import RI_THRESHOLDS, BrakeInterventions, OfflineRi, RolloverIndex, WheelLift
 
 
 def write_figures(an, out_dir: Path) -> list[str]:

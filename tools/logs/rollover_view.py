@@ -319,3 +319,16 @@ class CommandLatency(Accumulator):
         if "Sync" in lat or self.sync_unmatched:
             lat.setdefault("Sync", {"count": 0})["unmatched"] = self.sync_unmatched
         return {"latency": lat}
+
+
+class OfflineRi(Accumulator):
+    """RI recomputed by running the firmware on the log's sensor frames (``--reestimate``)."""
+
+    def __init__(self, reestimator) -> None:
+        self.re = reestimator
+
+    def feed(self, batch: FrameBatch) -> None:
+        self.re.feed(batch.frames, batch.accepted)
+
+    def report(self, time: Timebase) -> dict:
+        return {"ri_offline": self.re.summary()}

@@ -212,6 +212,7 @@ Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error
     parser.add_argument("--vehicle", type=Path, default=None,
                         help="plant vehicle TOML, incl. the brake unit's [brake] settings (default Table I)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
 def _split(values: list[str] | None) -> list[str] | None:
@@ -298,9 +299,15 @@ def run(args: argparse.Namespace) -> int:
     from dbc.clock import check_control_rate
     check_control_rate(args.rate, "--rate")
     cases = select_cases(args)
-    say = (lambda s: print(s, file=sys.stderr, flush=True))
-    say(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")
-    rep = run_campaign(cases, Bench(args.law, args.rate, args.calibration, args.vehicle), progress=say)
+    from tools.progress import Progress
+    with Progress("trike faults", total=len(cases), unit="cases", quiet=getattr(args, "quiet", False)) as bar:
+        bar.message(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")
+
+        def case_done(line: str) -> None:
+            if "VIOLATES" in line:
+                bar.message(line)        # a violated goal is always shown, not only at the next tick
+            bar.advance(1, note=line.split("]", 1)[-1].split()[0])
+        rep = run_campaign(cases, Bench(args.law, args.rate, args.calibration, args.vehicle), progress=case_done)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, default=str)
         print()

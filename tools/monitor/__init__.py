@@ -1,0 +1,1 @@
+"""``trike monitor``: a live terminal view of a trike bus or a log."""
