@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -17,24 +18,36 @@ EPILOG = """examples:
 
 Spec keys (TOML; the flags take comma lists or start:stop:step): maneuvers, speeds [m/s],
 amplitudes [deg], laws, vehicles, calibrations, seeds, mu, duration [s], boundary, bracket [deg],
-tolerance [deg], coarse_points. See tools/sweep/spec.py.
+tolerance [deg], coarse_points, reference_runs. See tools/sweep/spec.py.
 
 Outputs in --out: parts/ (one Parquet row per finished case, written at once), results.parquet,
 sweep.json, boundary.png (boundary mode), heatmap_speed_loss.png, heatmap_brake_work.png.
 --json prints the sweep.json object: keys cases, boundary, ratios, never_worse_violations, errors, ..."""
 
-FLAG_KEYS = {"maneuvers": "dlc,fishhook", "speeds": "8,13.9,20", "amplitudes": "2:5:0.5",
-             "laws": "off,paper", "vehicles": "FILE,...", "calibrations": "FILE,...", "seeds": "0,1",
-             "mu": "0.9,0.5", "duration": "S", "bracket": "LO,HI", "tolerance": "DEG",
-             "coarse_points": "N"}
+FLAG_KEYS = {  # key: (metavar, help)
+    "maneuvers": ("dlc,fishhook", "manoeuvre names (default dlc)"),
+    "speeds": ("8,13.9,20", "initial speeds in m/s, list or start:stop:step (default 13.9)"),
+    "amplitudes": ("2:5:0.5", "grid steering amplitudes in deg at the road wheel"),
+    "laws": ("off,paper", "control laws (default: every registered law)"),
+    "vehicles": ("FILE,...", "vehicle TOML files or bundled names (default paper_table1)"),
+    "calibrations": ("FILE,...", "RCU calibration files or bundled names (default paper_table1)"),
+    "seeds": ("0,1", "sensor-noise seeds (default 0)"),
+    "mu": ("0.9,0.5", "road friction, overrides the vehicle's [tire] mu (default: the vehicle's)"),
+    "duration": ("S", "simulated seconds per run (default: the manoeuvre's)"),
+    "bracket": ("LO,HI", "boundary search bracket in deg (default 0.5,30)"),
+    "tolerance": ("DEG", "boundary resolution in deg (default 0.02)"),
+    "coarse_points": ("N", "amplitudes of the coarse scan before bisection (default 24)"),
+    "reference_runs": ("true|false", "an off run beside each closed-loop case, for the lateral deviation "
+                                     "(default true)"),
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = EPILOG
     parser.add_argument("spec", nargs="?", type=Path, help="sweep spec TOML (flags below override its keys)")
     g = parser.add_argument_group("spec keys as flags")
-    for key, meta in FLAG_KEYS.items():
-        g.add_argument("--" + key.replace("_", "-"), dest=key, metavar=meta, default=None)
+    for key, (meta, text) in FLAG_KEYS.items():
+        g.add_argument("--" + key.replace("_", "-"), dest=key, metavar=meta, default=None, help=text)
     g.add_argument("--boundary", action="store_const", const=True, default=None,
                    help="search lift- and rollover-onset amplitudes by bisection")
     e = parser.add_argument_group("engine and output")
@@ -65,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         raise SpecError(f"--out {args.out} already holds {len(store.keys)} results: "
                         "add --resume to continue that sweep, or choose another --out")
     from tools.sweep.session import run_session
+    signal.signal(signal.SIGTERM, _terminated)     # kill PID: the same orderly stop as Ctrl-C
     try:
         result = run_session(spec, store, scheduler=args.scheduler, workers=args.workers, quiet=args.quiet)
     except ConnectionError as exc:
@@ -80,6 +94,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(result)
     return 0 if result["complete"] else 1
+
+
+def _terminated(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def _print_summary(res: dict) -> None:
