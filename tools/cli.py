@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
     "hil": ("tools.bench.hil", "plant and controller as separate processes on a bus, logged"),
     "analyze": ("tools.logs.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
+    "monitor": ("tools.monitor.cli", "live terminal view of a trike bus or a log: RCU mode, RI gauges, brakes, rates, E2E"),
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),
@@ -55,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     module_name, summary = SUBCOMMANDS[name]
+    from tools.logs.mf4_support import defer
+    defer()   # python-can would import asammdf + pandas (1.8 s) on 'import can'; MF4 loads it when used
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:

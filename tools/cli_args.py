@@ -144,11 +144,10 @@ _BUS_ERRNOS = {errno.EAFNOSUPPORT, errno.ENODEV, errno.ENXIO, errno.ENETDOWN, er
 
 
 def _bus_errors() -> tuple[type, ...]:
-    try:
-        import can
-    except ImportError:  # pragma: no cover - python-can is a dependency
-        return ()
-    return (can.CanError, can.CanInterfaceNotImplementedError)
+    import can
+
+    from dbc.bus import BusUnavailable
+    return (can.CanError, can.CanInterfaceNotImplementedError, BusUnavailable)
 
 
 def exit_code_for(exc: BaseException) -> tuple[int, str] | None:
@@ -158,8 +157,8 @@ def exit_code_for(exc: BaseException) -> tuple[int, str] | None:
         return 2, text
     if isinstance(exc, RunFailure):
         return 1, text
-    if isinstance(exc, _bus_errors()):
-        return 1, f"bus: {text}"
+    if isinstance(exc, _bus_errors()):       # a well-formed bus that cannot be opened or used here
+        return 1, text if text.startswith("cannot open the bus") else f"bus: {text}"
     if isinstance(exc, OSError) and exc.errno in _BUS_ERRNOS and not exc.filename:
         return 1, f"bus: {text} (does this kernel have SocketCAN? try --interface virtual or `trike vcan-vm`)"
     if type(exc).__module__.startswith("can.io"):          # python-can's log readers
