@@ -61,13 +61,13 @@ ROWS: list[tuple[str, int, str]] = [
     ("sim --duration 0.05 --log {under}/x.log", 2, "--log"),
     ("sim --duration 0.05 --plot {dir}", 2, "--plot"),
     # --- plant
-    ("plant --interface nope --duration 0.05", 1, "nope"),
+    ("plant --interface nope --duration 0.05", 2, "nope"),
     ("plant --vehicle {binary}", 2, "binary"),
     ("plant --maneuver nope", 2, "nope"),
     ("plant --clock lockstep --lockstep-timeout -1", 2, "--lockstep-timeout"),
     ("plant --rate x", 2, "--rate"),
     # --- controller
-    ("controller --interface nope --duration 0.05", 1, "nope"),
+    ("controller --interface nope --duration 0.05", 2, "nope"),
     ("controller --calibration {dir}", 2, "adir"),
     ("controller --calibration {binary}", 2, "binary"),
     ("controller --rate 5000", 2, "--rate"),
@@ -76,7 +76,7 @@ ROWS: list[tuple[str, int, str]] = [
     # --- hil
     ("hil --timeout -1", 2, "--timeout"),
     ("hil --timeout nan", 2, "--timeout"),
-    ("hil --interface nope --duration 0.05", 1, "nope"),
+    ("hil --interface nope --duration 0.05", 2, "nope"),
     ("hil --duration 0.05 --log {dir}", 2, "--log"),
     ("hil --duration 0.05 --log {under}/x.log", 2, "--log"),
     ("hil --vehicle {missing}", 2, "missing"),
@@ -132,6 +132,13 @@ ROWS: list[tuple[str, int, str]] = [
     ("sweep --maneuvers nope --out {out}", 2, "nope"),
     ("sweep --vehicles {binary} --amplitudes 3 --out {out}", 2, "binary"),
     ("sweep --out {file}", 2, "afile"),
+    # --- monitor
+    ("monitor {missing} --snapshot", 2, "missing"),
+    ("monitor {dir} --snapshot", 2, "adir"),
+    ("monitor {ref} --snapshot --speed -1", 2, "speed"),
+    ("monitor {ref} --snapshot --speed nan", 2, "speed"),
+    ("monitor --interface nope --snapshot --duration 0.1", 2, "nope"),
+    ("monitor {ref} --snapshot --dbc {binary}", 2, "binary"),
     # --- vcan-vm (never boots a VM on these)
     ("vcan-vm", 2, "command"),
     ("vcan-vm --timeout -1 -- true", 2, "--timeout"),

@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike monitor run.log --snapshot                # the final screen as text, then exit
   trike monitor -i socketcan -c vcan0 --snapshot --duration 5"""
     parser.add_argument("log", nargs="?", type=Path, default=None, help="a log to play instead of a bus")
-    parser.add_argument("--speed", type=float, default=None,
+    from tools.cli_args import in_range
+    parser.add_argument("--speed", type=in_range(0, 1e6), default=None,
                         help="log playback speed (default 1, with --snapshot 0; 0: as fast as possible)")
     parser.add_argument("--snapshot", action="store_true", help="print the final screen as plain text and exit")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
