@@ -419,8 +419,21 @@ LAW_CODES: dict[str, int] = {n: e.code for n, e in LAWS.items()}
 
 
 def make_law(name: str, cal: Calibration) -> ControlLaw:
+<<<<<<< HEAD
     """Build the law ``name`` (a key of :data:`LAWS`)."""
     entry = LAWS.get(name)
     if entry is None:
         raise ValueError(f"unknown control law {name!r}; choose {', '.join(LAW_NAMES)}")
     return entry.make(cal)
+=======
+    """``paper`` | ``threshold`` | ``off``."""
+    if name == "paper":
+        from .stability import check_paper_gain   # the loop it closes must be stable
+        check_paper_gain(cal)
+        return PaperLaw(cal.control.paper.k, cal.vehicle.J)
+    if name == "threshold":
+        return ThresholdLaw(cal)
+    if name == "off":
+        return OffLaw()
+    raise ValueError(f"unknown control law {name!r}; choose paper, threshold or off")
+>>>>>>> main

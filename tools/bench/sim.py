@@ -75,9 +75,14 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.cli_args import output_file
     cfg = config_from_args(args)
     from dbc.clock import check_control_rate
     check_control_rate(cfg.rate_hz, "--rate")
+    if args.log:
+        output_file(args.log, "--log")
+    if args.plot:
+        output_file(args.plot, "--plot")
     res, _ = run_with_reference(cfg)
     if args.log:
         from tools.logs.logio import write_candump
