@@ -398,6 +398,12 @@ class PredictiveLaw(_Registered):
         return BrakeRequest(yaw_moment=m_z, cap_left_bar=min(tl, caps[0]), cap_right_bar=min(tr, caps[1]))
 
 
+def _make_paper(cal: Calibration) -> PaperLaw:
+    from .stability import check_paper_gain   # the loop it closes must be stable
+    check_paper_gain(cal)
+    return PaperLaw(cal.control.paper.k, cal.vehicle.J)
+
+
 class LawEntry(NamedTuple):
     """One control law: its DBC code (``RcuStatus.ControlLaw``), how to build it, a line."""
 
@@ -409,8 +415,7 @@ class LawEntry(NamedTuple):
 #: THE registry of control laws; codes = the DBC value table of RcuStatus.ControlLaw
 LAWS: dict[str, LawEntry] = {
     "off": LawEntry(0, lambda cal: OffLaw(), "open loop, never brakes"),
-    "paper": LawEntry(1, lambda cal: PaperLaw(cal.control.paper.k, cal.vehicle.J),
-                      "the paper's M_z = k J psi_dot (Section IV)"),
+    "paper": LawEntry(1, lambda cal: _make_paper(cal), "the paper's M_z = k J psi_dot (Section IV)"),
     "threshold": LawEntry(2, ThresholdLaw, "PI on |RI| above a hysteresis, outer rear wheel"),
     "predictive": LawEntry(3, PredictiveLaw, "predicted RI, slip-limited outer-wheel pulse before the lift"),
 }
@@ -419,21 +424,8 @@ LAW_CODES: dict[str, int] = {n: e.code for n, e in LAWS.items()}
 
 
 def make_law(name: str, cal: Calibration) -> ControlLaw:
-<<<<<<< HEAD
     """Build the law ``name`` (a key of :data:`LAWS`)."""
     entry = LAWS.get(name)
     if entry is None:
         raise ValueError(f"unknown control law {name!r}; choose {', '.join(LAW_NAMES)}")
     return entry.make(cal)
-=======
-    """``paper`` | ``threshold`` | ``off``."""
-    if name == "paper":
-        from .stability import check_paper_gain   # the loop it closes must be stable
-        check_paper_gain(cal)
-        return PaperLaw(cal.control.paper.k, cal.vehicle.J)
-    if name == "threshold":
-        return ThresholdLaw(cal)
-    if name == "off":
-        return OffLaw()
-    raise ValueError(f"unknown control law {name!r}; choose paper, threshold or off")
->>>>>>> main

@@ -58,15 +58,6 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     results = {}
     ref_path = None
-<<<<<<< HEAD
-    for law in LAWS:
-        res = run_closed_loop(replace(base, law=law), reference_path=ref_path, progress=_progress(law))
-        if law == "off":
-            ref_path = (res.series.x, res.series.y)
-        results[law] = res
-        write_candump(out / f"run_{law}.log", res.frames)
-    print(f"\r  {len(LAWS)} runs done in {time.perf_counter() - t0:.1f} s" + " " * 30, file=sys.stderr)
-=======
     with Progress("trike demo", total=len(LAWS), unit="runs", quiet=getattr(args, "quiet", False)) as bar:
         bar.message(f"trike demo: paper Section V - dlc at {base.speed} m/s, Table I, laws {', '.join(LAWS)}")
         for law in LAWS:
@@ -77,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
             write_candump(out / f"run_{law}.log", res.frames)
             bar.advance(1, note=f"{law} done")
         bar.message(f"  {len(LAWS)} runs done in {time.perf_counter() - t0:.1f} s")
->>>>>>> main
 
     from tools.bench.figures import plot_demo
     figs = plot_demo({k: r.series for k, r in results.items()}, out, subtitle=f", {base.speed} m/s")

@@ -33,11 +33,8 @@ import can
 import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
-<<<<<<< HEAD
 from firmware_py.control_laws import LAW_NAMES
-=======
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
->>>>>>> main
 
 from tools.bench.recorder import Recorder
 
