@@ -11,7 +11,8 @@ run: 11 DBC messages per 10 ms tick, E2E protected, a sine-steer manoeuvre;
   (timing, E2E CRC and counters, bus load, the rollover view).
 
 Ratios are on the child processes' CPU time (``os.wait4``), so other load on the shared
-machine skews them less; wall times in brackets. Also: start-up (``trike analyze`` on a
+machine skews them less; wall times in brackets. Children cache their bytecode (as a
+user's Python does; see :func:`child_env`). Also: start-up (``trike analyze`` on a
 100-frame log, best of 5; goal <= 0.3 s), the decode-only throughput of the parser and
 the batch decoder, and with ``--rss-frames N`` the peak RSS of ``trike analyze`` on an
 N-frame log (streaming: it must stay bounded, e.g. N = 10 000 000).
@@ -37,6 +38,7 @@ sys.path.insert(0, str(ROOT))
 GOAL_RATIO = 20.0
 GOAL_STARTUP_S = 0.3
 TRIKE = [sys.executable, "-m", "tools.cli", "analyze"]
+FLOOR = "import sys; sys.modules['asammdf'] = None; import numpy, cantools"   # as the trike dispatcher defers MF4
 
 BASELINE = """
 import sys, can, cantools
@@ -53,10 +55,21 @@ print(n)
 """
 
 
+def child_env(pycache: Path) -> dict[str, str]:
+    """A user's Python caches bytecode; this sandbox sets PYTHONDONTWRITEBYTECODE=1, which
+    would make every child compile trike's sources (~0.1 s). Cache it in ``pycache``."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(pycache)
+    return env
+
+
+ENV: dict[str, str] | None = None
+
+
 def run_child(argv: list[str]) -> tuple[float, float, int, str]:
     """(cpu s, wall s, max RSS KiB, stdout) of one child process."""
     t = time.perf_counter()
-    p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)
     out = p.stdout.read()
     _, status, ru = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
@@ -90,9 +103,11 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", action="store_true", help="keep the generated logs")
     args = ap.parse_args(argv)
 
+    global ENV
     from dbc import DBC_PATH
     from tools.logs.logsynth import write_synth_candump
     tmp = Path(tempfile.mkdtemp(prefix="trike-bench-"))
+    ENV = child_env(tmp / "pycache")
     log, tiny = tmp / "bench.log", tmp / "tiny.log"
     n = write_synth_candump(log, args.frames)
     write_synth_candump(tiny, 100)
@@ -102,6 +117,7 @@ def main(argv=None) -> int:
     run_child(TRIKE + [str(tiny), "--json", "--quiet"])      # warm the page cache and .pyc files
     starts = [run_child(TRIKE + [str(tiny), "--json", "--quiet"]) for _ in range(5)]
     st_cpu, st_wall = min(s[0] for s in starts), min(s[1] for s in starts)
+    floor = min(run_child([sys.executable, "-c", FLOOR])[0] for _ in range(5))
     base = run_child([sys.executable, "-c", BASELINE, str(log), str(DBC_PATH)])
     ours = [run_child(TRIKE + [str(log), "--json", "--quiet"]) for _ in range(3)]
     o_cpu, o_wall = min(o[0] for o in ours), min(o[1] for o in ours)
@@ -118,6 +134,9 @@ def main(argv=None) -> int:
           f"{'met' if ratio >= GOAL_RATIO else 'NOT met'}; aim 50x)")
     print(f"start-up: trike analyze on a 100-frame log: {st_cpu:.3f} s CPU [{st_wall:.3f} s wall] (best of 5; "
           f"goal <= {GOAL_STARTUP_S} s: {'met' if st_cpu <= GOAL_STARTUP_S else 'NOT met'} on CPU)")
+    print(f"  of which the imports of numpy + cantools (+ python-can, which cantools imports): {floor:.3f} s CPU "
+          f"(best of 5): the floor of any whole command that decodes with cantools' DBC model")
+    print(f"  whole-command ratio without that floor on both sides: {(base[0] - floor) / (o_cpu - floor):.1f}x")
     print(f"decode only (numpy parser + batch decode of every signal, in-process): {nd / cd:,.0f} frames/s")
     if args.rss_frames:
         big = tmp / "big.log"
@@ -129,9 +148,8 @@ def main(argv=None) -> int:
         if not args.keep:
             big.unlink()
     if not args.keep:
-        for p in (log, tiny):
-            p.unlink()
-        tmp.rmdir()
+        import shutil
+        shutil.rmtree(tmp)
     return 0 if ratio >= GOAL_RATIO and st_cpu <= GOAL_STARTUP_S else 1
 
 

@@ -196,6 +196,8 @@ _POW10 = np.array([10 ** k for k in range(19)], np.int64)
 
 @dataclass
 class _Layout:
+    """Columns of the fields of one line length (learnt from one line of the group)."""
+
     length: int
     sec: tuple[int, int]
     frac: tuple[int, int] | None

@@ -192,3 +192,15 @@ def test_candump_screen_format_is_a_hint_not_zero_frames(tmp_path):
                    " (1700000000.123456)  vcan0  100   [8]  00 11 22 33 44 55 66 77\n" * 3)
     r = _trike(log, check=False)
     assert r.returncode == 1 and "candump -L" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_progress_on_large_logs_only_and_never_with_quiet(small_log, monkeypatch, capsys):
+    import tools.logs.analyze as A
+    analyze_log(small_log, quiet=False)
+    assert capsys.readouterr().err == ""                  # a small log: no progress
+    monkeypatch.setattr(A, "PROGRESS_FRAMES", 10)         # as if the log were large
+    rep = analyze_log(small_log, quiet=False)
+    err = capsys.readouterr().err
+    assert f"analyze {small_log.name}: {rep['frames']} frames" in err and "\r" not in err   # plain lines off a TTY
+    analyze_log(small_log, quiet=True)
+    assert capsys.readouterr().err == ""
