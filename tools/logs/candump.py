@@ -392,72 +392,94 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
     a = np.frombuffer(buf, np.uint8)
     if a.size == 0:
         return LogChunk(FrameArrays.empty(), 0, [], 0)
+    starts, ends = _line_bounds(a)
+    n_lines = starts.size
+    pieces, fallback = _parse_groups(a, starts, ends - starts)
+    fbchunk, fb_lines = _parse_lines(a, starts, ends, fallback, first_line, max_issues)
+    if len(pieces) == 1 and len(fbchunk.frames) == 0:   # one group, all good: the arrays as they are
+        idx, ts, cid, dlc, data, flags, codes, names = pieces[0]
+        fa = FrameArrays(ts, cid, dlc, data, flags, idx.astype(np.int64) + first_line, codes, names)
+    else:
+        fa = _assemble(pieces, fbchunk.frames, fb_lines, n_lines, first_line)
+    return LogChunk(fa, fbchunk.n_unparsed, fbchunk.unparsed, n_lines)
+
+
+def _line_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive, without CR LF) of every line of the text ``a``."""
     nl = np.flatnonzero(a == 10)
     if nl.size == 0 or nl[-1] != a.size - 1:
         nl = np.append(nl, a.size)   # virtual newline after an unterminated last line
-    n_lines = nl.size
-    starts = np.empty(n_lines, np.int64)
+    starts = np.empty(nl.size, np.int64)
     starts[0] = 0
     starts[1:] = nl[:-1] + 1
     ends = nl.astype(np.int64)
-    if a.size:
-        lastbyte = a[np.maximum(ends - 1, 0)]
-        cr = (lastbyte == 13) & (ends > starts)
-        if cr.any():
-            ends = ends - cr
-    lens = ends - starts
+    cr = (a[np.maximum(ends - 1, 0)] == 13) & (ends > starts)
+    return starts, (ends - cr if cr.any() else ends)
 
+
+def _parse_groups(a: np.ndarray, starts: np.ndarray, lens: np.ndarray):
+    """Vectorised parse of the lines grouped by length: ``(pieces, fallback)`` -- pieces
+    ``(line_idx, ts, id, dlc, data, flags, codes, names)``, and the line indices left to
+    the per-line parser."""
+    n_lines = starts.size
     fallback: list[np.ndarray] = []
-    pieces = []   # (line_idx, ts, id, dlc, data, flags, codes, names)
+    pieces = []
     counts = np.bincount(np.minimum(lens, 1024))
     big = np.flatnonzero(counts >= MIN_GROUP)
     big = big[(big > 0) & (big < 1024)]
     uniform = big.size == 1 and counts[big[0]] == n_lines
-    for L in big:
-        L = int(L)
+    for L in big.tolist():
         idx = np.arange(n_lines) if uniform else np.flatnonzero(lens == L)
-        win = None
-        for _attempt in range(4):   # up to 4 layouts of the same length
-            st = starts[idx]
-            lay = None
-            for probe in sorted({0, 1, 2, st.size // 3, st.size // 2, st.size - 1}):
-                if probe < st.size:
-                    lay = _layout_of(bytes(a[st[probe]:st[probe] + L]))
-                    if lay is not None:
-                        break
-            if lay is None:
-                break
-            stride = int(st[1] - st[0]) if st.size > 1 else L + 1
-            if st.size > 1 and stride >= L and np.all(np.diff(st) == stride):
-                # evenly spaced lines: a zero-copy 2-D view
-                block = np.lib.stride_tricks.as_strided(a[int(st[0]):], shape=(st.size, L),
-                                                        strides=(stride, 1), writeable=False)
-            else:
-                if win is None:
-                    win = np.lib.stride_tricks.sliding_window_view(a, L)
-                block = win[st]
-            ok, res = _parse_group(block, lay)
-            if res is not None:
-                pieces.append((idx if ok.all() else idx[ok],) + res)
-            if ok.all():
-                idx = idx[:0]
-                break
-            idx = idx[~ok]
-            if idx.size < MIN_GROUP:
-                break
+        idx = _parse_length(a, starts, idx, L, pieces)
         if idx.size:
             fallback.append(idx)
-    # everything not in a big group
-    in_big = np.isin(lens, big) if big.size else np.zeros(n_lines, bool)
+    in_big = np.isin(lens, big) if big.size else np.zeros(n_lines, bool)   # everything not in a big group
     rest = np.flatnonzero(~in_big & (lens > 0))
     if rest.size:
         fallback.append(rest)
+    return pieces, fallback
 
+
+def _parse_length(a: np.ndarray, starts: np.ndarray, idx: np.ndarray, L: int, pieces: list) -> np.ndarray:
+    """Parse the lines ``idx`` (all of length ``L``) with up to 4 layouts learnt from them;
+    appends to ``pieces``, returns the lines no layout fitted."""
+    win = None
+    for _attempt in range(4):
+        st = starts[idx]
+        lay = None
+        for probe in sorted({0, 1, 2, st.size // 3, st.size // 2, st.size - 1}):
+            if probe < st.size:
+                lay = _layout_of(bytes(a[st[probe]:st[probe] + L]))
+                if lay is not None:
+                    break
+        if lay is None:
+            break
+        stride = int(st[1] - st[0]) if st.size > 1 else L + 1
+        if st.size > 1 and stride >= L and np.all(np.diff(st) == stride):
+            # evenly spaced lines: a zero-copy 2-D view
+            block = np.lib.stride_tricks.as_strided(a[int(st[0]):], shape=(st.size, L),
+                                                    strides=(stride, 1), writeable=False)
+        else:
+            if win is None:
+                win = np.lib.stride_tricks.sliding_window_view(a, L)
+            block = win[st]
+        ok, res = _parse_group(block, lay)
+        if res is not None:
+            pieces.append((idx if ok.all() else idx[ok],) + res)
+        if ok.all():
+            return idx[:0]
+        idx = idx[~ok]
+        if idx.size < MIN_GROUP:
+            break
+    return idx
+
+
+def _parse_lines(a, starts, ends, fallback: list[np.ndarray], first_line: int, max_issues: int):
+    """The per-line parser on the ``fallback`` lines: ``(chunk, line indices parsed)``."""
     builder = FrameBuilder(1 << 30, max_issues)
     fb_lines: list[int] = []
     if fallback:
-        fb = np.sort(np.concatenate(fallback))
-        for i in fb.tolist():
+        for i in np.sort(np.concatenate(fallback)).tolist():
             raw = bytes(a[starts[i]:ends[i]])
             if not raw.strip():
                 continue
@@ -471,15 +493,11 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
                 continue
             builder.add(ts, cid, ln, payload, fl, ch, first_line + i)
             fb_lines.append(i)
-    fbchunk = builder.flush()
-    fbf = fbchunk.frames
+    return builder.flush(), fb_lines
 
-    # one group, all good: the arrays as they are
-    if len(pieces) == 1 and len(fbf) == 0:
-        idx, ts, cid, dlc, data, flags, codes, names = pieces[0]
-        fa = FrameArrays(ts, cid, dlc, data, flags, idx.astype(np.int64) + first_line, codes, names)
-        return LogChunk(fa, fbchunk.n_unparsed, fbchunk.unparsed, n_lines)
 
+def _assemble(pieces, fbf: FrameArrays, fb_lines: list[int], n_lines: int, first_line: int) -> FrameArrays:
+    """The frames of the vectorised pieces and of the per-line parser, in line order."""
     width = max([p[4].shape[1] for p in pieces] + [fbf.width])
     out = FrameArrays.empty(n_lines, width=width)
     valid = np.zeros(n_lines, bool)
@@ -493,22 +511,14 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
             r[k] = chan_index[nm]
         return r
 
-    for idx, ts, cid, dlc, data, flags, codes, names in pieces:
-        out.ts_ns[idx] = ts
-        out.can_id[idx] = cid
-        out.dlc[idx] = dlc
-        out.data[idx, :data.shape[1]] = data
-        out.flags[idx] = flags
-        out.channel[idx] = _remap(names)[codes]
-        valid[idx] = True
+    parts = [(idx, ts, cid, dlc, data, flags, _remap(names)[codes]) for idx, ts, cid, dlc, data, flags, codes, names
+             in pieces]
     if len(fbf):
-        idx = np.array(fb_lines, np.int64)
-        out.ts_ns[idx] = fbf.ts_ns
-        out.can_id[idx] = fbf.can_id
-        out.dlc[idx] = fbf.dlc
-        out.data[idx, :fbf.width] = fbf.data
-        out.flags[idx] = fbf.flags
-        out.channel[idx] = _remap(fbf.channels)[fbf.channel]
+        parts.append((np.array(fb_lines, np.int64), fbf.ts_ns, fbf.can_id, fbf.dlc, fbf.data, fbf.flags,
+                      _remap(fbf.channels)[fbf.channel]))
+    for idx, ts, cid, dlc, data, flags, chan in parts:
+        out.ts_ns[idx], out.can_id[idx], out.dlc[idx], out.flags[idx], out.channel[idx] = ts, cid, dlc, flags, chan
+        out.data[idx, :data.shape[1]] = data
         valid[idx] = True
     out.line = np.arange(first_line, first_line + n_lines, dtype=np.int64)
     names = [""] * len(chan_index)
@@ -516,7 +526,7 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
         names[k] = nm
     fa = out.take(valid)
     fa.channels = names
-    return LogChunk(fa, fbchunk.n_unparsed, fbchunk.unparsed, n_lines)
+    return fa
 
 
 def iter_candump_chunks(path: str | os.PathLike, chunk_bytes: int = 4 << 20,
