@@ -101,7 +101,10 @@ class ActuatorParams:
 class PaperLaw:
     """The paper's law M_z = k J psi_dot (Section IV)."""
 
-    k: float = _p(-1000, 1000, "1/s", "gain k (paper: -80)")
+    k: float = _p(-1000, 1000, "1/s", "gain k (paper: -80); the paper law refuses a k that Routh-Hurwitz "
+                  "calls unstable at a speed from control.min_speed to 60 m/s, unless allow_unstable")
+    allow_unstable: bool = _flag("load a k that makes the closed loop unstable at some speed (studies of "
+                                 "instability only: never on a vehicle)", default=False)
 
 
 @dataclass(frozen=True)

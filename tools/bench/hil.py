@@ -30,6 +30,7 @@ from tools.bench.process_group import ProcessGroup, child_env, python_module_arg
 from tools.bench.recorder import Recorder
 from tools.bench.run_summary import summarize
 from tools.bench.sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
+from tools.cli_args import output_file, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +61,8 @@ private port (and TTL 0: the frames stay on this host), so runs side by side do 
     h = parser.add_argument_group("hil")
     h.add_argument("--clock", choices=("lockstep", "real"), default="lockstep", help="default lockstep")
     h.add_argument("--log", type=Path, default=None, help="candump -L log of every frame on the bus")
-    h.add_argument("--timeout", type=float, default=600.0, help="give up after this many wall seconds (default 600)")
+    h.add_argument("--timeout", type=positive("s"), default=600.0,
+                   help="give up after this many wall seconds (default 600)")
     h.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
@@ -264,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--timeout {args.timeout}: must be > 0 s")
     choice = choose_bus(args.interface, args.channel)
     interface, channel = choice.interface, choice.channel
+    if args.log:
+        output_file(args.log, "--log")
     t0 = time.monotonic()
     try:
         if interface == "virtual":

@@ -648,6 +648,9 @@ def run(args: argparse.Namespace) -> int:
     from dbc.bus import resolve_bus_config
 
     _check(args)
+    if args.plot:
+        from tools.cli_args import output_file
+        output_file(args.plot, "--plot")
     opts = options_from_args(args)
     choice = resolve_bus_config(args.interface, args.channel)
     interface = choice.interface
