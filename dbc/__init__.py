@@ -14,3 +14,7 @@ DBC_PATH = Path(__file__).with_name("trike.dbc")
 #: SocketCAN's CAN_ERR_FLAG: the bit that marks an error frame in a 32-bit can_id (and in
 #: the 8-digit IDs of ``candump -L``); the low 29 bits then carry the error classes
 CAN_ERR_FLAG = 0x20000000
+
+from .mf4_support import defer as _defer_mf4  # noqa: E402
+
+_defer_mf4()   # python-can would import asammdf + pandas on 'import can'; MF4 loads it when used

@@ -1,1 +1,2 @@
 """firmware_py"""
+import dbc  # noqa: F401  (first, before python-can: see dbc/mf4_support.py)

@@ -23,3 +23,4 @@ second-order load-transfer compliance), the CoG's lateral shift relative to the
 contacts during roll in the planar equations, tyre relaxation length, reversing,
 front-wheel lift, road grade and camber.
 """
+import dbc  # noqa: F401  (first, before python-can: see dbc/mf4_support.py)

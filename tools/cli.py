@@ -56,8 +56,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     module_name, summary = SUBCOMMANDS[name]
-    from tools.logs.mf4_support import defer
-    defer()   # python-can would import asammdf + pandas (1.8 s) on 'import can'; MF4 loads it when used
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:

@@ -154,7 +154,7 @@ class ParquetExporter(Exporter):
 
 class Mf4Exporter(Exporter):
     def __init__(self, path: Path, contract) -> None:
-        from tools.logs.mf4_support import mf4_module
+        from dbc.mf4_support import mf4_module
         mf4_module()       # ValueError naming the extra when asammdf is missing
         from asammdf import MDF
         super().__init__(path, contract)

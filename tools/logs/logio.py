@@ -69,8 +69,8 @@ def read_log(path: str | os.PathLike, **kwargs) -> tuple[FrameArrays, LogChunk]:
 
 def _iter_logreader_chunks(path: Path, chunk_frames: int, fmt: str | None) -> Iterator[LogChunk]:
     if (fmt or "".join(path.suffixes[-2:] if path.suffix == ".gz" else path.suffixes[-1:])).lower().startswith(".mf4"):
-        from tools.logs.mf4_support import mf4_module
-        mf4_module()     # asammdf, loaded now (see tools.logs.mf4_support)
+        from dbc.mf4_support import mf4_module
+        mf4_module()     # asammdf, loaded now (see dbc.mf4_support)
     if fmt is not None and fmt != "candump":
         suffix = fmt if fmt.startswith(".") else "." + fmt
         reader_cls = can.io.player.MESSAGE_READERS.get(suffix.lower())

@@ -88,7 +88,7 @@ def test_export_error_leaves_no_file(small_log, tmp_path):
 
 
 def test_mf4_written_by_python_can_gives_the_same_report_and_mf4_export(small_log, tmp_path):
-    from tools.logs.mf4_support import mf4_module
+    from dbc.mf4_support import mf4_module
     MF4Writer = mf4_module().MF4Writer
     frames, _ = read_log(small_log)
     p = tmp_path / "run.mf4"

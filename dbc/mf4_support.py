@@ -1,10 +1,11 @@
 """MF4 (ASAM MDF 4) through python-can and asammdf, the optional ``mf4`` extra
 (``pip install 'trike[mf4]'``), loaded only when an MF4 file is read or written.
 
-Why: python-can imports asammdf -- and with it pandas, about 1.8 s here -- on ``import can``
-whenever asammdf is installed, which would triple the start-up of every ``trike`` command.
-:func:`defer` (called by the ``trike`` dispatcher before anything imports python-can)
-makes that first import see asammdf as absent; :func:`mf4_module` undoes it and reloads
+Why: python-can imports asammdf -- and with it pandas, +0.7 s CPU here -- on ``import can``
+whenever asammdf is installed, which would tax every trike process (commands, nodes, the
+children of ``hil`` and ``timing``). :func:`defer` runs when :mod:`dbc` is imported; the
+packages ``firmware_py``, ``plant_sim`` and ``tools`` import :mod:`dbc` first, so in a trike
+process python-can's first import sees asammdf as absent; :func:`mf4_module` undoes it and reloads
 python-can's MF4 module the first time MF4 is needed, re-registering its reader and
 writer, so ``can.LogReader``/``can.Logger`` on ``.mf4`` work as usual afterwards.
 """
