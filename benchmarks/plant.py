@@ -15,18 +15,11 @@ timed in the same run, interleaved, and the best of ``--repeats`` is kept for ea
 ``fast`` = plant_sim.fast_step (the default; the same numbers to the last bit, which the
 benchmark also checks on the runs it times).
 
-What limits it (profiled, fast path). CPython's bytecode, not maths: one step is ~200
-float operations of stage arithmetic plus four derivative evaluations of ~230 each, at
-~30 ns per operation on this machine. Three Magic-Formula tyres with combined slip are
-over half of a derivative (each ~45 operations incl. 3 atan, 2 sin, 1 sqrt: all needed,
-nothing in them is constant over a step); loads, wheel spin, body and load-transfer rows
-the rest; the Plant's bookkeeping around the step (hydraulics, steering, stats) ~2 us. What
-was taken away (see plant_sim/fast_step.py): calls and tuple packing (12 tyre calls and
-4 load calls per step), parameter unpacking and attribute look-ups, per-stage lists and
-zip, per-stage cos/sin of delta and brake torques, psi/X/Y inside the derivative, the
-separate contact-event pass. What is left would need a compiler (numba or C): not worth
-a heavy dependency while the pure-Python path meets the goal with margin. numpy is
-slower at 15 states.
+What limits it. The reference path is CPython's bytecode (~30 ns per floating-point
+operation, ~1000 per step). The fast path is the same functions compiled by numba
+(plant_sim/fast_step.py): what is left per step is the call into the compiled code
+(unboxing the state and the parameter tuple, ~2 us) and the Plant's Python bookkeeping
+around it (hydraulics, steering, statistics).
 """
 from __future__ import annotations
 
@@ -70,7 +63,8 @@ def bench_plant(seconds: float, repeats: int) -> dict:
                 b[0], b[1] = min(b[0], cpu), min(b[1], wall)
                 final[path] = (p.x, p.events, p.outcome, p.k, p.t)
             key = f"{name} {amp:g} deg"
-            out.setdefault(key, {})["identical"] = final["reference"][:3] == final["fast"][:3]
+            ref, fast = final["reference"], final["fast"]
+            out.setdefault(key, {})["identical"] = bool((ref[0] == fast[0]).all()) and ref[1:3] == fast[1:3]
             out[key]["sim_s"], out[key]["outcome"] = final["fast"][4], final["fast"][2]
             out[key]["_k"] = final["fast"][3]
     for (key, path), (cpu, wall) in best.items():

@@ -34,28 +34,26 @@ Inputs (:class:`Inputs`): delta, drive torque per rear wheel, brake pressure per
 wheel, and the contact mode (0 all down, +1 left wheel up, -1 right wheel up), which is
 a discrete state switched by the caller between steps (:func:`contact_events`).
 
-``derivatives(state, inputs, params)`` is pure (no side effects). It takes any float
-sequence (list, tuple, 1-D numpy array) and returns a list of floats: at this size,
-scalar ``math`` on Python floats is several times faster than numpy on 13-element
-arrays (profiled; the plant must run >= 20x real time at 1 kHz). ``np.asarray`` the
-result for vector maths.
-
-This function (with :func:`.integrator.rk4_step` and :func:`contact_events`) is the
-readable reference. The Plant steps through :mod:`.fast_step`, the same RK4 step and
-contact events written out for speed with the same floating-point operations in the same
-order (bit-for-bit equal; ``tests/plant_sim/test_fast_step.py``). A change to the physics
-here, in :mod:`.tire` or in :mod:`.vertical_loads` must be mirrored there: those tests fail
-until it is.
+``derivatives(state, inputs, params)`` (CommonRoad's ``f(x, u, p)``) is pure: it takes
+any indexable float vector (numpy array, list, tuple) and returns a tuple of floats.
+It and everything it calls (:mod:`.tire`, :mod:`.vertical_loads`, :func:`.brakes.brake_torque`,
+:func:`.integrator.rk4_step`, :func:`contact_events`) are THE physics, written once, to be
+read and changed here. The Plant steps through :mod:`.fast_step`, which compiles these same
+functions with numba; that is why they use only scalar maths, tuples, NamedTuples and
+small arrays (``tests/plant_sim/test_fast_step.py`` holds both paths equal bit for bit).
 """
 from __future__ import annotations
 
 import math
 from typing import NamedTuple, Sequence
 
+import numpy as np
+
+from .brakes import brake_torque
 from .params import VehicleConfig
 from .tire import TireConst, tire_constants, wheel_forces
-from .vertical_loads import (RollGeometry, critical_angle, ground_loads, lifted_loads,
-                             roll_acceleration, roll_geometry)
+from .vertical_loads import (RollGeometry, critical_angle, ground_loads, lifted_loads, roll_acceleration,
+                             roll_geometry, rollover_index)
 
 STATE_NAMES = ("vx", "vy", "r", "psi", "X", "Y", "w_f", "w_rl", "w_rr", "phi", "phi_dot", "ax_lt", "ay_lt",
                "ax_lt_dot", "ay_lt_dot")
@@ -68,9 +66,6 @@ CONTACT_RIGHT_UP = -1
 
 # spin below which the rolling-resistance torque ramps to zero (rad/s)
 _W_EPS = 0.5
-_sin = math.sin
-_cos = math.cos
-_sqrt = math.sqrt
 
 
 class Inputs(NamedTuple):
@@ -127,14 +122,6 @@ class ModelParams(NamedTuple):
     tire_f: TireConst
     tire_r: TireConst
     geo: RollGeometry
-    # ground_loads() constants: m g l_r / l, m h / l, m g, h m, 1 / b, b_r / b, b_l / b
-    gl_f0: float
-    gl_kx: float
-    gl_mg: float
-    gl_ky: float
-    gl_inv_b: float
-    gl_br: float
-    gl_bl: float
 
     @classmethod
     def from_config(cls, cfg: VehicleConfig) -> "ModelParams":
@@ -148,169 +135,132 @@ class ModelParams(NamedTuple):
         return cls(v.m, v.J, v.l_f, v.l_r, v.b_l, v.b_r, v.y_f, v.wheel_radius, v.I_wheel_front,
                    v.I_wheel_rear, 0.5 * v.air_density * v.drag_area, t.rolling_resistance, t.v_low,
                    cfg.brake.gain, (2 * math.pi * v.lt_freq) ** 2, 2 * v.lt_damping * 2 * math.pi * v.lt_freq,
-                   tf, tr, roll_geometry(v),
-                   v.m * v.g * v.l_r / v.l, v.m * v.h / v.l, v.m * v.g, v.h * v.m, 1.0 / v.b,
-                   v.b_r / v.b, v.b_l / v.b)
+                   tf, tr, roll_geometry(v))
 
 
-def initial_state(speed: float, p: ModelParams) -> list[float]:
+def initial_state(speed: float, p: ModelParams) -> np.ndarray:
     """Straight running at ``speed``, wheels rolling, all three wheels down."""
     w = speed / p.R
-    return [float(speed), 0.0, 0.0, 0.0, 0.0, 0.0, w, w, w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    return np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0, w, w, w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
-def _wheel_acc(omega: float, t_net: float, t_brake: float, inertia: float) -> float:
+def _spin_acc(omega: float, t_net: float, t_brake: float, inertia: float) -> float:
     """Spin acceleration with the brake as Coulomb friction: it opposes rotation with
     t_brake while the wheel turns, and holds a stopped (locked) wheel up to t_brake.
     Forward rolling only (the caller clamps omega >= 0)."""
-    if omega > 0.0:
-        return (t_net - t_brake) / inertia
-    if t_net > t_brake:
+    if omega > 0.0 or t_net > t_brake:
         return (t_net - t_brake) / inertia
     return 0.0
 
 
-def derivatives(x: Sequence[float], u: Inputs, p: ModelParams, _aux: bool = False) -> list[float]:
-    """dx/dt at state ``x`` under inputs ``u`` (pure; see module docstring).
+def _rolling_torque(f_r: float, fz: float, R_w: float, omega: float) -> float:
+    """Rolling-resistance torque f_r F_z R, ramped in over 0 <= omega < _W_EPS so that it
+    vanishes at standstill (omega >= 0 always)."""
+    ramp = 1.0 if omega >= _W_EPS else omega / _W_EPS
+    return f_r * fz * R_w * ramp
 
-    ``_aux=True`` returns ``(dx, Aux)`` instead (that is :func:`evaluate`)."""
-    vx, vy, r, psi, _X, _Y, wf, wl, wr, phi, phid, axl, ayl, axld, ayld = x
-    delta, td_l, td_r, pb_l, pb_r, contact = u
-    (m, J, l_f, l_r, b_l, b_r, y_f, R_w, I_wf, I_wr, k_drag, f_r, v_low, brake_gain, w_lt2, c_lt,
-     tire_f, tire_r, geo, gl_f0, gl_kx, gl_mg, gl_ky, gl_inv_b, gl_br, gl_bl) = p  # one unpack (fast_step mirrors this)
 
-    # --- vertical loads and roll ------------------------------------------------------
+def _loads(x: Sequence[float], contact: int, p: "ModelParams") -> tuple[float, float, float, float, float]:
+    """(F_zf, F_zrl, F_zrr, phi', phi'') for contact mode ``contact``: all wheels down,
+    eqs. (20), (24), (25) clipped at zero (the caller switches to the roll mode when a
+    rear load would go negative); one rear wheel up, the roll about the tipping axis."""
+    axl, ayl = x[AX_LT], x[AY_LT]
     if contact == 0:
-        # = ground_loads(axl, ayl, geo), eqs. (20), (24), (25), with constants hoisted
-        fzf = gl_f0 - gl_kx * axl
-        tlat = (y_f * fzf + gl_ky * ayl) * gl_inv_b
-        rear = gl_mg - fzf
-        fzl = rear * gl_br - tlat
-        fzr = rear * gl_bl + tlat
-        if fzf < 0.0:
-            fzf = 0.0
-        if fzl < 0.0:
-            fzl = 0.0     # clipped at zero; the caller switches to the roll mode
-        if fzr < 0.0:
-            fzr = 0.0
-        dphi = 0.0
-        dphid = 0.0
-    else:
-        side = 1 if contact > 0 else -1
-        theta = phi * side          # >= 0 while the wheel is up
-        theta_d = phid * side
-        thdd = roll_acceleration(side, theta, axl, ayl, geo)
-        fzf, fzl, fzr = lifted_loads(side, theta, theta_d, thdd, axl, ayl, geo)
-        dphi = phid
-        dphid = thdd * side
+        fzf, fzl, fzr = ground_loads(axl, ayl, p.geo)
+        return max(fzf, 0.0), max(fzl, 0.0), max(fzr, 0.0), 0.0, 0.0
+    side = 1 if contact > 0 else -1
+    theta = x[PHI] * side          # >= 0 while the wheel is up
+    theta_d = x[PHI_D] * side
+    thdd = roll_acceleration(side, theta, axl, ayl, p.geo)
+    fzf, fzl, fzr = lifted_loads(side, theta, theta_d, thdd, axl, ayl, p.geo)
+    return fzf, fzl, fzr, x[PHI_D], thdd * side
+
+
+def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[tuple[float, ...], Aux]:
+    """(dx/dt, Aux) at state ``x`` under inputs ``u`` (pure; see module docstring)."""
+    vx, vy, r, psi = x[VX], x[VY], x[R], x[PSI]
+    wf, wl, wr = x[W_F], x[W_RL], x[W_RR]
+    delta, td_l, td_r, pb_l, pb_r, contact = u
+    fzf, fzl, fzr, dphi, dphid = _loads(x, contact, p)
 
     # --- front tyre (steered): contact velocity in wheel axes -------------------------
-    vxf = vx - r * y_f
-    vyf = vy + r * l_f
-    cd = _cos(delta)
-    sd = _sin(delta)
-    vxw = vxf * cd + vyf * sd
-    vyw = vyf * cd - vxf * sd
-    fxw, fyw, kf, af = wheel_forces(vxw, vyw, wf, fzf, tire_f, R_w, v_low)
+    vxf = vx - r * p.y_f
+    vyf = vy + r * p.l_f
+    cd = math.cos(delta)
+    sd = math.sin(delta)
+    fxw, fyw, kf, af = wheel_forces(vxf * cd + vyf * sd, vyf * cd - vxf * sd, wf, fzf, p.tire_f, p.R, p.v_low)
     fxf = fxw * cd - fyw * sd
     fyf = fxw * sd + fyw * cd
-
     # --- rear tyres (not steered) -----------------------------------------------------
-    vyr = vy - r * l_r
-    fxl, fyl, kl, al = wheel_forces(vx - r * b_l, vyr, wl, fzl, tire_r, R_w, v_low)
-    fxr, fyr, kr, ar = wheel_forces(vx + r * b_r, vyr, wr, fzr, tire_r, R_w, v_low)
+    vyr = vy - r * p.l_r
+    fxl, fyl, kl, al = wheel_forces(vx - r * p.b_l, vyr, wl, fzl, p.tire_r, p.R, p.v_low)
+    fxr, fyr, kr, ar = wheel_forces(vx + r * p.b_r, vyr, wr, fzr, p.tire_r, p.R, p.v_low)
 
-    # --- wheel spin: drive, brake (Coulomb), rolling resistance, tyre reaction ---------
-    # I_w w' = T_drive - T_rr - F_x R - T_brake. The brake is Coulomb friction: it opposes
-    # a turning wheel with its full torque and holds a stopped (locked) one up to it
-    # (= _wheel_acc, written out: hot path). Rolling resistance f_r F_z R, ramped in
-    # over 0 <= w < _W_EPS so that it vanishes at standstill (w >= 0 always).
-    frr = f_r * R_w
-    gain_r = brake_gain * R_w
-    tn = -frr * fzf * (1.0 if wf >= _W_EPS else wf / _W_EPS) - fxw * R_w
-    dwf = tn / I_wf if (wf > 0.0 or tn > 0.0) else 0.0
-    tb = gain_r * pb_l if pb_l > 0.0 else 0.0
-    tn = td_l - frr * fzl * (1.0 if wl >= _W_EPS else wl / _W_EPS) - fxl * R_w
-    dwl = (tn - tb) / I_wr if (wl > 0.0 or tn > tb) else 0.0
-    tb = gain_r * pb_r if pb_r > 0.0 else 0.0
-    tn = td_r - frr * fzr * (1.0 if wr >= _W_EPS else wr / _W_EPS) - fxr * R_w
-    dwr = (tn - tb) / I_wr if (wr > 0.0 or tn > tb) else 0.0
+    # --- wheel spin: I_w w' = T_drive - T_rr - F_x R - T_brake (brake as Coulomb friction)
+    R_w = p.R
+    dwf = _spin_acc(wf, -_rolling_torque(p.f_r, fzf, R_w, wf) - fxw * R_w, 0.0, p.I_wf)
+    dwl = _spin_acc(wl, td_l - _rolling_torque(p.f_r, fzl, R_w, wl) - fxl * R_w,
+                    brake_torque(pb_l, p.brake_gain, R_w), p.I_wr)
+    dwr = _spin_acc(wr, td_r - _rolling_torque(p.f_r, fzr, R_w, wr) - fxr * R_w,
+                    brake_torque(pb_r, p.brake_gain, R_w), p.I_wr)
 
     # --- body: eqs. (5), (10), (13)-(15) with the actual forces ------------------------
-    kd = k_drag * _sqrt(vx * vx + vy * vy)
+    kd = p.k_drag * math.sqrt(vx * vx + vy * vy)
     fy_rear = fyl + fyr         # grouped so that a mirrored run is bit-for-bit a mirror
-    fx_sum = fxf + (fxl + fxr) - kd * vx
-    fy_sum = fyf + fy_rear - kd * vy
-    mz = l_f * fyf - y_f * fxf - l_r * fy_rear + (b_r * fxr - b_l * fxl)   # eq. (10), all forces
-    ax = fx_sum / m
-    ay = fy_sum / m
-    cpsi = _cos(psi)
-    spsi = _sin(psi)
-    dx = [ax + r * vy,
-          ay - r * vx,
-          mz / J,
-          r,
-          vx * cpsi - vy * spsi,
-          vx * spsi + vy * cpsi,
-          dwf, dwl, dwr,
-          dphi, dphid,
-          axld,
-          ayld,
-          w_lt2 * (ax - axl) - c_lt * axld,
-          w_lt2 * (ay - ayl) - c_lt * ayld]
-    if not _aux:
-        return dx
+    ax = (fxf + (fxl + fxr) - kd * vx) / p.m
+    ay = (fyf + fy_rear - kd * vy) / p.m
+    mz = p.l_f * fyf - p.y_f * fxf - p.l_r * fy_rear + (p.b_r * fxr - p.b_l * fxl)   # eq. (10), all forces
+    cpsi = math.cos(psi)
+    spsi = math.sin(psi)
+    axld, ayld = x[AX_LT_D], x[AY_LT_D]
+    dx = (ax + r * vy, ay - r * vx, mz / p.J, r,
+          vx * cpsi - vy * spsi, vx * spsi + vy * cpsi,
+          dwf, dwl, dwr, dphi, dphid, axld, ayld,
+          p.w_lt2 * (ax - x[AX_LT]) - p.c_lt * axld,
+          p.w_lt2 * (ay - x[AY_LT]) - p.c_lt * ayld)
     return dx, Aux(fzf, fzl, fzr, ax, ay, fxf, fyf, fxl, fyl, fxr, fyr, kf, kl, kr, af, al, ar, mz)
 
 
-def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[list[float], Aux]:
-    """Derivatives and the auxiliary outputs (loads, forces, accelerations) at ``x``."""
-    return derivatives(x, u, p, True)
+def derivatives(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[float, ...]:
+    """dx/dt = f(x, u, p) at state ``x`` under inputs ``u`` (pure; see module docstring)."""
+    return evaluate(x, u, p)[0]
 
 
-def derivatives_array(x: Sequence[float], u: Inputs, p: ModelParams):
-    """:func:`derivatives` as a numpy array."""
-    import numpy as np
-
-    return np.asarray(evaluate(x, u, p)[0], dtype=float)
+EVENT_NONE, EVENT_LIFT_LEFT, EVENT_LIFT_RIGHT, EVENT_TOUCHDOWN = 0, 1, 2, 3
+EVENT_NAMES = (None, "lift_left", "lift_right", "touchdown")
 
 
-def contact_events(x: list[float], contact: int, p: ModelParams) -> tuple[int, bool, str | None, float]:
-    """Discrete contact logic after a step; mutates ``x`` (roll states) in place.
+def contact_events(x: np.ndarray, contact: int, p: ModelParams) -> tuple[np.ndarray, int, bool, int, float]:
+    """Discrete contact logic after a step (pure: returns a new state).
 
-    Returns (new contact mode, rolled_over, event, RI) with event in {None, 'lift_left',
-    'lift_right', 'touchdown'} and RI from the vertical loads (+-1 with a wheel up):
+    Returns (state, new contact mode, rolled_over, event, RI) with event one of
+    EVENT_NONE / EVENT_LIFT_LEFT / EVENT_LIFT_RIGHT / EVENT_TOUCHDOWN (names in
+    :data:`EVENT_NAMES`) and RI from the vertical loads (+-1 with a wheel up):
     - all down and a rear load from the load-transfer accelerations < 0 -> that wheel lifts;
     - wheel up and the roll angle back through 0 -> touchdown (plastic: roll rate -> 0);
     - wheel up and theta >= atan(d / h) (CoG over the tipping axis) -> rolled over.
     Wheel spins never go negative (forward motion only; a brake cannot reverse a wheel).
     """
-    if x[W_F] < 0.0:
-        x[W_F] = 0.0
-    if x[W_RL] < 0.0:
-        x[W_RL] = 0.0
-    if x[W_RR] < 0.0:
-        x[W_RR] = 0.0
+    x = x.copy()
+    for i in (W_F, W_RL, W_RR):
+        if x[i] < 0.0:
+            x[i] = 0.0
     geo = p.geo
     if contact == 0:
         _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], geo)
         if fzl < 0.0 and fzl <= fzr:
-            return CONTACT_LEFT_UP, False, "lift_left", -1.0
+            return x, CONTACT_LEFT_UP, False, EVENT_LIFT_LEFT, -1.0
         if fzr < 0.0:
-            return CONTACT_RIGHT_UP, False, "lift_right", 1.0
-        return 0, False, None, (fzl - fzr) / (fzl + fzr)
+            return x, CONTACT_RIGHT_UP, False, EVENT_LIFT_RIGHT, 1.0
+        return x, 0, False, EVENT_NONE, (fzl - fzr) / (fzl + fzr)
     side = 1 if contact > 0 else -1
     theta = x[PHI] * side
     if theta <= 0.0:
         x[PHI] = 0.0
         x[PHI_D] = 0.0
         _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], geo)
-        fzl, fzr = max(fzl, 0.0), max(fzr, 0.0)
-        return 0, False, "touchdown", (fzl - fzr) / (fzl + fzr) if fzl + fzr > 0 else 0.0
-    ri = -float(side)
-    if theta >= critical_angle(side, geo):
-        return contact, True, None, ri
-    return contact, False, None, ri
+        return x, 0, False, EVENT_TOUCHDOWN, rollover_index(max(fzl, 0.0), max(fzr, 0.0))
+    return x, contact, theta >= critical_angle(side, geo), EVENT_NONE, -float(side)
 
 
 def kinetic_energy(x: Sequence[float], p: ModelParams) -> float:

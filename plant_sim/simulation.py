@@ -12,10 +12,10 @@ hydraulics, the driver's throttle and the sensor models. It knows nothing about 
 
 Per physics step: hydraulics step -> steering input (zero-order hold) -> RK4 with the
 inputs held -> contact events (lift / touchdown / rollover). The RK4 step and the contact
-events run through :mod:`.fast_step` (``Plant(..., fast=True)``, the default), which gives
-the same numbers to the last bit as the readable reference path (``fast=False``:
+events run compiled through :mod:`.fast_step` (``Plant(..., fast=True)``, the default):
+the same functions as the readable reference path (``fast=False``, interpreted:
 :func:`.integrator.rk4_step` on :func:`.dynamics.derivatives`, then
-:func:`.dynamics.contact_events`).
+:func:`.dynamics.contact_events`), with the same numbers to the last bit.
 """
 from __future__ import annotations
 
@@ -28,12 +28,12 @@ import numpy as np
 
 from .brakes import BrakeHydraulics
 from .driver import hold_drive_torque
-from .dynamics import (AX_LT, AY_LT, CONTACT_ALL, PHI, PHI_D, PSI, VX, VY, W_F, W_RL, W_RR, Aux, Inputs,
-                       ModelParams, contact_events, derivatives, evaluate, initial_state, kinetic_energy)
+from .dynamics import (AX_LT, AY_LT, CONTACT_ALL, EVENT_NAMES, EVENT_NONE, PHI, PHI_D, PSI, VX, VY, W_F, W_RL,
+                       W_RR, Aux, Inputs, ModelParams, contact_events, derivatives, evaluate, initial_state,
+                       kinetic_energy)
 from .dynamics import R as _R
 from .dynamics import X as _X
 from .dynamics import Y as _Y
-from .fast_step import make_step
 from .integrator import rk4_step
 from .maneuvers import Maneuver, make_maneuver
 from .params import VehicleConfig, load_vehicle
@@ -103,8 +103,9 @@ class Plant:
         self.speed0 = float(self.maneuver.speed if speed is None else speed)
         self.params = ModelParams.from_config(self.config)
         self._fast_step = None
+        self._evaluate = evaluate
         self.fast = fast
-        self.x: list[float] = initial_state(self.speed0, self.params)
+        self.x: np.ndarray = initial_state(self.speed0, self.params)
         self.contact = CONTACT_ALL
         self.rolled_over = False
         self.brakes = BrakeHydraulics(self.config.brake, physics_dt)
@@ -128,14 +129,21 @@ class Plant:
     # ------------------------------------------------------------------ stepping
     @property
     def fast(self) -> bool:
-        """True: each physics step runs the specialised :func:`.fast_step.make_step`
-        (the same numbers to the last bit, ~1.4x faster); False: the readable reference,
+        """True: each physics step runs the compiled step of :mod:`.fast_step` (the same
+        functions, compiled by numba); False: the readable reference, interpreted,
         ``rk4_step(derivatives, ...)`` + ``contact_events``. Settable at any time."""
         return self._fast_step is not None
 
     @fast.setter
     def fast(self, on: bool) -> None:
-        self._fast_step = make_step(self.params, self.dt) if on else None
+        if on:
+            from .fast_step import make_evaluate, make_step   # numba: imported only when used
+
+            self._fast_step = make_step(self.params, self.dt)
+            self._evaluate = make_evaluate(self.params)
+        else:
+            self._fast_step = None
+            self._evaluate = lambda x, u: evaluate(x, u, self.params)
 
     @property
     def t(self) -> float:
@@ -177,8 +185,8 @@ class Plant:
         if fast_step is not None:
             x, contact, rolled, event, ri = fast_step(self.x, u)
         else:
-            x = rk4_step(derivatives, self.x, u, self.params, self.dt)
-            contact, rolled, event, ri = contact_events(x, self.contact, self.params)
+            x, contact, rolled, event, ri = contact_events(rk4_step(derivatives, self.x, u, self.params, self.dt),
+                                                           self.contact, self.params)
         self.x = x
         self.k = k + 1
         st = self.stats
@@ -192,8 +200,8 @@ class Plant:
                 st["max_roll"] = th
                 st["max_lift_height"] = self.params.geo.wheel_arm * math.sin(th)
             st["lift_time_total"] = self._lift_steps * self.dt
-        if event is not None:
-            self._on_event(event, contact)
+        if event != EVENT_NONE:
+            self._on_event(EVENT_NAMES[event], contact)
         self.contact = contact
         if rolled:
             self.rolled_over = True
@@ -227,7 +235,7 @@ class Plant:
         """Loads, forces and accelerations at the current state (one extra evaluation)."""
         u = self._u._replace(contact=self.contact, delta=self.delta_now(),
                              p_rl=self.brakes.left, p_rr=self.brakes.right)
-        return evaluate(self.x, u, self.params)[1]
+        return self._evaluate(self.x, u)[1]
 
     @property
     def vx(self) -> float:

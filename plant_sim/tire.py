@@ -24,15 +24,13 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-_atan = math.atan
-_sin = math.sin
-_sqrt = math.sqrt
 
 
 def magic_formula(x: float, B: float, C: float, D: float, E: float) -> float:
-    """Pure-slip Magic Formula force for input slip ``x``."""
+    """Magic Formula F = D sin(C atan(B x - E (B x - atan(B x)))) for input ``x``
+    (the one tyre formula: both directions of :func:`combined_forces` use it)."""
     bx = B * x
-    return D * _sin(C * _atan(bx - E * (bx - _atan(bx))))
+    return D * math.sin(C * math.atan(bx - E * (bx - math.atan(bx))))
 
 
 def peak_input(C: float, E: float) -> float:
@@ -43,22 +41,15 @@ def peak_input(C: float, E: float) -> float:
         raise ValueError(f"Magic Formula needs 1 < C < 2 and E < 1 for a peak, got C={C}, E={E}")
     target = math.tan(math.pi / (2.0 * C))
     lo, hi = 0.0, 1.0
-    while hi - E * (hi - _atan(hi)) < target:
+    while hi - E * (hi - math.atan(hi)) < target:
         hi *= 2.0
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        if mid - E * (mid - _atan(mid)) < target:
+        if mid - E * (mid - math.atan(mid)) < target:
             lo = mid
         else:
             hi = mid
     return 0.5 * (lo + hi)
-
-
-def cornering_stiffness(Fz: float, C_alpha0: float, Fz0: float, q: float) -> float:
-    """C_alpha(F_z) = C_alpha0 z (1 + q (1 - z)), z = F_z / F_z0; equals C_alpha0 at F_z0."""
-    z = Fz / Fz0
-    c = C_alpha0 * z * (1.0 + q * (1.0 - z))
-    return c if c > 0.0 else 0.0
 
 
 def slips(vx: float, vy: float, omega: float, R: float, v_low: float) -> tuple[float, float]:
@@ -71,7 +62,7 @@ def slips(vx: float, vy: float, omega: float, R: float, v_low: float) -> tuple[f
     den = vx if vx > 0.0 else -vx
     if den < v_low:
         den = v_low
-    return (omega * R - vx) / den, _atan(-vy / den)
+    return (omega * R - vx) / den, math.atan(-vy / den)
 
 
 class TireConst(NamedTuple):
@@ -108,63 +99,31 @@ def lateral_B(Fz: float, tc: TireConst) -> float:
 def combined_forces(kappa: float, alpha: float, Fz: float, tc: TireConst) -> tuple[float, float]:
     """(F_x, F_y) in wheel axes for slips kappa, alpha at vertical load F_z >= 0.
 
+    Normalised slips s_x = B_x kappa / X*_x, s_y = B_y alpha / X*_y and their resultant
+    rho drive both Magic Formulas, F_i = (D / rho) MF_i(rho X*_i) s_i (module docstring).
     A wheel off the ground (F_z <= 0) transmits nothing."""
     if Fz <= 0.0:
         return 0.0, 0.0
-    mu, B_x, C_x, E_x, C_y, E_y, X_px, X_py, _, Fz0, q, k_by = tc  # one unpack: hot path
-    B_y = k_by * (1.0 + q * (1.0 - Fz / Fz0))                      # = lateral_B(Fz, tc)
-    if B_y < 1e-9:
-        B_y = 1e-9
-    # s = slip / peak slip; the peak slips are X*/B
-    sx = B_x * kappa / X_px
-    sy = B_y * alpha / X_py
-    rho = _sqrt(sx * sx + sy * sy)
-    D = mu * Fz
+    sx = tc.B_x * kappa / tc.X_px
+    sy = lateral_B(Fz, tc) * alpha / tc.X_py
+    rho = math.sqrt(sx * sx + sy * sy)
+    D = tc.mu * Fz
     if rho < 1e-9:
-        # limit of f(rho X*)/rho is C X* (slope at the origin): F = C_kappa kappa, C_alpha alpha
-        return D * C_x * X_px * sx, D * C_y * X_py * sy
-    ux = rho * X_px
-    uy = rho * X_py
+        # limit of MF(rho X*)/rho is C X* (slope at the origin): F = C_kappa kappa, C_alpha alpha
+        return D * tc.C_x * tc.X_px * sx, D * tc.C_y * tc.X_py * sy
     k = D / rho
-    if E_y == 0.0:
-        fy = _sin(C_y * _atan(uy))     # E = 0: skip the curvature term
-    else:
-        fy = _sin(C_y * _atan(uy - E_y * (uy - _atan(uy))))
-    return k * _sin(C_x * _atan(ux - E_x * (ux - _atan(ux)))) * sx, k * fy * sy
+    return (magic_formula(rho, tc.X_px, tc.C_x, k, tc.E_x) * sx,
+            magic_formula(rho, tc.X_py, tc.C_y, k, tc.E_y) * sy)
 
 
 def wheel_forces(vx: float, vy: float, omega: float, Fz: float, tc: TireConst, R: float,
                  v_low: float) -> tuple[float, float, float, float]:
     """(F_x, F_y, kappa, alpha) in wheel axes from the contact-point velocity (v_x, v_y)
-    in wheel axes, the spin omega and the load F_z.
-
-    Exactly :func:`slips` followed by :func:`combined_forces` (a test holds them equal),
-    written out in one body because it runs 12 times per 1 ms physics step."""
-    den = vx if vx > 0.0 else -vx
-    if den < v_low:
-        den = v_low
-    kappa = (omega * R - vx) / den
-    alpha = _atan(-vy / den)
-    if Fz <= 0.0:
-        return 0.0, 0.0, kappa, alpha
-    mu, B_x, C_x, E_x, C_y, E_y, X_px, X_py, _, Fz0, q, k_by = tc
-    B_y = k_by * (1.0 + q * (1.0 - Fz / Fz0))
-    if B_y < 1e-9:
-        B_y = 1e-9
-    sx = B_x * kappa / X_px
-    sy = B_y * alpha / X_py
-    rho = _sqrt(sx * sx + sy * sy)
-    D = mu * Fz
-    if rho < 1e-9:
-        return D * C_x * X_px * sx, D * C_y * X_py * sy, kappa, alpha
-    ux = rho * X_px
-    uy = rho * X_py
-    k = D / rho
-    if E_y == 0.0:
-        fy = _sin(C_y * _atan(uy))
-    else:
-        fy = _sin(C_y * _atan(uy - E_y * (uy - _atan(uy))))
-    return k * _sin(C_x * _atan(ux - E_x * (ux - _atan(ux)))) * sx, k * fy * sy, kappa, alpha
+    in wheel axes, the spin omega and the load F_z: :func:`slips`, then
+    :func:`combined_forces`."""
+    kappa, alpha = slips(vx, vy, omega, R, v_low)
+    fx, fy = combined_forces(kappa, alpha, Fz, tc)
+    return fx, fy, kappa, alpha
 
 
 def pure_lateral(alpha: float, Fz: float, tc: TireConst) -> float:

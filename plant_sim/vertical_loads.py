@@ -73,13 +73,13 @@ def roll_geometry(v: VehicleParams) -> RollGeometry:
 def ground_loads(ax: float, ay: float, geo: RollGeometry) -> tuple[float, float, float]:
     """(F_zf, F_zrl, F_zrr) with all three wheels down, NOT clipped (a negative rear
     load means that wheel is lifting). Eqs. (20), (24), (25) generalised to a_x != 0."""
-    m, g, h, l, b, _, l_r, b_l, b_r, y_f = geo[:10]
-    fzf = m * (g * l_r - h * ax) / l
-    rear = m * g - fzf
+    m, h, b = geo.m, geo.h, geo.b
+    fzf = m * (geo.g * geo.l_r - h * ax) / geo.l
+    rear = m * geo.g - fzf
     # lateral transfer, written so that mirroring (ay -> -ay, y_f -> -y_f) swaps the
     # rear loads exactly
-    t = (y_f * fzf + h * m * ay) / b
-    return fzf, rear * b_r / b - t, rear * b_l / b + t
+    t = (geo.y_f * fzf + h * m * ay) / b
+    return fzf, rear * geo.b_r / b - t, rear * geo.b_l / b + t
 
 
 def critical_angle(side: int, geo: RollGeometry) -> float:

@@ -153,7 +153,7 @@ def test_default_dlc_lifts_but_does_not_roll_over(table1):
     assert 0.005 < p.stats["max_lift_height"] < 0.2
 
 
-def test_derivatives_is_pure_and_accepts_arrays(table1):
+def test_derivatives_is_pure_and_accepts_sequences(table1):
     import numpy as np
 
     from plant_sim.dynamics import ModelParams, initial_state
@@ -162,9 +162,9 @@ def test_derivatives_is_pure_and_accepts_arrays(table1):
     x = initial_state(V0, mp)
     u = Inputs(0.02, 20.0, 20.0, 0.0, 5.0, 0)
     d1 = derivatives(x, u, mp)
-    d2 = derivatives(np.array(x), u, mp)
-    assert x == initial_state(V0, mp)
-    assert d1 == pytest.approx(d2) and all(math.isfinite(v) for v in d1)
+    d2 = derivatives(list(x), u, mp)
+    assert np.array_equal(x, initial_state(V0, mp))
+    assert d1 == d2 and all(math.isfinite(v) for v in d1)
 
 
 def test_standstill_is_safe(table1):

@@ -1,17 +1,21 @@
 """The plant's fast step (plant_sim.fast_step) against the readable reference,
-rk4_step(derivatives) + contact_events: per step on random and corner-case states in
+contact_events(rk4_step(derivatives)): per step on random and corner-case states in
 every contact mode, and over whole runs through Plant(fast=True / False).
 
-The fast path is written to do the same floating-point operations in the same order, so
-whole runs are compared exactly (a replay log recorded with either path must match);
-single steps are compared to 1e-12 and exactly."""
+The fast path is the same Python source compiled by numba (LLVM, no fast-math: no
+reassociation, no fused multiply-add contraction), so it performs the same IEEE-754
+operations in the same order and calls the same libm functions; the results are
+therefore compared BIT FOR BIT, per step and over whole runs (a replay log recorded with
+either path must match). If a numba or libm upgrade ever changed a last bit, the
+fallback bar would be 1e-12 relative per step; these tests would say so first."""
 import math
 import random
 
+import numpy as np
 import pytest
 
-from plant_sim.dynamics import (CONTACT_ALL, CONTACT_LEFT_UP, CONTACT_RIGHT_UP, PHI, PHI_D, W_RL, W_RR, Inputs,
-                                ModelParams, contact_events, derivatives, initial_state)
+from plant_sim.dynamics import (CONTACT_ALL, CONTACT_LEFT_UP, CONTACT_RIGHT_UP, EVENT_NAMES, PHI, PHI_D, W_RL, W_RR,
+                                Inputs, ModelParams, contact_events, derivatives, initial_state)
 from plant_sim.fast_step import make_step
 from plant_sim.integrator import rk4_step
 from plant_sim.maneuvers import make_maneuver
@@ -22,19 +26,14 @@ H = 0.001
 
 
 def reference_step(x, u, p, h=H):
-    x_new = rk4_step(derivatives, x, u, p, h)
-    contact, rolled, event, ri = contact_events(x_new, u.contact, p)
-    return x_new, contact, rolled, event, ri
+    return contact_events(rk4_step(derivatives, x, u, p, h), u.contact, p)
 
 
 def assert_same_step(fast, ref):
     xf, cf, rf, ef, rif = fast
     xr, cr, rr, er, rir = ref
-    assert (cf, rf, ef) == (cr, rr, er)
-    assert xf == pytest.approx(xr, rel=1e-12, abs=1e-12)
-    assert rif == pytest.approx(rir, rel=1e-12, abs=1e-12)
-    assert xf == xr and rif == rir            # and in fact bit for bit
-    assert all(type(v) is float for v in xf)
+    assert (cf, bool(rf), ef) == (cr, bool(rr), er)
+    assert np.array_equal(xf, xr) and rif == rir          # bit for bit
 
 
 def curved_tyres(mp):
@@ -80,14 +79,14 @@ def test_random_steps_agree_with_reference(mp):
     seen = set()
     for _ in range(1500):
         x, u = random_case(rng, mp)
-        x_in = list(x)
+        x_in = x.copy()
         fast = step(x, u)
-        assert x == x_in                     # the input state is not touched
+        assert np.array_equal(x, x_in)       # the input state is not touched
         ref = reference_step(x, u, mp)
         assert_same_step(fast, ref)
         seen.add((u.contact, fast[3], fast[2]))
     # every kind of outcome occurred: lift either side, touchdown, rollover, nothing
-    events = {e for _, e, _ in seen}
+    events = {EVENT_NAMES[e] for _, e, _ in seen}
     assert {None, "lift_left", "lift_right", "touchdown"} <= events
     assert any(rolled for _, _, rolled in seen)
 
@@ -136,7 +135,7 @@ def run_pair(cfg, maneuver, steps, brake=None, **kw):
             b.apply_brake_demand(*d)
         a._substep()
         b._substep()
-        assert a.x == b.x and a.contact == b.contact and a.rolled_over == b.rolled_over, f"step {k}"
+        assert np.array_equal(a.x, b.x) and a.contact == b.contact and a.rolled_over == b.rolled_over, f"step {k}"
         if a.rolled_over:
             break
     assert a.events == b.events and a.stats == b.stats and a.outcome == b.outcome
@@ -176,7 +175,7 @@ def test_fast_can_be_switched_mid_run(table1):
     a.fast = True
     a.step(1.0)
     b.step(3.5)
-    assert a.x == b.x and a.stats == b.stats
+    assert np.array_equal(a.x, b.x) and a.stats == b.stats
     assert not math.isnan(a.x[0])
 
 
@@ -185,4 +184,4 @@ def test_other_physics_step_identical(table1):
     b = Plant(table1, make_maneuver("dlc", amplitude_deg=3.5), seed=0, physics_dt=0.0005, fast=False)
     a.step(2.0)
     b.step(2.0)
-    assert a.x == b.x and a.events == b.events and a.stats["lift_count"] >= 1
+    assert np.array_equal(a.x, b.x) and a.events == b.events and a.stats["lift_count"] >= 1

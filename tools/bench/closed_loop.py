@@ -1,5 +1,6 @@
-"""One closed-loop run in one process: plant + brake unit, RCU and a logger on
-python-can's ``virtual`` bus, stepped in lock-step simulated time.
+"""One closed-loop run in one process: plant + brake unit, RCU and a logger on a
+:class:`dbc.lockstep_bus.LockstepBus` channel (a python-can bus that hands every node the
+same frame, without the deep copies of ``virtual``), stepped in lock-step simulated time.
 
 Every frame goes through the real encode → bus → decode path. The order of events
 per control period is the lock-step protocol that ``trike hil --clock lockstep``
@@ -19,8 +20,8 @@ from typing import Callable
 
 import can
 
-from dbc.bus import open_bus
 from dbc.codec import load_contract
+from dbc.lockstep_bus import LockstepBus, LockstepChannel
 
 from tools.bench.run_summary import RunSeries, summarize
 
@@ -105,11 +106,8 @@ def run_closed_loop(cfg: SimConfig, reference_path=None,
     cycle (actuator faults, CPU hogs). The logger always sees the bus itself.
     """
     contract = load_contract()
-    channel = f"trike-sim-{next(_channel_ids)}"
-    kw = dict(interface="virtual", channel=channel, preserve_timestamps=True, receive_own_messages=False)
-    plant_bus = open_bus(consumed_ids=contract.ids(PLANT_CONSUMES), **kw)
-    rcu_bus = open_bus(consumed_ids=contract.ids(RCU_CONSUMES), **kw)
-    log_bus = open_bus(**kw)
+    wire = LockstepChannel(f"trike-sim-{next(_channel_ids)}")
+    plant_bus, rcu_bus, log_bus = LockstepBus(wire), LockstepBus(wire), LockstepBus(wire)
     frames: list[can.Message] = []
     plant_side = plant_bus_wrapper(plant_bus) if plant_bus_wrapper else plant_bus
     rcu_side = rcu_bus_wrapper(rcu_bus) if rcu_bus_wrapper else rcu_bus

@@ -6,8 +6,6 @@ import json
 import sys
 from pathlib import Path
 
-from tools.bench.closed_loop import SimConfig, run_with_reference
-
 METRIC_ROWS = [
     ("peak_abs_ri_true", "peak |RI| true", "{:.3f}"),
     ("peak_abs_ri_est", "peak |RI| estimated", "{:.3f}"),
@@ -49,7 +47,10 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
 
 
-def config_from_args(args: argparse.Namespace, law: str | None = None) -> SimConfig:
+def config_from_args(args: argparse.Namespace, law: str | None = None):
+    """The :class:`tools.bench.closed_loop.SimConfig` the options describe."""
+    from tools.bench.closed_loop import SimConfig   # late: `trike sim --help` needs no CAN stack
+
     return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
                      duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
                      law=law or args.law, rate_hz=args.rate, seed=args.seed)
@@ -74,6 +75,8 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.bench.closed_loop import run_with_reference
+
     cfg = config_from_args(args)
     if not 50 <= cfg.rate_hz <= 1000:
         raise ValueError(f"--rate {cfg.rate_hz} Hz outside 50..1000 Hz")
