@@ -18,9 +18,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
     "hil": ("tools.bench.hil", "plant and controller as separate processes on a bus, logged"),
     "analyze": ("tools.logs.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
+    "monitor": ("tools.monitor.cli", "live terminal view of a trike bus or a log: RCU mode, RI gauges, brakes, rates, E2E"),
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),
+    "sweep": ("tools.sweep.cli", "many closed-loop runs on Dask: grids, lift/rollover envelope, resumable"),
     "stability": ("firmware_py.stability_cli", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
     "vcan-vm": ("tools.bench.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
 }
@@ -51,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     module_name, summary = SUBCOMMANDS[name]
+    from tools.logs.mf4_support import defer
+    defer()   # python-can would import asammdf + pandas (1.8 s) on 'import can'; MF4 loads it when used
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
@@ -62,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
+    from dbc.bus import BusUnavailable
+
     try:
         return int(module.run(args) or 0)
     except KeyboardInterrupt:
@@ -70,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:  # config errors: a clear message, no traceback
         print(f"trike {name}: error: {exc}", file=sys.stderr)
         return 2
+    except BusUnavailable as exc:  # a well-formed bus that cannot be opened here: a runtime failure
+        print(f"trike {name}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

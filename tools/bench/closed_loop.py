@@ -20,15 +20,15 @@ from typing import Callable
 
 import can
 
-from dbc.codec import load_contract
+from dbc.codec import PLANT_NODES, RCU_NODE, default_contract, load_contract
 from dbc.lockstep_bus import LockstepBus, LockstepChannel
 
 from tools.bench.run_summary import RunSeries, summarize
 
 _channel_ids = itertools.count()
 
-PLANT_CONSUMES = ("BrakeCmd",)
-RCU_CONSUMES = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+PLANT_CONSUMES = default_contract().consumed_by(*PLANT_NODES)
+RCU_CONSUMES = default_contract().consumed_by(RCU_NODE)
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class SimConfig:
     law: str = "paper"
     rate_hz: float = 100.0
     seed: int = 0
+    mu: float | None = None                # None: the vehicle file's [tire] mu; else road friction override
 
 
 @dataclass
@@ -65,6 +66,8 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
     from plant_sim.params import load_vehicle
 
     vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
+    if cfg.mu is not None:
+        vehicle = vehicle.with_changes(tire={"mu": cfg.mu})
     maneuver = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed,
                              duration=cfg.duration)
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
@@ -78,16 +81,6 @@ def _drain(bus: can.BusABC, into: list[can.Message]) -> None:
     while (m := bus.recv(timeout=0)) is not None:
         m.channel = None  # the virtual channel's name is per-run; logs name the interface they replay on
         into.append(m)
-
-
-def rejected_frames(counters: dict) -> int:
-    """Frames the RCU did not accept, from its per-message, per-kind counters."""
-    total = 0
-    for per_kind in counters.values():
-        if isinstance(per_kind, dict):
-            total += sum(v for k, v in per_kind.items()
-                         if k not in ("ok", "accepted", "received", "not_consumed"))
-    return total
 
 
 BusWrapper = Callable[[can.BusABC], can.BusABC]
@@ -129,7 +122,7 @@ def run_closed_loop(cfg: SimConfig, reference_path=None,
         _drain(log_bus, frames)
         metrics, series = summarize(frames, reference_path, contract)
         counters = dict(rcu.counters)
-        metrics["frames_rejected"] = rejected_frames(counters)
+        metrics["frames_rejected"] = rcu.frames_rejected   # its one definition: firmware_py.rcu.frames_rejected
         outcome = str(getattr(plant, "outcome", ""))
         metrics["outcome"] = outcome
         return SimResult(cfg, metrics, series, frames, counters, outcome)
