@@ -49,6 +49,24 @@ OUTCOME_ROLLED = "rolled over"
 OUTCOMES = (OUTCOME_NO_LIFT, OUTCOME_LIFT, OUTCOME_LIFTED, OUTCOME_ROLLED)
 
 
+def _numba_available() -> bool:
+    """numba is a dependency (pyproject); a venv made before it was added runs the same
+    physics interpreted (~20x slower) and says so once on stderr."""
+    global _NUMBA
+    if _NUMBA is None:
+        import importlib.util
+        import sys
+
+        _NUMBA = importlib.util.find_spec("numba") is not None
+        if not _NUMBA:
+            print("plant_sim: numba is not installed (pip install -e .): the plant runs interpreted, "
+                  "~20x slower", file=sys.stderr)
+    return _NUMBA
+
+
+_NUMBA: bool | None = None
+
+
 @dataclass(frozen=True)
 class Truth:
     """The plant's true state at time t (what PlantTruthA/B/C carry, and more)."""
@@ -136,7 +154,7 @@ class Plant:
 
     @fast.setter
     def fast(self, on: bool) -> None:
-        if on:
+        if on and _numba_available():
             from .fast_step import make_evaluate, make_step   # numba: imported only when used
 
             self._fast_step = make_step(self.params, self.dt)
