@@ -3,9 +3,13 @@ in file order to small accumulators, each with ``feed(batch)`` and ``report(time
 
 To add a view of a log (for example authentication, ``--key``): subclass
 :class:`Accumulator`, give it a ``build(contract, options)`` classmethod that returns
-None when the contract lacks its messages, and add it to the analyser's list
-(:data:`tools.logs.analyze.ACCUMULATORS`) or pass it to ``analyze_log(extra=...)``. Its
-``report`` returns top-level keys of the JSON report.
+None when the contract lacks its messages (or its option is not given: ``options`` holds
+the CLI arguments by name, so add the flag in ``tools.logs.analyze.add_arguments``), and
+add it to the analyser's list (:data:`tools.logs.analyze.ACCUMULATORS`) or pass it to
+``analyze_log(extra=...)``. ``feed(batch)`` sees every chunk in file order (use
+``batch.accepted`` / ``batch.signals(...)`` for the frames that passed DLC and CRC);
+``report(time)`` returns top-level keys of the JSON report (``time.rel(t_ns)`` for
+seconds from the first frame).
 
 What a batch decides once per frame (no state across chunks): which DBC message a frame
 is (ID, ID format and frame format, :meth:`dbc.batch.BatchDecoder.message_index`), which

@@ -204,13 +204,15 @@ def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, b
                 calibration=None, fmt: str | None = None, chunk_bytes: int | None = None,
                 plot: str | None = None, plot_file: str | os.PathLike | None = None,
                 export: str | os.PathLike | None = None, quiet: bool = True,
-                extra: tuple[Accumulator, ...] = ()) -> dict:
+                extra: tuple[Accumulator, ...] = (), options: dict | None = None) -> dict:
     """Analyse one log; returns the report dict (the ``--json`` object).
 
     ``reestimate`` runs the firmware on the sensor frames to recompute RI offline
     (needs :mod:`firmware_py`); ``out_dir`` writes the figures there; ``plot`` (signal
     patterns) writes ``plot_file``; ``export`` writes every decoded signal (.csv,
-    .parquet, .mf4); ``quiet=False`` shows progress on large logs."""
+    .parquet, .mf4); ``quiet=False`` shows progress on large logs. ``options`` (the CLI's
+    arguments by name) reach every accumulator's ``build``: an accumulator with its own
+    flag (e.g. ``--key``) adds it in :func:`add_arguments` and reads it there."""
     contract = load_db(dbc)
     views = list(extra)
     if reestimate:
@@ -225,7 +227,7 @@ def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, b
         from tools.logs.export import open_exporter
         exporter = open_exporter(export, contract)
         views.append(exporter)
-    an = LogAnalyzer(contract, {"bitrate": bitrate}, tuple(views))
+    an = LogAnalyzer(contract, {**(options or {}), "bitrate": bitrate}, tuple(views))
     kw = {"chunk_bytes": chunk_bytes} if chunk_bytes else {}
     bar = _progress(Path(path), quiet)
     try:
@@ -387,7 +389,7 @@ def run(args: argparse.Namespace) -> int:
         fmt = "." + fmt
     rep = analyze_log(args.log, dbc=args.dbc, bitrate=args.bitrate, out_dir=args.out,
                       reestimate=args.reestimate, calibration=args.calibration, fmt=fmt, plot=args.plot,
-                      plot_file=args.plot_file, export=args.export, quiet=args.quiet)
+                      plot_file=args.plot_file, export=args.export, quiet=args.quiet, options=vars(args))
     if rep["frames"] == 0 and rep["unparsed_lines"]["count"]:
         first = rep["unparsed_lines"]["first"][0]
         print(f"trike analyze: no frame in {args.log}: line {first['line']}: {first['reason']}", file=sys.stderr)

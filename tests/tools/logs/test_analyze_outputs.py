@@ -204,3 +204,28 @@ def test_progress_on_large_logs_only_and_never_with_quiet(small_log, monkeypatch
     assert f"analyze {small_log.name}: {rep['frames']} frames" in err and "\r" not in err   # plain lines off a TTY
     analyze_log(small_log, quiet=True)
     assert capsys.readouterr().err == ""
+
+
+def test_an_accumulator_plugs_in_with_its_own_option(small_log, monkeypatch):
+    """The extension point (for example an authentication view with --key)."""
+    import tools.logs.analyze as A
+    from tools.logs.accumulator import Accumulator
+
+    class CountBrakeCmd(Accumulator):
+        def __init__(self, tag):
+            self.tag, self.n = tag, 0
+
+        @classmethod
+        def build(cls, contract, options):
+            return cls(options["key"]) if options.get("key") and "BrakeCmd" in contract.by_name else None
+
+        def feed(self, batch):
+            self.n += batch.accepted.get("BrakeCmd", np.zeros(0)).size
+
+        def report(self, time):
+            return {"brakecmd_seen": {"key": self.tag, "frames": self.n}}
+
+    monkeypatch.setattr(A, "ACCUMULATORS", A.ACCUMULATORS + (CountBrakeCmd,))
+    assert "brakecmd_seen" not in analyze_log(small_log)
+    rep = analyze_log(small_log, options={"key": "k1"})
+    assert rep["brakecmd_seen"] == {"key": "k1", "frames": rep["messages"]["BrakeCmd"]["count"]}

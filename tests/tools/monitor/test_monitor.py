@@ -34,8 +34,9 @@ def _last(frames, name, signal):
 
 
 def _screen_from_bus(frames, interface, channel, pace: float = 0.0, **kw):
+    from dbc.bus import open_bus
     mon = Monitor(MonitorState(C), f"{interface}:{channel}")
-    rx = can.Bus(interface=interface, channel=channel, **kw)
+    rx = open_bus(interface, channel, **kw)          # as trike monitor -i/-c opens it
     tx = can.Bus(interface=interface, channel=channel, **kw)
     try:
         time.sleep(0.1)
