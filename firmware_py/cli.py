@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from .control_laws import LAW_NAMES
+
 EPILOG = """\
 examples:
   trike controller --interface socketcan --channel vcan0
@@ -30,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser)
     parser.add_argument("--calibration", default=None, metavar="FILE",
                         help="calibration TOML (default: firmware_py/calibration/paper_table1.toml)")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
+    parser.add_argument("--law", choices=LAW_NAMES, default="paper",
                         help="control law (default: paper)")
     parser.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                         help="loop rate, 50..1000 Hz (default: 100)")
@@ -56,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not (RATE_MIN_HZ <= args.rate <= RATE_MAX_HZ):
         raise ValueError(f"--rate {args.rate:g}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
-    if args.duration is not None and args.duration <= 0:
+    if args.duration is not None and not args.duration > 0:   # also NaN
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     rt = options_from_args(args)
     cal = load_calibration(args.calibration)

@@ -445,9 +445,11 @@ class Rcu:
         the estimate is suspect; the rear wheel slips for its slip limiter."""
         inp, e = c.health.inputs, self._estimate
         slip_l, slip_r = rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right)
+        meas = (inp.steer_angle, inp.steer_rate, inp.accel_lat, inp.accel_long, inp.pressure_left,
+                inp.pressure_right)
         if use_measured:
-            return LawInput(inp.yaw_rate, e.ri_measured, c.speed, slip_l, slip_r)
-        return LawInput(e.yaw_rate, e.ri_control, c.speed, slip_l, slip_r)
+            return LawInput(inp.yaw_rate, e.ri_measured, c.speed, slip_l, slip_r, *meas)
+        return LawInput(e.yaw_rate, e.ri_control, c.speed, slip_l, slip_r, *meas)
 
     def _transmit(self, now: float) -> None:
         mode = int(self._sup.mode)

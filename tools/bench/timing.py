@@ -33,6 +33,7 @@ import can
 import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
+from firmware_py.control_laws import LAW_NAMES
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
 
 from tools.bench.recorder import Recorder
@@ -618,7 +619,7 @@ pass/fail: the machine decides the numbers."""
     r.add_argument("--duration", type=float, default=5.0, help="seconds per run (default 5; 600 for a soak)")
     r.add_argument("--load", type=int, default=0, metavar="N",
                    help="also measure beside N CPU-hog processes (default 0: one run, no load)")
-    r.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+    r.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     r.add_argument("--maneuver", "-m", default="constant",
                    help="plant manoeuvre (default constant: a steady 1 deg turn, the law busy every cycle, "
                         "no rollover to end the run early)")
@@ -648,6 +649,9 @@ def run(args: argparse.Namespace) -> int:
     from dbc.bus import resolve_bus_config
 
     _check(args)
+    if args.plot:
+        from tools.cli_args import output_file
+        output_file(args.plot, "--plot")
     opts = options_from_args(args)
     choice = resolve_bus_config(args.interface, args.channel)
     interface = choice.interface
