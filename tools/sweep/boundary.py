@@ -131,7 +131,8 @@ class BoundarySearch:
             o.observe(a, level, self.tol)
 
     def steps_left(self) -> int:
-        gap = max((b - a for a, b in zip(self.coarse, self.coarse[1:])), default=0.0)
+        gaps = sorted(b - a for a, b in zip(self.coarse, self.coarse[1:]))
+        gap = gaps[len(gaps) // 2] if gaps else 0.0     # a typical coarse step (estimate only)
         pending = 0 if self.coarse_done else sum(a not in self.levels for a in self.coarse)
         return pending + sum(o.steps_left(self.tol, gap) for o in self.onsets)
 

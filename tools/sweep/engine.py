@@ -28,8 +28,9 @@ GRID_PRIORITY, BISECT_PRIORITY, SITE_PRIORITY_STEP = 1, 50, 100
 
 
 def _bases(spec: SweepSpec):
-    """Every (manoeuvre, speed, vehicle, calibration, mu, seed) as a Case template."""
-    for m, v, veh, cal, mu, seed in itertools.product(spec.maneuvers, spec.speeds, spec.vehicles,
+    """Every (manoeuvre, speed, vehicle, calibration, mu, seed) as a Case template, speed
+    outermost (the order boundary sites are searched in: the spec's speed order)."""
+    for v, m, veh, cal, mu, seed in itertools.product(spec.speeds, spec.maneuvers, spec.vehicles,
                                                        spec.calibrations, spec.mu, spec.seeds):
         yield Case(maneuver=m, speed_mps=v, amplitude_deg=0.0, law="off", vehicle=veh, calibration=cal,
                    mu=mu, seed=seed, duration_s=spec.duration)
