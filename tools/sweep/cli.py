@@ -104,8 +104,11 @@ def _print_summary(res: dict) -> None:
     print(f"trike sweep: {res['cases']} cases ({res['cases_run']} run now, {res['cases_reused']} from the store) "
           f"on {res['cluster']}")
     if res["boundary"]:
-        from tools.sweep.report import boundary_table
-        print(boundary_table(res["boundary"], res["ratios"]))
+        from tools.sweep.report import boundary_notes, envelope_table
+        laws = list(dict.fromkeys(b["law"] for b in res["boundary"]))
+        print(envelope_table(res["boundary"], res["ratios"], laws))
+        for line in boundary_notes(res["boundary"]):
+            print(f"  {line}")
     print(f"  never worse than open loop: {len(res['never_worse_violations'])} violations")
     for v in res["never_worse_violations"][:20]:
         print(f"    {v['maneuver']} {v['speed_mps']:g} m/s {v['amplitude_deg']:g} deg {v['law']}: "

@@ -78,20 +78,32 @@ def sweep_object(spec_dict: dict, version: str, cluster: str, rows: list[dict], 
     }
 
 
-def boundary_table(boundary: list[dict], ratios: list[dict]) -> str:
-    """A Markdown table: onsets per law and speed, ratios to ``off`` in brackets."""
-    rat = {(r["maneuver"], r["speed_mps"], r["vehicle"], r["mu"], r["seed"], r["law"]): r for r in ratios}
+def boundary_notes(boundary: list[dict]) -> list[str]:
+    """One line per search with something to say (non-monotonic, no onset, error rows)."""
+    return [f"{b['maneuver']} {b['speed_mps']:g} m/s {b['law']}: {note}"
+            for b in boundary for note in b["notes"]]
 
-    def cell(v, r):
+
+def envelope_table(boundary: list[dict], ratios: list[dict], laws: list[str]) -> str:
+    """Markdown, one row per (manoeuvre, vehicle, mu, seed, speed): each law's lift / rollover
+    onset in deg, with its ratio to ``off`` in brackets; "-" where the bracket holds no onset."""
+    rat = {tuple(r[f] for f in SITE_FIELDS) + (r["law"],): r for r in ratios}
+    by_site: dict[tuple, dict] = {}
+    for b in boundary:
+        by_site.setdefault(tuple(b[f] for f in SITE_FIELDS), {})[b["law"]] = b
+
+    def cell(b: dict | None, r: dict, which: str) -> str:
+        v = None if b is None else b[f"{which}_onset_deg"]
         if v is None:
-            return "none in bracket"
-        return f"{v:.2f}" + (f" ({r:.2f}x)" if r is not None else "")
-    lines = ["| manoeuvre | speed [m/s] | law | lift onset [deg] | rollover onset [deg] | notes |",
-             "| --- | --- | --- | --- | --- | --- |"]
-    for b in sorted(boundary, key=lambda b: (b["maneuver"], b["vehicle"], str(b["mu"]), b["seed"],
-                                             b["speed_mps"], b["law"])):
-        r = rat.get((b["maneuver"], b["speed_mps"], b["vehicle"], b["mu"], b["seed"], b["law"]), {})
-        lines.append(f"| {b['maneuver']} | {b['speed_mps']:g} | {b['law']} | "
-                     f"{cell(b['lift_onset_deg'], r.get('lift_ratio'))} | "
-                     f"{cell(b['rollover_onset_deg'], r.get('rollover_ratio'))} | {'; '.join(b['notes'])} |")
+            return "-"
+        x = r.get(f"{'lift' if which == 'lift' else 'rollover'}_ratio")
+        return f"{v:.2f}" + (f" ({x:.2f}×)" if x is not None else "")
+    head = "| manoeuvre | v [m/s] | " + " | ".join(f"{law} lift | {law} rollover" for law in laws) + " |"
+    lines = [head, "| --- | --- |" + " --- | --- |" * len(laws)]
+    for site in sorted(by_site, key=lambda k: (k[0], k[1], str(k[2:]))):
+        cells = []
+        for law in laws:
+            b, r = by_site[site].get(law), rat.get(site + (law,), {})
+            cells += [cell(b, r, "lift"), cell(b, r, "rollover")]
+        lines.append(f"| {site[0]} | {site[1]:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)

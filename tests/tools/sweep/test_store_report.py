@@ -3,7 +3,7 @@ import pyarrow as pa
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
-from tools.sweep.report import never_worse_violations, onset_ratios
+from tools.sweep.report import envelope_table, never_worse_violations, onset_ratios
 from tools.sweep.store import ResultStore, clean_temporaries
 
 
@@ -63,3 +63,5 @@ def test_ratios_are_against_off_at_the_same_site():
           "lift_onset_deg": 6.0, "rollover_onset_deg": None}]
     (r,) = onset_ratios(b)
     assert r["lift_ratio"] == 1.5 and r["rollover_ratio"] is None
+    table = envelope_table(b, [r], ["off", "paper"]).splitlines()
+    assert table[2] == "| dlc | 8 | 4.00 | 5.00 | 6.00 (1.50×) | - |"
