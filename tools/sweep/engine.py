@@ -95,6 +95,8 @@ class SweepRun:
                 waiter(case, self.rows[k])
                 continue
             already = k in self._waiting
+            if any(w is waiter for _, w in self._waiting.get(k, ())):
+                continue       # this waiter already waits for k (a search re-asks for its other probe)
             self._waiting.setdefault(k, []).append((case, waiter))
             if not already:
                 to_run.append(case)
@@ -142,7 +144,7 @@ def run_sweep(spec: SweepSpec, client, store: ResultStore, version: str, progres
     def feed(search: BoundarySearch, priority: int):
         def waiter(case: Case, row: dict) -> None:
             search.observe(case.amplitude_deg, outcome_level(row))
-            if not search.done:
+            if search.coarse_done and not search.done:   # (the coarse probes are all requested up front)
                 sw.request([search.case_at(a) for a in search.wanted()], waiter, priority, submit)
         return waiter
 

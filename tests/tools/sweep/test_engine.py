@@ -52,7 +52,11 @@ def test_rows_match_trike_sim_and_a_raising_case_is_an_error_row(client, tmp_pat
     assert len(list((tmp_path / "parts").glob("*.parquet"))) == 4
 
 
-def test_boundary_mode_on_a_narrow_bracket(client, tmp_path):
+def test_boundary_mode_on_a_narrow_bracket(client, tmp_path, monkeypatch):
+    from tools.sweep.boundary import BoundarySearch
+    observed = []
+    real_observe = BoundarySearch.observe
+    monkeypatch.setattr(BoundarySearch, "observe", lambda self, a, lv: (observed.append(a), real_observe(self, a, lv)))
     spec = build_spec({"maneuvers": "step-steer", "speeds": "13.9", "laws": "off", "boundary": "true",
                        "bracket": "2.5,3.3", "coarse_points": "5", "tolerance": "0.05", "duration": "2.5"})
     res = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
@@ -64,6 +68,9 @@ def test_boundary_mode_on_a_narrow_bracket(client, tmp_path):
     lo, hi = b["lift_bracket_deg"]
     assert hi - lo <= 0.05 + 1e-9
     assert res["cases"] == b["probes"] and (tmp_path / "boundary.png").is_file()
+    # each probe reaches the search once (a search re-asking for its other pending probe must
+    # not register twice: that doubled the callbacks at every step)
+    assert sorted(observed) == sorted(set(observed)) and len(observed) == b["probes"], observed
     # resumed: the same search replays from the store without a single run
     again = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
     assert again["cases_run"] == 0 and again["boundary"] == res["boundary"]
