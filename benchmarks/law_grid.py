@@ -19,6 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from firmware_py.control_laws import LAW_NAMES  # noqa: E402
 from tools.bench.closed_loop import SimConfig, run_closed_loop  # noqa: E402
 from tools.bench.oracle import Case, Schedule, _bisect, evaluate  # noqa: E402
 from tools.progress import Progress  # noqa: E402
@@ -45,7 +46,7 @@ def outcome_class(lifted: bool, rolled: bool) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--law", default="predictive")
+    ap.add_argument("--law", default="predictive", choices=LAW_NAMES)
     ap.add_argument("--maneuvers", default="dlc,fishhook,step-steer")
     ap.add_argument("--speeds", default="8,13.9,20")
     ap.add_argument("--vehicle", default=None)

@@ -336,17 +336,20 @@ class PredictiveLaw(_Registered):
         k = self.p.tyre_friction * self.rear_load * 0.5 / self.gain
         return k * (1.0 + r), k * (1.0 - r)
 
-    def _pulse(self, ri: float, ri_p: float, dt: float) -> int:
-        """Side of the pulse (+1 left, -1 right, 0 none) after this cycle's decision."""
+    def _pulse(self, ri: float, ri_p: float, dt: float, rho: float) -> int:
+        """Side of the pulse (+1 left, -1 right, 0 none) after this cycle's decision.
+        Where rho > 1 the pulse's yaw moment outweighs its deceleration even at the peak,
+        so the release index is raised by that factor."""
         p = self.p
+        release = p.ri_release * (rho if rho > 1.0 else 1.0)
         if self.pulse_side:
             self.pulse_time += dt
-            if abs(ri) >= p.ri_release or self.pulse_time >= p.pulse_time_max:
+            if abs(ri) >= release or self.pulse_time >= p.pulse_time_max:
                 self.pulse_side = 0
         for i in (0, 1):
             if not self.armed[i] and abs(ri_p) < p.ri_rearm and abs(ri) < p.ri_rearm:
                 self.armed[i] = True
-        if not self.pulse_side and abs(ri_p) >= p.ri_act and abs(ri) < p.ri_release:
+        if not self.pulse_side and abs(ri_p) >= p.ri_act and abs(ri) < release:
             side = -1 if ri_p < 0 else 1      # RI_p < 0: load on the right: brake right
             i = 0 if side > 0 else 1
             if self.armed[i]:
@@ -383,11 +386,12 @@ class PredictiveLaw(_Registered):
         # brakes' release time, and a pulse still on at the peak lowers the lift threshold
         ri_now = self.index.from_accel(inp.accel_lat, a_x)
         ri_ss = self.index.from_accel(self.predictor.gain_and_lag(v)[0] * inp.steer_angle)
-        side = self._pulse(ri_now if abs(ri_now) >= abs(ri_ss) else ri_ss, ri_p, dt)
+        rho = self.benefit_ratio(v)
+        side = self._pulse(ri_now if abs(ri_now) >= abs(ri_ss) else ri_ss, ri_p, dt, rho)
         if side:    # pressure in proportion to the pulse's largest predicted excess over the target
             self.pulse_ri = max(self.pulse_ri, abs(ri_p))
             pressure = min(p.pulse_pressure_bar, p.pulse_gain_bar * max(self.pulse_ri - p.ri_target, 0.0))
-            pressure *= min(1.0, self.benefit_ratio(v))
+            pressure *= min(1.0, rho)
         else:
             pressure = self._hold_pressure(inp.ri, a_x)
             side = (-1 if inp.ri < 0 else 1) if pressure > 0 else 0

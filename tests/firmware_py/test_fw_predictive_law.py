@@ -183,3 +183,20 @@ def test_calibration_rejects_bad_predictive_keys(tmp_path):
     f.write_text('base = "paper_table1.toml"\n[control.predictive]\nri_rearm = 0.9\n')
     with pytest.raises(CalibrationError, match="ri_rearm"):
         load_calibration(f)
+
+
+def test_hold_mode_spends_only_the_margin():
+    """Hold mode (off by default): in a held turn at |RI| = 0.9 the outer wheel gets the
+    force whose deceleration raises |RI| to hold_ri_limit (eq. 26 with a_x), no more."""
+    import dataclasses
+
+    pr = dataclasses.replace(P, hold_pressure_max_bar=50.0, hold_ri_on=0.85, hold_ri_limit=0.95)
+    cal = CAL.replace(control=dataclasses.replace(CAL.control, predictive=pr))
+    law = make_law("predictive", cal)
+    v = CAL.vehicle
+    req = law.step(_inp(ri=-0.9, accel_lat=0.9 / RolloverIndex.from_vehicle(v).accel_gain), DT)
+    pressure = -req.yaw_moment / (v.b_r * CAL.actuator.brake_gain)
+    a_x = -pressure * CAL.actuator.brake_gain / v.m
+    ri_after = RolloverIndex.from_vehicle(v).from_accel(0.9 / RolloverIndex.from_vehicle(v).accel_gain, a_x)
+    assert ri_after == pytest.approx(-0.95, abs=1e-9)
+    assert make_law("predictive", CAL).step(_inp(ri=-0.9), DT).yaw_moment == 0.0   # default: off
