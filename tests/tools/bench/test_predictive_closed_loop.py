@@ -1,0 +1,35 @@
+"""The predictive law in the full closed loop (plant node, RCU, every frame on the bus):
+issue 12's dlc bars that it meets, and nothing at all on a straight road."""
+from dataclasses import replace
+
+import pytest
+
+from tools.bench.closed_loop import SimConfig, run_closed_loop
+
+DLC = SimConfig(maneuver="dlc", speed=13.9, seed=0, law="predictive")
+
+
+@pytest.fixture(scope="module")
+def dlc_runs():
+    return {law: run_closed_loop(replace(DLC, law=law)).metrics for law in ("predictive", "paper")}
+
+
+def test_dlc_no_lift_keeps_speed_at_a_fraction_of_the_paper_laws_brake_work(dlc_runs):
+    m = dlc_runs["predictive"]
+    assert m["wheel_lift_s"] == 0.0 and not m["rolled_over"]
+    assert m["peak_abs_ri_true"] < 1.0
+    assert m["min_speed_mps"] >= 10.9                       # speed loss <= 3 m/s
+    assert m["brake_work_bar_s"] <= 0.25 * dlc_runs["paper"]["brake_work_bar_s"]
+    assert m["brake_work_bar_s"] > 0.0                      # it did act
+
+
+@pytest.mark.slow
+def test_straight_road_20_s_brake_work_exactly_zero():
+    m = run_closed_loop(replace(DLC, maneuver="constant", amplitude_deg=0.0, duration=20.0)).metrics
+    assert m["brake_work_bar_s"] == 0.0 and m["max_brake_demand_bar"] == 0.0
+
+
+def test_gentle_lane_change_brakes_nothing():
+    """A 1.5 deg dlc at 13.9 m/s (peak |RI| about 0.45 open loop): no pulse."""
+    m = run_closed_loop(replace(DLC, amplitude_deg=1.5)).metrics
+    assert m["brake_work_bar_s"] == 0.0
