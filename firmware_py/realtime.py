@@ -14,6 +14,11 @@ process is usually also given:
   scanned again) and ``gc.disable()`` in the loop; a full collection can stall a
   Python loop 50-100 ms (facts.md). :func:`loop_gc` is the loop's side of it.
 
+First-call costs are paid at start-up (:func:`warm_up`): the filter's first matrix
+inverse makes OpenBLAS/LAPACK map a 32 MiB work buffer, which under
+``mlockall(MCL_FUTURE)`` is faulted in and locked on the spot (~40-60 ms) -- in the
+first control cycle, if nobody did it before.
+
 Every option is reported ``applied (...)``, ``refused: <errno text>`` or ``not requested``:
 nothing is skipped silently. The process-wide ones (FIFO, affinity, mlockall, slack)
 apply to the calling thread/process at the moment of the call.
@@ -58,9 +63,17 @@ def _errno_text() -> str:
     return f"[Errno {e}] {os.strerror(e)}"
 
 
+def warm_up() -> str:
+    """Pay the numerical libraries' first-call costs now (start-up), not in a cycle."""
+    import numpy as np
+
+    np.linalg.inv(np.eye(2))    # LAPACK/OpenBLAS: maps its work buffer at the first call
+    return "LAPACK work buffer mapped at start-up"
+
+
 def apply_realtime(opts: RealtimeOptions) -> dict[str, str]:
     """Apply ``opts`` to the calling process/thread; say for each what happened."""
-    rep: dict[str, str] = {}
+    rep: dict[str, str] = {"warm_up": warm_up()}   # before mlockall: MCL_CURRENT locks it once
     if opts.fifo is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo))

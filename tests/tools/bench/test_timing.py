@@ -75,7 +75,7 @@ def test_realtime_options_are_reported_applied_or_refused():
     assert rep["cpu_affinity"].startswith("refused")
     assert rep["timer_slack"].startswith("applied") and rep["gc"].startswith("not requested")
     rep = _in_thread(lambda: apply_realtime(RealtimeOptions()))
-    assert all(v.startswith("not requested") for k, v in rep.items() if k != "gc")
+    assert all(v.startswith("not requested") for k, v in rep.items() if k not in ("gc", "warm_up"))
 
 
 def test_machine_is_recorded():
@@ -118,7 +118,7 @@ def test_cli_json_is_one_object_with_every_figure(tmp_path, capsys):
         for key in ("wakeup_lateness_us", "cycle_cpu_us", "cycle_wall_us"):
             assert set(c[key]) == {"p50", "p99", "p99.9", "max", "n"} and c[key]["n"] > 0, key
         assert c["ticks"] > 0 and c["error"] == "" and set(c["options"]) == {"sched_fifo", "cpu_affinity",
-                                                                           "mlockall", "timer_slack", "gc"}
+                                                                           "mlockall", "timer_slack", "gc", "warm_up"}
         assert r["latency_sensor_to_brakecmd_us"]["all_sensors"]["n"] > 0
         assert {"Imu", "Sync", "BrakeCmd", "RcuStatus"} <= set(r["jitter"])
         assert r["frames"] > 0 and "_samples" not in r
