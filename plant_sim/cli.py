@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 
 EPILOG = """\
 examples:
@@ -75,14 +77,17 @@ def run(args: argparse.Namespace) -> int:
                    bitrate=getattr(args, "bitrate", None), **kw)
     if not args.json:
         print(f"trike plant: bus {bus.trike_bus.describe()}", file=sys.stderr)
+    stop = threading.Event()   # Ctrl-C / SIGINT ends the run at the next tick, with its summary
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
-                        duration=maneuver.duration, lockstep_timeout=timeout,
+                        duration=maneuver.duration, lockstep_timeout=timeout, stop=stop,
                         control_period=1.0 / args.rate, on_wait=_brake_cmd_wait_hint())
     except LockstepStalled as exc:
         print(f"trike plant: {exc}", file=sys.stderr)
         return 1
     finally:
+        signal.signal(signal.SIGINT, old)
         bus.shutdown()
     if args.json:
         json.dump(res, sys.stdout, default=str)

@@ -335,7 +335,7 @@ def _run_report(spec: RunSpec, wall: float, samples: dict, loop: dict, bt: dict,
 
 # ------------------------------------------------------------------ --processes
 
-PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
+PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time", "stopped_early")
 
 
 def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -> list[str]:
@@ -427,12 +427,19 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
                 "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json"), env=env)
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
             end = time.monotonic() + spec.duration + 150.0
+            plant_end = None
             while rcu.returncode() is None or plant.returncode() is None:
                 bad = group.unexpected_exit()
                 if bad is not None and bad.returncode() != 0:
                     raise RuntimeError(bad.describe_exit())
                 if time.monotonic() > end:
                     raise RuntimeError(f"the run did not end within {spec.duration + 150:.0f} s")
+                if rcu.returncode() is not None and plant.returncode() is None:
+                    # the measurement is over; a plant behind real time is asked to stop (SIGINT:
+                    # it ends at its next tick and reports, stopped_early)
+                    plant_end = plant_end or time.monotonic() + PLANT_MARGIN + 2.0
+                    if time.monotonic() > plant_end:
+                        group.stop("plant", grace=10.0)
                 rss.sample({n: p for n, p in pids.items() if n == "recorder" or group.children[n].returncode() is None})
                 time.sleep(RSS_EVERY)
         except RuntimeError as exc:
