@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from tools.bench.closed_loop import SimConfig, run_with_reference
+from firmware_py.control_laws import LAW_NAMES
 
 METRIC_ROWS = [
     ("peak_abs_ri_true", "peak |RI| true", "{:.3f}"),
@@ -44,12 +44,15 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
     g.add_argument("--vehicle", type=Path, default=None, help="plant vehicle TOML (default paper_table1)")
     g.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
     if law:
-        g.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+        g.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
 
 
-def config_from_args(args: argparse.Namespace, law: str | None = None) -> SimConfig:
+def config_from_args(args: argparse.Namespace, law: str | None = None):
+    """The :class:`tools.bench.closed_loop.SimConfig` the options describe."""
+    from tools.bench.closed_loop import SimConfig   # late: `trike sim --help` needs no CAN stack
+
     return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
                      duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
                      law=law or args.law, rate_hz=args.rate, seed=args.seed)
@@ -74,9 +77,16 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.bench.closed_loop import run_with_reference
+    from tools.cli_args import output_file
+
     cfg = config_from_args(args)
     from dbc.clock import check_control_rate
     check_control_rate(cfg.rate_hz, "--rate")
+    if args.log:
+        output_file(args.log, "--log")
+    if args.plot:
+        output_file(args.plot, "--plot")
     res, _ = run_with_reference(cfg)
     if args.log:
         from tools.logs.logio import write_candump
