@@ -132,15 +132,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from dbc.bus import open_bus
     from dbc.codec import load_contract
+    from firmware_py.calibration import load_calibration
     from firmware_py.input_validation import CONSUMED
-
-    from tools.bench.timing import make_rcu
+    from firmware_py.rcu import Rcu
 
     contract = load_contract()
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED))
     out: dict = {"pid": os.getpid(), "bus": bus.trike_bus.describe(), "error": ""}
     try:
-        rcu = make_rcu(bus, args.rate, args.law)
+        rcu = Rcu(bus, load_calibration(), law=args.law, rate_hz=args.rate, contract=contract)
         out["options"] = apply_realtime(opts)     # start-up done: now the process becomes real-time
         out["rss_after_startup"] = rss_bytes()
         if args.ready_file:
