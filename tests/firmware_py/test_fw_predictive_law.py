@@ -90,8 +90,8 @@ def test_gentle_steady_turn_brakes_nothing():
 def test_fast_steer_left_fires_the_right_wheel_before_the_lift_and_releases():
     """A left steer at 0.2 rad/s from straight running: predicted RI < 0 (load on the
     right) -> the RIGHT (outer) wheel at once, while the index is still ~0; the pulse ends
-    when the measured a_y's index reaches ri_release; the wheel does not fire again in
-    the same episode."""
+    when the measured a_y's index reaches ri_release (times rho where rho > 1); the wheel
+    does not fire again in the same episode."""
     law = make_law("predictive", CAL)
     index = RolloverIndex.from_vehicle(CAL.vehicle)
     req = law.step(_inp(steer_angle=0.002, steer_rate=0.2, accel_lat=0.0), DT)
@@ -100,8 +100,9 @@ def test_fast_steer_left_fires_the_right_wheel_before_the_lift_and_releases():
     alloc = BrakeAllocator(CAL.vehicle, CAL.actuator)
     left, right = alloc.pressures_for(req.yaw_moment)
     assert left == 0 and 0 < right <= P.pulse_pressure_bar
-    ay_release = (P.ri_release + 0.01) / index.accel_gain     # measured index past ri_release
-    req = law.step(_inp(steer_angle=0.03, steer_rate=0.2, accel_lat=ay_release, ri=-P.ri_release), DT)
+    release = P.ri_release * max(1.0, law.benefit_ratio(13.9))   # raised where rho > 1
+    ay_release = (release + 0.01) / index.accel_gain             # measured index past it
+    req = law.step(_inp(steer_angle=0.03, steer_rate=0.2, accel_lat=ay_release, ri=-release), DT)
     assert req.yaw_moment == 0.0 and law.pulse_side == 0
     for _ in range(10):                      # still a risky prediction, same episode: no new pulse
         req = law.step(_inp(steer_angle=0.03, steer_rate=0.2, accel_lat=0.3, ri=-0.06), DT)
@@ -200,3 +201,16 @@ def test_hold_mode_spends_only_the_margin():
     ri_after = RolloverIndex.from_vehicle(v).from_accel(0.9 / RolloverIndex.from_vehicle(v).accel_gain, a_x)
     assert ri_after == pytest.approx(-0.95, abs=1e-9)
     assert make_law("predictive", CAL).step(_inp(ri=-0.9), DT).yaw_moment == 0.0   # default: off
+
+
+def test_benefit_ratio_from_the_model():
+    """rho(v): yaw-moment benefit over deceleration cost per newton at |RI| = 1 (docs)."""
+    law = make_law("predictive", CAL)
+    v = CAL.vehicle
+    for speed in (8.0, 13.9, 20.0):
+        cm = BicycleModel(v).continuous(speed)
+        x_m = -np.linalg.solve(cm.A, cm.B)
+        benefit = RolloverIndex.from_vehicle(v).accel_gain * abs(float(cm.H @ x_m)) * v.b_r
+        cost = v.h / (v.m * v.g * v.l_f)
+        assert law.benefit_ratio(speed) == pytest.approx(benefit / cost, rel=1e-9)
+    assert law.benefit_ratio(8.0) < 1.0 < law.benefit_ratio(20.0)
