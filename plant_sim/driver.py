@@ -20,10 +20,10 @@ from typing import Callable
 from .params import DriverParams, VehicleConfig
 
 
-def hold_drive_torque(cfg: VehicleConfig, speed: float) -> float:
+def hold_drive_torque(cfg: VehicleConfig, speed: float, throttle: str | None = None) -> float:
     """Drive torque per rear wheel (N m) holding ``speed`` on a straight, level road:
     R (f_r m g + 1/2 rho C_d A v^2) / 2. Zero if the throttle is 'off'."""
-    if cfg.driver.throttle == "off":
+    if (throttle or cfg.driver.throttle) == "off":
         return 0.0
     v = cfg.vehicle
     resist = cfg.tire.rolling_resistance * v.m * v.g + 0.5 * v.air_density * v.drag_area * speed * speed
@@ -72,3 +72,29 @@ class PreviewDriver:
             d = -max_step
         self._delta += d
         return self._delta
+
+
+class SpeedHold:
+    """Throttle mode 'speed': a PI controller on the rear drive torque that holds the
+    initial speed v0 (a driver on a proving ground, or a cruise control)::
+
+        T = T_hold(v0) + (R / 2) m (k_p e + k_i integral(e)),  e = v0 - v,  T >= 0
+
+    (per rear wheel; no engine braking: the integral stops while T is clamped at 0).
+    Used by ramp-steer so that the lift a_y it reports is the constant-speed,
+    quasi-static threshold: deceleration itself lowers a delta trike's lift threshold."""
+
+    def __init__(self, cfg: VehicleConfig, v0: float) -> None:
+        self.v0 = v0
+        self.base = hold_drive_torque(cfg, v0, "hold")
+        self.k = 0.5 * cfg.vehicle.wheel_radius * cfg.vehicle.m
+        self.kp, self.ki = cfg.driver.speed_kp, cfg.driver.speed_ki
+        self.integral = 0.0
+
+    def torque(self, speed: float, dt: float) -> float:
+        e = self.v0 - speed
+        t = self.base + self.k * (self.kp * e + self.ki * (self.integral + e * dt))
+        if t > 0.0:
+            self.integral += e * dt
+            return t
+        return 0.0

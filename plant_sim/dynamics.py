@@ -10,8 +10,24 @@ role CarSim played in the paper:
   (:mod:`.tire`), at their own positions: front at (l_f, y_f) steered by delta,
   rear-left at (-l_r, b_l), rear-right at (-l_r, -b_r) (yaw moment of eq. 10 from the
   actual forces, including the lateral force of each rear tyre);
-- vertical loads from the CoG accelerations (:mod:`.vertical_loads`),
-  through a second-order compliance mode; when a rear load reaches zero, the body rolls about the tipping axis (roll DOF);
+- body roll on the rear tyres as a degree of freedom (roll axis at the ground, stiffness
+  K = ``roll_stiffness``, damping C = ``roll_damping``, inertia I = I_xx + m h^2)::
+
+      I phi_b'' = m h (a_y cos phi_b + g sin phi_b) - K phi_b - C phi_b'
+
+  The tyres carry the roll moment M_x = K phi_b + C phi_b' as the lateral load transfer
+  (:func:`.vertical_loads.ground_loads`); in steady state M_x = m h a_y + m g h phi_b, the
+  rigid eq. (26) moment plus the outward shift of the CoG, so the same two parameters
+  give the static roll (~1.5 deg at lift, ~5 % lower lift a_y) and the dynamic overshoot.
+  ``roll_stiffness = inf`` is the rigid body, realised as a stiff, well damped 25 Hz mode
+  (static roll at lift < 0.3 mrad: 0.05 % on the lift threshold);
+- the longitudinal load transfer (pitch) follows a_x through a second-order compliance
+  mode (pitch_freq, pitch_damping), a_lt'' = w^2 (a_x - a_lt) - 2 zeta w a_lt';
+- when a rear load reaches zero the vehicle tips about the axis through the front and the
+  other rear contact (:mod:`.vertical_loads`), driven by the lateral acceleration the roll
+  spring carries, a_y,eq = M_x / (m h) - g sin phi_b, with the CoG shifted by body roll;
+- tyre relaxation: each tyre's force-producing slip angle lags the kinematic one,
+  alpha' = (alpha_kin - alpha) v / sigma (``relaxation_length`` sigma; 0 = no lag);
 - brakes as wheel torques (:mod:`.brakes`), rear drive torque (:mod:`.driver`),
   rolling resistance, aerodynamic drag.
 
@@ -20,15 +36,9 @@ State (:data:`STATE_NAMES`)::
     0 vx   1 vy   2 r (psi_dot)   3 psi   4 X   5 Y
     6 w_f  7 w_rl 8 w_rr          (wheel spins, rad/s)
     9 phi  10 phi_dot             (signed roll about the active tipping axis; 0 when all wheels are down)
-    11 ax_lt 12 ay_lt             (CoG accelerations as the load transfer sees them)
-    13 ax_lt_dot 14 ay_lt_dot     (their rates)
-
-The load transfer does not follow the CoG acceleration instantly: a second-order
-compliance mode (tyre vertical and frame roll/pitch compliance, lt_freq, lt_damping),
-    a_lt'' = w^2 (a - a_lt) - 2 zeta w a_lt',
-so a fast steer makes the load transfer overshoot, as it does on a real vehicle (the
-paper's CarSim vehicle had stiff springs, but compliant tyres). Quasi-static results
-(steady cornering, slow ramps) do not depend on it.
+    11 ax_lt 12 roll              (longitudinal load-transfer acceleration; body roll phi_b, + = left up)
+    13 ax_lt_dot 14 roll_rate
+    15 alpha_f 16 alpha_rl 17 alpha_rr   (lagged slip angles, rad)
 
 Inputs (:class:`Inputs`): delta, drive torque per rear wheel, brake pressure per rear
 wheel, and the contact mode (0 all down, +1 left wheel up, -1 right wheel up), which is
@@ -51,13 +61,18 @@ import numpy as np
 
 from .brakes import brake_torque
 from .params import VehicleConfig
-from .tire import TireConst, tire_constants, wheel_forces
+from .tire import TireConst, combined_forces, slips, tire_constants
 from .vertical_loads import (RollGeometry, critical_angle, ground_loads, lifted_loads, roll_acceleration,
                              roll_geometry, rollover_index)
 
-STATE_NAMES = ("vx", "vy", "r", "psi", "X", "Y", "w_f", "w_rl", "w_rr", "phi", "phi_dot", "ax_lt", "ay_lt",
-               "ax_lt_dot", "ay_lt_dot")
-(VX, VY, R, PSI, X, Y, W_F, W_RL, W_RR, PHI, PHI_D, AX_LT, AY_LT, AX_LT_D, AY_LT_D) = range(len(STATE_NAMES))
+STATE_NAMES = ("vx", "vy", "r", "psi", "X", "Y", "w_f", "w_rl", "w_rr", "phi", "phi_dot", "ax_lt", "roll",
+               "ax_lt_dot", "roll_rate", "alpha_f", "alpha_rl", "alpha_rr")
+(VX, VY, R, PSI, X, Y, W_F, W_RL, W_RR, PHI, PHI_D, AX_LT, ROLL, AX_LT_D, ROLL_D, ALPHA_F, ALPHA_RL,
+ ALPHA_RR) = range(len(STATE_NAMES))
+
+# the stiff mode that stands for roll_stiffness = inf (rigid body): frequency, damping ratio
+RIGID_ROLL_FREQ = 25.0
+RIGID_ROLL_DAMPING = 0.7
 N_STATES = len(STATE_NAMES)
 
 CONTACT_ALL = 0
@@ -117,8 +132,12 @@ class ModelParams(NamedTuple):
     f_r: float
     v_low: float
     brake_gain: float
-    w_lt2: float         # (2 pi lt_freq)^2
-    c_lt: float          # 2 zeta (2 pi lt_freq)
+    w_lt2: float         # (2 pi pitch_freq)^2
+    c_lt: float          # 2 zeta (2 pi pitch_freq)
+    roll_K: float        # N m/rad (finite: inf is mapped to the rigid mode)
+    roll_C: float        # N m s/rad
+    roll_I: float        # kg m^2, I_xx + m h^2 about the roll axis at the ground
+    sigma: float         # m, relaxation length
     tire_f: TireConst
     tire_r: TireConst
     geo: RollGeometry
@@ -132,16 +151,22 @@ class ModelParams(NamedTuple):
         tf = tire_constants(v.C_alpha_f, fzf0, t.mu, t.C_y, t.E_y, t.B_x, t.C_x, t.E_x, t.load_sensitivity)
         tr = tire_constants(0.5 * v.C_alpha_r, 0.5 * (fzl0 + fzr0), t.mu, t.C_y, t.E_y, t.B_x, t.C_x, t.E_x,
                             t.load_sensitivity)
+        roll_I = v.I_xx + v.m * v.h * v.h
+        K, C = v.roll_stiffness, v.roll_damping
+        if math.isinf(K):
+            w = 2 * math.pi * RIGID_ROLL_FREQ
+            K, C = roll_I * w * w + v.m * v.g * v.h, 2 * RIGID_ROLL_DAMPING * roll_I * w
+        w_p = 2 * math.pi * v.pitch_freq
         return cls(v.m, v.J, v.l_f, v.l_r, v.b_l, v.b_r, v.y_f, v.wheel_radius, v.I_wheel_front,
                    v.I_wheel_rear, 0.5 * v.air_density * v.drag_area, t.rolling_resistance, t.v_low,
-                   cfg.brake.gain, (2 * math.pi * v.lt_freq) ** 2, 2 * v.lt_damping * 2 * math.pi * v.lt_freq,
+                   cfg.brake.gain, w_p * w_p, 2 * v.pitch_damping * w_p, K, C, roll_I, t.relaxation_length,
                    tf, tr, roll_geometry(v))
 
 
 def initial_state(speed: float, p: ModelParams) -> np.ndarray:
     """Straight running at ``speed``, wheels rolling, all three wheels down."""
     w = speed / p.R
-    return np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0, w, w, w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    return np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0, w, w, w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
 
 def _spin_acc(omega: float, t_net: float, t_brake: float, inertia: float) -> float:
@@ -160,20 +185,38 @@ def _rolling_torque(f_r: float, fz: float, R_w: float, omega: float) -> float:
     return f_r * fz * R_w * ramp
 
 
+def roll_moment(x: Sequence[float], p: "ModelParams") -> float:
+    """M_x = K phi_b + C phi_b': the roll moment the rear tyres carry (N m)."""
+    return p.roll_K * x[ROLL] + p.roll_C * x[ROLL_D]
+
+
 def _loads(x: Sequence[float], contact: int, p: "ModelParams") -> tuple[float, float, float, float, float]:
     """(F_zf, F_zrl, F_zrr, phi', phi'') for contact mode ``contact``: all wheels down,
     eqs. (20), (24), (25) clipped at zero (the caller switches to the roll mode when a
     rear load would go negative); one rear wheel up, the roll about the tipping axis."""
-    axl, ayl = x[AX_LT], x[AY_LT]
+    axl, mx = x[AX_LT], roll_moment(x, p)
     if contact == 0:
-        fzf, fzl, fzr = ground_loads(axl, ayl, p.geo)
+        fzf, fzl, fzr = ground_loads(axl, mx, p.geo)
         return max(fzf, 0.0), max(fzl, 0.0), max(fzr, 0.0), 0.0, 0.0
     side = 1 if contact > 0 else -1
     theta = x[PHI] * side          # >= 0 while the wheel is up
     theta_d = x[PHI_D] * side
-    thdd = roll_acceleration(side, theta, axl, ayl, p.geo)
-    fzf, fzl, fzr = lifted_loads(side, theta, theta_d, thdd, axl, ayl, p.geo)
+    ay_eq = mx / (p.m * p.geo.h) - p.geo.g * math.sin(x[ROLL])
+    shift = -p.geo.h * math.sin(x[ROLL])          # body roll moves the CoG (+ = left)
+    thdd = roll_acceleration(side, theta, axl, ay_eq, shift, p.geo)
+    fzf, fzl, fzr = lifted_loads(side, theta, theta_d, thdd, axl, ay_eq, shift, p.geo)
     return fzf, fzl, fzr, x[PHI_D], thdd * side
+
+
+def _slip_lag(alpha_kin: float, alpha: float, vx: float, p: "ModelParams") -> tuple[float, float]:
+    """(slip angle the force sees, its rate): alpha' = (alpha_kin - alpha) max(|v_x|, v_low) / sigma,
+    the first-order relaxation of a tyre over the length sigma; sigma = 0: no lag."""
+    if p.sigma <= 0.0:
+        return alpha_kin, 0.0
+    v = vx if vx > 0.0 else -vx
+    if v < p.v_low:
+        v = p.v_low
+    return alpha, (alpha_kin - alpha) * v / p.sigma
 
 
 def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[tuple[float, ...], Aux]:
@@ -188,13 +231,20 @@ def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[tuple[float
     vyf = vy + r * p.l_f
     cd = math.cos(delta)
     sd = math.sin(delta)
-    fxw, fyw, kf, af = wheel_forces(vxf * cd + vyf * sd, vyf * cd - vxf * sd, wf, fzf, p.tire_f, p.R, p.v_low)
+    vxw = vxf * cd + vyf * sd
+    kf, af_kin = slips(vxw, vyf * cd - vxf * sd, wf, p.R, p.v_low)
+    af, daf = _slip_lag(af_kin, x[ALPHA_F], vxw, p)
+    fxw, fyw = combined_forces(kf, af, fzf, p.tire_f)
     fxf = fxw * cd - fyw * sd
     fyf = fxw * sd + fyw * cd
     # --- rear tyres (not steered) -----------------------------------------------------
     vyr = vy - r * p.l_r
-    fxl, fyl, kl, al = wheel_forces(vx - r * p.b_l, vyr, wl, fzl, p.tire_r, p.R, p.v_low)
-    fxr, fyr, kr, ar = wheel_forces(vx + r * p.b_r, vyr, wr, fzr, p.tire_r, p.R, p.v_low)
+    kl, al_kin = slips(vx - r * p.b_l, vyr, wl, p.R, p.v_low)
+    al, dal = _slip_lag(al_kin, x[ALPHA_RL], vx - r * p.b_l, p)
+    fxl, fyl = combined_forces(kl, al, fzl, p.tire_r)
+    kr, ar_kin = slips(vx + r * p.b_r, vyr, wr, p.R, p.v_low)
+    ar, dar = _slip_lag(ar_kin, x[ALPHA_RR], vx + r * p.b_r, p)
+    fxr, fyr = combined_forces(kr, ar, fzr, p.tire_r)
 
     # --- wheel spin: I_w w' = T_drive - T_rr - F_x R - T_brake (brake as Coulomb friction)
     R_w = p.R
@@ -212,12 +262,15 @@ def evaluate(x: Sequence[float], u: Inputs, p: ModelParams) -> tuple[tuple[float
     mz = p.l_f * fyf - p.y_f * fxf - p.l_r * fy_rear + (p.b_r * fxr - p.b_l * fxl)   # eq. (10), all forces
     cpsi = math.cos(psi)
     spsi = math.sin(psi)
-    axld, ayld = x[AX_LT_D], x[AY_LT_D]
+    axld, roll, roll_d = x[AX_LT_D], x[ROLL], x[ROLL_D]
+    h = p.geo.h
+    roll_dd = (p.m * h * (ay * math.cos(roll) + p.geo.g * math.sin(roll)) - p.roll_K * roll
+               - p.roll_C * roll_d) / p.roll_I
     dx = (ax + r * vy, ay - r * vx, mz / p.J, r,
           vx * cpsi - vy * spsi, vx * spsi + vy * cpsi,
-          dwf, dwl, dwr, dphi, dphid, axld, ayld,
-          p.w_lt2 * (ax - x[AX_LT]) - p.c_lt * axld,
-          p.w_lt2 * (ay - x[AY_LT]) - p.c_lt * ayld)
+          dwf, dwl, dwr, dphi, dphid, axld, roll_d,
+          p.w_lt2 * (ax - x[AX_LT]) - p.c_lt * axld, roll_dd,
+          daf, dal, dar)
     return dx, Aux(fzf, fzl, fzr, ax, ay, fxf, fyf, fxl, fyl, fxr, fyr, kf, kl, kr, af, al, ar, mz)
 
 
@@ -246,8 +299,9 @@ def contact_events(x: np.ndarray, contact: int, p: ModelParams) -> tuple[np.ndar
         if x[i] < 0.0:
             x[i] = 0.0
     geo = p.geo
+    mx = roll_moment(x, p)
     if contact == 0:
-        _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], geo)
+        _, fzl, fzr = ground_loads(x[AX_LT], mx, geo)
         if fzl < 0.0 and fzl <= fzr:
             return x, CONTACT_LEFT_UP, False, EVENT_LIFT_LEFT, -1.0
         if fzr < 0.0:
@@ -258,9 +312,10 @@ def contact_events(x: np.ndarray, contact: int, p: ModelParams) -> tuple[np.ndar
     if theta <= 0.0:
         x[PHI] = 0.0
         x[PHI_D] = 0.0
-        _, fzl, fzr = ground_loads(x[AX_LT], x[AY_LT], geo)
+        _, fzl, fzr = ground_loads(x[AX_LT], mx, geo)
         return x, 0, False, EVENT_TOUCHDOWN, rollover_index(max(fzl, 0.0), max(fzr, 0.0))
-    return x, contact, theta >= critical_angle(side, geo), EVENT_NONE, -float(side)
+    rolled = theta >= critical_angle(side, -geo.h * math.sin(x[ROLL]), geo)
+    return x, contact, rolled, EVENT_NONE, -float(side)
 
 
 def kinetic_energy(x: Sequence[float], p: ModelParams) -> float:

@@ -37,11 +37,12 @@ from .dynamics import Inputs, ModelParams
 StepResult = tuple[np.ndarray, int, bool, int, float]
 
 # every function the step runs, callees first
-_PHYSICS = (tire.magic_formula, tire.slips, tire.lateral_B, tire.combined_forces, tire.wheel_forces,
+_PHYSICS = (tire.magic_formula, tire.slips, tire.lateral_B, tire.combined_forces,
             brakes.brake_torque,
             vertical_loads.ground_loads, vertical_loads.critical_angle, vertical_loads._side,
             vertical_loads.roll_acceleration, vertical_loads.lifted_loads, vertical_loads.rollover_index,
-            dynamics._spin_acc, dynamics._rolling_torque, dynamics._loads, dynamics.evaluate,
+            dynamics._spin_acc, dynamics._rolling_torque, dynamics.roll_moment, dynamics._loads,
+            dynamics._slip_lag, dynamics.evaluate,
             dynamics.derivatives, dynamics.contact_events, integrator._offset, integrator.rk4_step)
 _SOURCES = (tire, brakes, vertical_loads, dynamics, integrator)
 

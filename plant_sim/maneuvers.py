@@ -18,7 +18,7 @@ fishhook       NHTSA fishhook: ramp to A at 45 deg/s (720 deg/s at a     11.7 de
                16:1 hand wheel), 250 ms dwell, ramp to -A, 3 s hold,
                back to 0; A = 6.5 x delta(0.3 g) for Table I at 13.9 m/s
 step-steer     ramp to A at 40 deg/s from t = 0.5 s, hold. Table I at        2 deg
-               13.9 m/s: 2.7 no lift, 2.9 lift and touchdown, 3.1 rolls over
+               13.9 m/s: outcomes depend on roll compliance (see tests)
 sine-dwell     FMVSS 126: 0.7 Hz sine, 500 ms dwell at its second peak    11.7 deg
                (3/4 period), then the last quarter; A = 6.5 x delta(0.3 g)
 ramp-steer     slowly increasing steer, 1 deg/s from t = 0.5 s up to A,   8 deg
@@ -29,17 +29,13 @@ csv:FILE       (time s, delta) rows, linear interpolation, held after    profile
                A given: the profile is scaled so its peak |delta| = |A|
 =============  ========================================================  ===========
 
-Default dlc amplitude: 3.5 deg, chosen inside the band where, at 13.9 m/s with Table I
-and no controller, a rear wheel lifts but the vehicle does NOT roll over. Measured
-(seed-independent; tests/plant_sim/test_dynamics.py pins the outcome):
-
-- first lift at 3.19 deg, rollover from 3.75 deg (bisection, 6 s runs); for comparison a
-  rigid MuJoCo tricycle lifted at a 3.1 deg sine at 13.9 m/s (facts.md);
-- at 3.5 deg: "lift and touchdown". Left rear wheel up at t = 1.449 s (a_y = 5.08 m/s^2,
-  0.98 of the quasi-static 5.195 - the load-transfer overshoot lifts it early), down at
-  2.124 s; then right 2.457-3.100 s, right 3.451-4.113 s, left 4.470-5.057 s. Peak
-  |RI| = 1 (a wheel up), 2.57 s with a wheel up in all, peak roll 1.9 deg about the
-  tipping axis, peak wheel lift 3.4 cm (NHTSA's tip-up criterion is 5 cm).
+Default dlc amplitude: 3.5 deg, the paper-demo amplitude the issues' bars are written for.
+With the compliant body (roll on the tyres, tyre relaxation; Table I, 13.9 m/s, no
+controller; tests/plant_sim/test_dynamics.py checks 2.6 / 3.2 / 3.6 deg): first lift between
+2.8 and 2.9 deg, lift and touchdown up to 3.4 deg, rollover from ~3.45 deg, so 3.5 deg rolls
+the uncontrolled trike over. The rigid body of the earlier plant lifted at 3.19 deg and
+rolled from 3.75 deg: the ~1.5 deg of body roll at lift costs ~5 % of the lift threshold
+and the lightly damped roll mode overshoots.
 
 delta(0.3 g) = 0.3 g / (G_r v) = 1.80 deg for Table I at 13.9 m/s (G_r = 6.73 1/s).
 """
@@ -54,7 +50,7 @@ from typing import Callable
 DEFAULT_SPEED = 13.9
 _D2R = math.pi / 180.0
 
-DLC_DEFAULT_AMPLITUDE = 3.5   # deg; lifts at >= 3.19, rolls over at >= 3.75 (Table I, 13.9 m/s)
+DLC_DEFAULT_AMPLITUDE = 3.5   # deg; lifts from ~2.85, rolls over from ~3.45 (Table I, 13.9 m/s)
 
 
 @dataclass
@@ -69,6 +65,7 @@ class Maneuver:
     profile: Callable[[float], float] = field(repr=False, default=lambda t: 0.0)
     needs_state: bool = False
     description: str = ""
+    throttle: str | None = None     # driver throttle mode this manoeuvre needs (None: the vehicle file's)
 
     def delta(self, t: float, plant=None) -> float:
         return self.profile(t)
@@ -297,6 +294,7 @@ class _Entry:
     default_duration: Callable[[float], float]   # of |A|
     build: Callable[[float], Callable[[float], float]]
     description: str
+    throttle: str | None = None
 
 
 REGISTRY: dict[str, _Entry] = {
@@ -309,7 +307,8 @@ REGISTRY: dict[str, _Entry] = {
     "sine-dwell": _Entry(11.7, lambda A: 4.0, _sine_dwell,
                          "FMVSS 126 sine with dwell: 0.7 Hz, 500 ms dwell at the second peak"),
     "ramp-steer": _Entry(8.0, lambda A: 0.5 + A / 1.0 + 1.0, lambda A: _ramp_hold(A, 0.5, 1.0),
-                         "slowly increasing steer, 1 deg/s up to A, then held"),
+                         "slowly increasing steer, 1 deg/s up to A, then held, at constant speed "
+                         "(speed-holding driver: its lift a_y is the quasi-static threshold)", "speed"),
     "constant": _Entry(1.0, lambda A: 5.0, _constant, "constant steer A"),
 }
 NAMES = tuple(REGISTRY) + ("iso3888-1", "csv:FILE")
@@ -345,4 +344,4 @@ def make_maneuver(name: str, amplitude_deg: float | None = None, speed: float = 
     e = REGISTRY[name]
     A = e.default_amplitude if amplitude_deg is None else float(amplitude_deg)
     dur = duration if duration is not None else e.default_duration(abs(A))
-    return Maneuver(name, A, speed, dur, e.build(A), description=e.description)
+    return Maneuver(name, A, speed, dur, e.build(A), description=e.description, throttle=e.throttle)

@@ -19,6 +19,7 @@ All values are SI (kg, m, s, rad, N), except brake pressure in bar.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -59,8 +60,14 @@ class VehicleParams:
     drag_area: float = param(0, 10, 'm^2', 'C_d * A', default=1.1)
     air_density: float = param(0, 2, 'kg/m^3', 'air density', default=1.2)
     width: float = param(0.5, 3, 'm', 'overall width (ISO 3888-1 lane widths)', default=1.3)
-    lt_freq: float = param(0.5, 20.0, 'Hz', 'natural frequency of the load transfer behind the CoG acceleration (roll/pitch compliance of tyres and frame)', default=2.0)
-    lt_damping: float = param(0.05, 2.0, '', 'damping ratio of that compliance mode', default=0.3)
+    roll_stiffness: float = param(1e3, math.inf, "N m/rad", "roll stiffness of the body on its rear tyres "
+                                  "(roll axis at the ground); inf = rigid", default=82.7e3, lo_open=True,
+                                  allow_inf=True)
+    roll_damping: float = param(0.0, 1e6, "N m s/rad", "roll damping of that mode (ignored when rigid)",
+                                default=1100.0)
+    pitch_freq: float = param(0.5, 20.0, "Hz", "natural frequency of the longitudinal load transfer behind the "
+                              "CoG acceleration (pitch compliance of tyres and frame)", default=2.0)
+    pitch_damping: float = param(0.05, 2.0, "", "damping ratio of that pitch mode", default=0.3)
 
     # ---- derived quantities (eq. numbers of the paper) ----
     @property
@@ -133,6 +140,8 @@ class TireParams:
     load_sensitivity: float = param(0.0, 0.5, '', 'q in C_alpha(F_z) = C_alpha0 x (1 + q (1 - x)), x = F_z / F_z0', default=0.15)
     rolling_resistance: float = param(0.0, 0.1, '', 'rolling resistance coefficient f_r', default=0.015)
     v_low: float = param(0.5, 10.0, 'm/s', 'slip denominators never fall below this speed (no division by zero at rest)', default=3.0)
+    relaxation_length: float = param(0.0, 2.0, "m", "lateral relaxation length sigma: the slip angle that makes "
+                                     "the force lags the kinematic one by sigma / v (0 = no lag)", default=0.4)
 
 
 @dataclass(frozen=True)
@@ -170,8 +179,12 @@ class SensorParams:
 class DriverParams:
     """A driver who holds the throttle and never reacts to the controller's braking."""
 
-    throttle: str = choice(("hold", "off"), "'hold': constant rear drive torque that balances rolling "
-                           "resistance and drag at the initial speed; 'off': no drive (coasting)", default="hold")
+    throttle: str = choice(("hold", "speed", "off"), "'hold': constant rear drive torque that balances rolling "
+                           "resistance and drag at the initial speed; 'speed': a PI speed controller on the drive "
+                           "torque holds the initial speed (it also fights any braking); 'off': no drive (coasting)",
+                           default="hold")
+    speed_kp: float = param(0.0, 20.0, "1/s", "'speed' throttle: proportional gain (m/s^2 per m/s)", default=8.0)
+    speed_ki: float = param(0.0, 100.0, "1/s^2", "'speed' throttle: integral gain", default=16.0)
     preview_time: float = param(0.1, 5.0, 's', 'ISO 3888-1 driver: preview (look-ahead) time', default=0.9)
     preview_min: float = param(0.5, 50.0, 'm', 'ISO 3888-1 driver: minimum look-ahead distance', default=6.0)
     steer_rate_max: float = param(0.05, 20.0, 'rad/s', 'ISO 3888-1 driver: road-wheel angle rate limit', default=1.0)

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from .brakes import BrakeHydraulics
-from .driver import hold_drive_torque
-from .dynamics import (AX_LT, AY_LT, CONTACT_ALL, EVENT_NAMES, EVENT_NONE, PHI, PHI_D, PSI, VX, VY, W_F, W_RL,
+from .driver import SpeedHold, hold_drive_torque
+from .dynamics import (CONTACT_ALL, ROLL, EVENT_NAMES, EVENT_NONE, PHI, PHI_D, PSI, VX, VY, W_F, W_RL,
                        W_RR, Aux, Inputs, ModelParams, contact_events, derivatives, evaluate, initial_state,
                        kinetic_energy)
 from .dynamics import R as _R
@@ -110,7 +110,9 @@ class Plant:
 
     def __init__(self, vehicle: VehicleConfig | str | Path | None = None,
                  maneuver: Maneuver | str = "dlc", seed: int = 0, physics_dt: float = 0.001,
-                 speed: float | None = None, fast: bool = True) -> None:
+                 speed: float | None = None, fast: bool = True, throttle: str | None = None) -> None:
+        """``throttle`` overrides the driver's throttle mode ('hold', 'speed', 'off'); by
+        default the manoeuvre's (ramp-steer: 'speed'), else the vehicle file's."""
         if not (0 < physics_dt <= 0.001 + 1e-12):
             raise ValueError(f"physics_dt must be in (0, 1 ms] (>= 1 kHz), got {physics_dt}")
         self.config = vehicle if isinstance(vehicle, VehicleConfig) else load_vehicle(vehicle)
@@ -127,7 +129,11 @@ class Plant:
         self.contact = CONTACT_ALL
         self.rolled_over = False
         self.brakes = BrakeHydraulics(self.config.brake, physics_dt)
-        self.drive_torque = hold_drive_torque(self.config, self.speed0)
+        self.throttle = throttle or self.maneuver.throttle or self.config.driver.throttle
+        if self.throttle not in ("hold", "speed", "off"):
+            raise ValueError(f"throttle must be 'hold', 'speed' or 'off', got {self.throttle!r}")
+        self.drive_torque = hold_drive_torque(self.config, self.speed0, self.throttle)
+        self._speed_hold = SpeedHold(self.config, self.speed0) if self.throttle == "speed" else None
         self.rng = np.random.default_rng(seed)
         self.sensors = SensorModel(self.config.sensors, self.rng)
         self.k = 0
@@ -139,7 +145,7 @@ class Plant:
         self._lift_steps = 0
         self.stats: dict[str, Any] = {
             "max_abs_ri": 0.0, "first_lift_time": None, "first_lift_side": None,
-            "ay_at_first_lift": None, "ay_lt_at_first_lift": None, "speed_at_first_lift": None,
+            "ay_at_first_lift": None, "roll_at_first_lift": None, "speed_at_first_lift": None,
             "lift_count": 0, "touchdowns": 0, "lift_time_total": 0.0, "max_roll": 0.0,
             "max_lift_height": 0.0, "rollover_time": None,
         }
@@ -195,6 +201,8 @@ class Plant:
         if self._delta_k != k:          # = self.delta_now(), inlined (runs 1000x per s)
             self._delta = float(self.maneuver.delta(k * self.dt, self))
             self._delta_k = k
+        if self._speed_hold is not None:
+            self.drive_torque = self._speed_hold.torque(math.hypot(self.x[VX], self.x[VY]), self.dt)
         td = self.drive_torque
         # tuple.__new__: a NamedTuple's own constructor costs 0.5 us
         u = _new_tuple(Inputs, (self._delta, td, td, pl, pr, self.contact))
@@ -236,7 +244,7 @@ class Plant:
                 st["first_lift_time"] = self.t
                 st["first_lift_side"] = "left" if contact > 0 else "right"
                 st["ay_at_first_lift"] = aux.ay
-                st["ay_lt_at_first_lift"] = self.x[AY_LT]
+                st["roll_at_first_lift"] = self.x[ROLL]
                 st["speed_at_first_lift"] = self.speed
         elif event == "touchdown":
             st["touchdowns"] += 1

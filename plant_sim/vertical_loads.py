@@ -70,35 +70,40 @@ def roll_geometry(v: VehicleParams) -> RollGeometry:
                         l * b / L)
 
 
-def ground_loads(ax: float, ay: float, geo: RollGeometry) -> tuple[float, float, float]:
+def ground_loads(ax: float, roll_moment: float, geo: RollGeometry) -> tuple[float, float, float]:
     """(F_zf, F_zrl, F_zrr) with all three wheels down, NOT clipped (a negative rear
-    load means that wheel is lifting). Eqs. (20), (24), (25) generalised to a_x != 0."""
-    m, h, b = geo.m, geo.h, geo.b
-    fzf = m * (geo.g * geo.l_r - h * ax) / geo.l
+    load means that wheel is lifting). Eqs. (20), (24), (25) generalised to a_x != 0, with
+    the roll moment about the ground line M_x in place of h m a_y: for a rigid body
+    M_x = h m a_y (eq. 26 exactly); for a body rolled by phi on its tyres,
+    M_x = K phi + C phi' = m h (a_y cos phi + g sin phi) - I phi'' (see dynamics)."""
+    m, b = geo.m, geo.b
+    fzf = m * (geo.g * geo.l_r - geo.h * ax) / geo.l
     rear = m * geo.g - fzf
-    # lateral transfer, written so that mirroring (ay -> -ay, y_f -> -y_f) swaps the
+    # lateral transfer, written so that mirroring (M_x -> -M_x, y_f -> -y_f) swaps the
     # rear loads exactly
-    t = (geo.y_f * fzf + h * m * ay) / b
+    t = (geo.y_f * fzf + roll_moment) / b
     return fzf, rear * geo.b_r / b - t, rear * geo.b_l / b + t
 
 
-def critical_angle(side: int, geo: RollGeometry) -> float:
+def critical_angle(side: int, shift: float, geo: RollGeometry) -> float:
     """theta at which the CoG is over the tipping axis (rollover), atan(d / h)."""
-    d = geo.d_left_up if side > 0 else geo.d_right_up
+    d = _side(side, 0.0, shift, geo)[0]
     return math.atan2(d, geo.h)
 
 
-def _side(side: int, ay: float, geo: RollGeometry) -> tuple[float, float, float, float]:
-    """(d, I, a_y, y_f) in the frame where the lifted wheel is the left one."""
+def _side(side: int, ay: float, shift: float, geo: RollGeometry) -> tuple[float, float, float, float]:
+    """(d, I, a_y, y_f) in the frame where the lifted wheel is the left one; ``shift`` is
+    the CoG's lateral displacement (+ = left) by body roll, which moves it towards or
+    away from the tipping axis by shift l / L."""
     if side > 0:
-        return geo.d_left_up, geo.I_left_up, ay, geo.y_f
-    return geo.d_right_up, geo.I_right_up, -ay, -geo.y_f
+        return geo.d_left_up + shift * geo.l / geo.L, geo.I_left_up, ay, geo.y_f
+    return geo.d_right_up - shift * geo.l / geo.L, geo.I_right_up, -ay, -geo.y_f
 
 
-def roll_acceleration(side: int, theta: float, ax: float, ay: float, geo: RollGeometry) -> float:
+def roll_acceleration(side: int, theta: float, ax: float, ay: float, shift: float, geo: RollGeometry) -> float:
     """theta'' about the tipping axis with the ``side`` wheel up (theta >= 0):
     I_axis theta'' = m (a_n z - g s)."""
-    d, I, ay_, _ = _side(side, ay, geo)
+    d, I, ay_, _ = _side(side, ay, shift, geo)
     L = geo.L
     c, s_ = math.cos(theta), math.sin(theta)
     s = d * c - geo.h * s_
@@ -107,13 +112,13 @@ def roll_acceleration(side: int, theta: float, ax: float, ay: float, geo: RollGe
     return geo.m * (a_n * z - geo.g * s) / I
 
 
-def lifted_loads(side: int, theta: float, theta_d: float, theta_dd: float, ax: float, ay: float,
+def lifted_loads(side: int, theta: float, theta_d: float, theta_dd: float, ax: float, ay: float, shift: float,
                  geo: RollGeometry) -> tuple[float, float, float]:
     """(F_zf, F_zrl, F_zrr) with the ``side`` rear wheel up (its load is 0).
 
     N = m (g + z'') shared between F and the remaining rear contact R by where the
     resultant of gravity and inertia meets the ground, projected on the axis F->R."""
-    d, _, ay_, y_f = _side(side, ay, geo)
+    d, _, ay_, y_f = _side(side, ay, shift, geo)
     c, s_ = math.cos(theta), math.sin(theta)
     s = d * c - geo.h * s_
     z = d * s_ + geo.h * c

@@ -9,14 +9,15 @@ from plant_sim.vertical_loads import ground_loads
 
 
 @pytest.mark.parametrize("veh", ["table1", "loaded"])
-@pytest.mark.parametrize("ax,ay", [(0.0, 0.0), (-2.0, 3.0), (1.0, -4.0)])
-def test_inlined_ground_loads_equal_reference(request, veh, ax, ay):
+@pytest.mark.parametrize("ax,roll,roll_rate", [(0.0, 0.0, 0.0), (-2.0, 0.01, 0.1), (1.0, -0.02, -0.3)])
+def test_loads_in_the_derivatives_are_ground_loads_of_the_roll_moment(request, veh, ax, roll, roll_rate):
     cfg = request.getfixturevalue(veh)
     mp = ModelParams.from_config(cfg)
     x = initial_state(13.9, mp)
-    x[11], x[12] = ax, ay
+    x[11], x[12], x[14] = ax, roll, roll_rate
     aux = evaluate(x, Inputs(), mp)[1]
-    ref = [max(v, 0.0) for v in ground_loads(ax, ay, mp.geo)]
+    mx = mp.roll_K * roll + mp.roll_C * roll_rate
+    ref = [max(v, 0.0) for v in ground_loads(ax, mx, mp.geo)]
     assert [aux.fz_f, aux.fz_rl, aux.fz_rr] == pytest.approx(ref, rel=1e-12)
 
 

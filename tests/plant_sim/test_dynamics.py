@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from plant_sim.dynamics import PSI, VX, VY, W_RL, W_RR, X, Y, R, PHI, PHI_D, AY_LT, AY_LT_D, Inputs, derivatives
+from plant_sim.dynamics import PSI, VX, VY, W_RL, W_RR, X, Y, R, PHI, PHI_D, ROLL, ROLL_D, ALPHA_F, ALPHA_RL, ALPHA_RR, Inputs, derivatives
 from plant_sim.maneuvers import DLC_DEFAULT_AMPLITUDE, make_maneuver
 from plant_sim.simulation import (OUTCOME_LIFT, OUTCOME_NO_LIFT, OUTCOME_ROLLED, Plant)
 
@@ -41,14 +41,17 @@ def test_linear_yaw_rate_gain(table1):
 
 @pytest.mark.parametrize("sign", [1, -1])
 def test_ramp_steer_lifts_at_quasi_static_threshold(table1, sign):
-    """Slowly increasing steer: a rear wheel lifts at a_y within 3 % of g b l_f / (2 h l) = 5.195."""
-    p = run_until_lift(Plant(table1, make_maneuver("ramp-steer", amplitude_deg=sign * 8.0), seed=0), 10.0)
+    """Slowly increasing steer, rigid body: a rear wheel lifts at a_y within 1 % of
+    g b l_f / (2 h l) = 5.195 (compliant body: tests/plant_sim/test_roll_compliance.py)."""
+    rigid = table1.with_changes(vehicle={"roll_stiffness": math.inf})
+    p = run_until_lift(Plant(rigid, make_maneuver("ramp-steer", amplitude_deg=sign * 8.0), seed=0), 10.0)
     assert table1.vehicle.a_y_lift_centred == pytest.approx(5.195, abs=1e-3)
     assert p.stats["first_lift_side"] == ("left" if sign > 0 else "right")   # the inner wheel
-    assert p.stats["ay_at_first_lift"] == pytest.approx(sign * 5.195, rel=0.03)
+    assert p.stats["ay_at_first_lift"] == pytest.approx(sign * 5.195, rel=0.01)
 
 
 def test_offset_cog_static_ri_and_lift_thresholds_move_as_eq26(loaded):
+    loaded = loaded.with_changes(vehicle={"roll_stiffness": math.inf})
     v = loaded.vehicle
     p = Plant(loaded, make_maneuver("constant", amplitude_deg=0.0), seed=0)
     ri_static = v.l * (v.b_r - v.b_l) / (v.b * v.l_f)
@@ -70,7 +73,7 @@ def test_mirror_symmetry_to_1e9(table1):
     """Steering left and right give mirrored states, through lift and touchdown."""
     a = Plant(table1, make_maneuver("dlc", amplitude_deg=DLC_DEFAULT_AMPLITUDE), seed=0)
     b = Plant(table1, make_maneuver("dlc", amplitude_deg=-DLC_DEFAULT_AMPLITUDE), seed=0)
-    odd = (VY, R, PSI, Y, PHI, PHI_D, AY_LT, AY_LT_D)
+    odd = (VY, R, PSI, Y, PHI, PHI_D, ROLL, ROLL_D, ALPHA_F)
     for _ in range(60):
         a.step(0.1)
         b.step(0.1)
@@ -82,6 +85,8 @@ def test_mirror_symmetry_to_1e9(table1):
                 assert xa[i] == pytest.approx(xb[W_RR], abs=1e-9)
             elif i == W_RR:
                 assert xa[i] == pytest.approx(xb[W_RL], abs=1e-9)
+            elif i in (ALPHA_RL, ALPHA_RR):
+                assert xa[i] == pytest.approx(-xb[ALPHA_RL + ALPHA_RR - i], abs=1e-9)
             else:
                 assert xa[i] == pytest.approx(xb[i], abs=1e-9)
         assert a.contact == -b.contact
@@ -129,28 +134,46 @@ def test_kinetic_energy_never_increases_without_drive_or_brakes(table1):
     assert e < 0.97 * e0
 
 
-def test_large_step_rolls_over_slightly_smaller_lifts_and_touches_down(table1):
-    outcomes = {}
-    for A in (2.7, 2.9, 3.1):
-        p = Plant(table1, make_maneuver("step-steer", amplitude_deg=A, duration=5.0), seed=0)
+ROLL_VARIANTS = [(k, c) for k in (0.7, 1.0, 1.3) for c in (0.5, 1.0, 3.0)]   # x the file's K, C
+
+
+@pytest.mark.parametrize("k,c", ROLL_VARIANTS)
+def test_step_steer_outcomes_across_roll_compliance(table1, k, c):
+    """Sensitivity, not a pin: roll stiffness and damping are estimates (K +-30 %, C from
+    zeta ~0.05 to ~0.3). Across that range a step steer at 13.9 m/s must order its outcomes
+    with amplitude (no lift, then lift, then rollover, never back), must lift no later than
+    the rigid body does, and a rollover must pass the tipping axis's critical angle."""
+    v = table1.vehicle
+    cfg = table1.with_changes(vehicle={"roll_stiffness": k * v.roll_stiffness, "roll_damping": c * v.roll_damping})
+    rigid = table1.with_changes(vehicle={"roll_stiffness": math.inf})
+    rank = {OUTCOME_NO_LIFT: 0, OUTCOME_LIFT: 1, OUTCOME_ROLLED: 2}
+
+    def outcome(vehicle, A):
+        p = Plant(vehicle, make_maneuver("step-steer", amplitude_deg=A, duration=5.0), seed=0)
         p.run(5.0)
+        if p.rolled_over:   # critical angle atan(d / h) = 0.47 rad, less with the body rolled outward
+            assert p.stats["max_roll"] >= 0.40
+        return rank[p.outcome]
+
+    amps = (1.5, 2.0, 2.5, 2.9, 3.3, 3.8)
+    seen = [outcome(cfg, A) for A in amps]
+    assert seen == sorted(seen) and seen[0] == 0 and seen[-1] == 2
+    onset = next(A for A, o in zip(amps, seen) if o >= 1)
+    assert outcome(rigid, onset) <= 1 and all(outcome(rigid, A) == 0 for A in amps if A < onset)
+
+
+def test_default_dlc_lifts_and_rolls_in_the_compliant_band(table1):
+    """The paper's DLC at 13.9 m/s, no controller: 2.6 deg stays down, 3.2 deg lifts a wheel
+    and touches down (first the left: the first steer is to the left), 3.6 deg rolls over."""
+    outcomes = {}
+    for A in (2.6, 3.2, 3.6):
+        p = Plant(table1, make_maneuver("dlc", amplitude_deg=A, speed=V0), seed=0)
+        p.run(p.maneuver.duration)
         outcomes[A] = p
-    assert outcomes[2.7].outcome == OUTCOME_NO_LIFT
-    assert outcomes[2.9].outcome == OUTCOME_LIFT
-    assert outcomes[2.9].stats["touchdowns"] >= 1
-    assert outcomes[3.1].outcome == OUTCOME_ROLLED
-    assert outcomes[3.1].stats["max_roll"] >= 0.47                   # CoG over the tipping axis
-    assert outcomes[3.1].truth().rolled_over
-
-
-def test_default_dlc_lifts_but_does_not_roll_over(table1):
-    """The paper's DLC at 13.9 m/s, no controller: a rear wheel lifts, the vehicle does not roll."""
-    p = Plant(table1, make_maneuver("dlc", speed=V0), seed=0)
-    assert p.maneuver.amplitude_deg == DLC_DEFAULT_AMPLITUDE
-    p.run(p.maneuver.duration)
-    assert p.outcome == OUTCOME_LIFT
-    assert p.stats["first_lift_side"] == "left"                      # first steer is to the left
-    assert 0.005 < p.stats["max_lift_height"] < 0.2
+    assert outcomes[2.6].outcome == OUTCOME_NO_LIFT
+    assert outcomes[3.2].outcome == OUTCOME_LIFT and outcomes[3.2].stats["first_lift_side"] == "left"
+    assert 0.005 < outcomes[3.2].stats["max_lift_height"] < 0.2
+    assert outcomes[3.6].outcome == OUTCOME_ROLLED
 
 
 def test_derivatives_is_pure_and_accepts_sequences(table1):

@@ -144,7 +144,7 @@ def run_pair(cfg, maneuver, steps, brake=None, **kw):
 
 
 def test_whole_runs_identical_dlc_lift_and_touchdown(table1):
-    a = run_pair(table1, ("dlc",), 6000, amplitude_deg=3.5)
+    a = run_pair(table1, ("dlc",), 6000, amplitude_deg=3.2)
     assert a.outcome == "lift and touchdown" and a.stats["touchdowns"] >= 3
 
 

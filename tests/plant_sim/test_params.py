@@ -51,7 +51,7 @@ BASE = (VEHICLES_DIR / "paper_table1.toml").read_text()
     ("h = 0.54 ", "h = 'tall' ", "vehicle.h", "must be a number"),
     ("g = 9.81 ", "g = 9.5 ", "vehicle.g", "[9.78, 9.84]"),
     ("mu = 0.9 ", "mu = nan ", "tire.mu", "outside the allowed range"),
-    ("throttle = \"hold\"", "throttle = \"floor\"", "driver.throttle", "'hold' | 'off'"),
+    ("throttle = \"hold\"", "throttle = \"floor\"", "driver.throttle", "'hold' | 'speed' | 'off'"),
     ("quantize = true", "quantize = 1", "sensors.quantize", "true or false"),
     ("dead_time = 0.02 ", "dead_time = 2.0 ", "brake.dead_time", "[0, 0.2] s"),
 ])

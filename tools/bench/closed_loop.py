@@ -44,6 +44,7 @@ class SimConfig:
     law: str = "paper"
     rate_hz: float = 100.0
     seed: int = 0
+    physics_dt: float = 0.001              # s, the plant's RK4 step (the control rate is rate_hz)
     mu: float | None = None                # None: the vehicle file's [tire] mu; else road friction override
 
 
@@ -72,7 +73,7 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
                              duration=cfg.duration)
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
     plant = PlantNode(plant_bus, vehicle, maneuver, seed=cfg.seed, control_period=1.0 / cfg.rate_hz,
-                      duration=maneuver.duration)
+                      physics_dt=cfg.physics_dt, duration=maneuver.duration)
     rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz)
     return plant, rcu
 

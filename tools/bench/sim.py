@@ -45,6 +45,8 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
         g.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    g.add_argument("--physics-dt", type=float, default=0.001, metavar="SECONDS",
+                   help="plant RK4 step in s, at most 1 ms and a divisor of the control period (default 0.001)")
 
 
 def config_from_args(args: argparse.Namespace, law: str | None = None):
@@ -53,7 +55,8 @@ def config_from_args(args: argparse.Namespace, law: str | None = None):
 
     return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
                      duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
-                     law=law or args.law, rate_hz=args.rate, seed=args.seed)
+                     law=law or args.law, rate_hz=args.rate, seed=args.seed,
+                     physics_dt=getattr(args, "physics_dt", 0.001))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
