@@ -54,13 +54,23 @@ def test_rows_match_trike_sim_and_a_raising_case_is_an_error_row(client, tmp_pat
 
 def test_boundary_mode_on_a_narrow_bracket(client, tmp_path):
     spec = build_spec({"maneuvers": "step-steer", "speeds": "13.9", "laws": "off", "boundary": "true",
-                       "bracket": "2.5,3.3", "coarse_points": "5", "tolerance": "0.05", "duration": "2.5"})
+                       "bracket": "1.5,3.3", "coarse_points": "5", "tolerance": "0.05", "duration": "2.5"})
     res = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
     (b,) = res["boundary"]
     assert set(b) >= {"maneuver", "speed_mps", "law", "vehicle", "mu", "seed", "lift_onset_deg",
                       "rollover_onset_deg"}
-    # plant_sim.maneuvers documents step-steer at 13.9 m/s: 2.7 no lift, 2.9 lift, 3.1 rolls over
-    assert 2.7 < b["lift_onset_deg"] <= 2.9 and 2.9 < b["rollover_onset_deg"] <= 3.1
+    # the onsets are where the open-loop plant itself changes outcome (law off: no braking)
+    from plant_sim.maneuvers import make_maneuver
+    from plant_sim.simulation import Plant
+
+    def outcome(A):
+        p = Plant(None, make_maneuver("step-steer", amplitude_deg=A, duration=2.5), seed=0)
+        return p.run(2.5).outcome
+
+    lift, roll = b["lift_onset_deg"], b["rollover_onset_deg"]
+    assert 1.5 < lift < roll <= 3.3
+    assert outcome(lift - 0.06) == "no lift" and outcome(lift) != "no lift"
+    assert outcome(roll - 0.06) != "rolled over" and outcome(roll) == "rolled over"
     lo, hi = b["lift_bracket_deg"]
     assert hi - lo <= 0.05 + 1e-9
     assert res["cases"] == b["probes"] and (tmp_path / "boundary.png").is_file()
