@@ -298,8 +298,8 @@ def _skip_at_item(reason: str) -> None:
 @pytest.fixture(scope="session")
 def _vcan_host_setup():
     """Direct mode: make candump/cansend available if we can (root + apt)."""
-    if not IN_VM:
-        vcan_vm.ensure_can_utils(progress=lambda s: None)
+    if not IN_VM:   # never silent: an apt-get install is announced on the terminal
+        vcan_vm.ensure_can_utils(progress=lambda s: print(s, file=sys.__stderr__, flush=True))
 
 
 @pytest.hookimpl(trylast=True)

@@ -108,3 +108,13 @@ def test_unstable_paper_gain_is_rejected_unless_explicitly_allowed(tmp_path):
     # a positive gain below k_max everywhere up to 60 m/s (5.7 1/s) is stable, hence accepted
     small = _write(tmp_path, 'base = "paper_table1.toml"\n[control.paper]\nk = 5.0\n', "s.toml")
     assert make_law("paper", load_calibration(small)).k == 5.0
+
+
+def test_offset_cog_calibration_matches_its_plant_vehicle():
+    """The RCU's view of the offset-CoG vehicle is the plant's truth, key for key."""
+    import tomllib
+    plant = tomllib.loads((Path(__file__).resolve().parents[2] / "plant_sim" / "vehicles"
+                           / "loaded_offset_cog.toml").read_text())["vehicle"]
+    cal = load_calibration("loaded_offset_cog").vehicle
+    for f in dataclasses.fields(cal):
+        assert getattr(cal, f.name) == plant[f.name], f.name

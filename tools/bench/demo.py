@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.cli_args import output_dir
 
     base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed)
-    make_maneuver(base.maneuver, amplitude_deg=base.amplitude_deg, speed=base.speed)   # bad values: exit 2 now
+    man = make_maneuver(base.maneuver, amplitude_deg=base.amplitude_deg, speed=base.speed)  # bad values: exit 2 now
     out: Path = output_dir(args.out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     from tools.logs.logio import write_candump
@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.bench.figures import plot_demo
     figs = plot_demo({k: r.series for k, r in results.items()}, out, subtitle=f", {base.speed} m/s")
     summary = {"runs": {k: r.metrics for k, r in results.items()},
-               "config": {"maneuver": "dlc", "speed": base.speed, "amplitude_deg": base.amplitude_deg,
+               "config": {"maneuver": "dlc", "speed": base.speed, "amplitude_deg": man.amplitude_deg,
                           "seed": base.seed, "vehicle": "paper_table1", "bus": "virtual (one process, simulated time)"},
                "files": {"logs": [f"run_{k}.log" for k in LAWS], "figures": [p.name for p in figs]}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -60,7 +60,8 @@ def plot_run(s: RunSeries, path: Path, title: str = "", ref: RunSeries | None = 
     axes[2].set_xlabel("time [s]")
     for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
+        if ax.get_legend_handles_labels()[0]:    # a panel without labelled lines gets no legend
+            ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -314,5 +314,9 @@ def run(args: argparse.Namespace) -> int:
         for key, label, fmt in METRIC_ROWS:
             print(f"  {label:<30} {format_value(metrics.get(key), fmt)}")
         if args.clock == "real":
-            print(f"  latency sensor->BrakeCmd       {out['hil']['latency_sensor_to_cmd']}")
+            lat = out["hil"]["latency_sensor_to_cmd"]
+            text = ("no samples" if not lat.get("samples") else
+                    f"p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms, max {lat['max_ms']:.2f} ms "
+                    f"({lat['samples']} samples)")
+            print(f"  {'latency sensor->BrakeCmd':<30} {text}")
     return 0

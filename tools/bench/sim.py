@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike sim                                     # paper law, dlc at 13.9 m/s, Table I
   trike sim --law off --json                    # uncontrolled: does a wheel lift?
   trike sim --law threshold --maneuver fishhook --speed 12 --plot fishhook.png
-  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --law threshold
+  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --calibration loaded_offset_cog --law threshold
   trike sim --seed 3 --log run.log              # same seed -> same log, byte for byte
 
 JSON keys: peak_abs_ri_true, peak_abs_ri_est, ri_rmse, beta_rmse_rad, wheel_lift_s, lift_ay_mps2,
