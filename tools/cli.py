@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141             # 128 + SIGPIPE, what a killed writer reports
     except Exception as exc:
-        verdict = exit_code_for(exc)
+        verdict = exit_code_for(exc, getattr(args, "log", None))
         if verdict is None or os.environ.get("TRIKE_DEBUG"):
             raise              # a bug: keep the traceback
         code, line = verdict

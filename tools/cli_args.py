@@ -150,9 +150,11 @@ def _bus_errors() -> tuple[type, ...]:
     return (can.CanError, can.CanInterfaceNotImplementedError, BusUnavailable)
 
 
-def exit_code_for(exc: BaseException) -> tuple[int, str] | None:
-    """(exit status, one line) for an expected failure, ``None`` for a bug."""
+def exit_code_for(exc: BaseException, source: object = None) -> tuple[int, str] | None:
+    """(exit status, one line) for an expected failure, ``None`` for a bug. ``source`` is
+    the input being read (the command's log), named when its content is what failed."""
     text = " ".join(str(exc).split()) or type(exc).__name__
+    where = f"{source}: " if source is not None else ""
     if isinstance(exc, UsageError):
         return 2, text
     if isinstance(exc, RunFailure):
@@ -162,11 +164,11 @@ def exit_code_for(exc: BaseException) -> tuple[int, str] | None:
     if isinstance(exc, OSError) and exc.errno in _BUS_ERRNOS and not exc.filename:
         return 1, f"bus: {text} (does this kernel have SocketCAN? try --interface virtual or `trike vcan-vm`)"
     if type(exc).__module__.startswith("can.io"):          # python-can's log readers
-        return 1, f"cannot read the log: {text}"
+        return 1, f"{where}cannot read the log: {text}"
     if isinstance(exc, (gzip.BadGzipFile, zlib.error, EOFError)):
-        return 1, f"corrupt or truncated input: {text}"
+        return 1, f"{where}corrupt or truncated: {text}"
     if isinstance(exc, UnicodeDecodeError):
-        return 2, f"a text file holds binary data ({text})"
+        return 2, f"{where}a text file holds binary data ({text})"
     if isinstance(exc, (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)):
         return 2, f"{exc.strerror or text}: {exc.filename}" if exc.filename else text
     if isinstance(exc, ValueError):   # configuration and value errors (ParamError, ...)

@@ -10,10 +10,12 @@ To add rows for a new subcommand: append to ROWS. Placeholders: {missing} (no su
 path), {empty} (an empty file), {binary} (random bytes), {dir} (a directory), {sock} (a
 UNIX socket: unreadable as a file even for root), {under} (a path below a regular file),
 {file} (an existing regular file), {ref} (the reference lock-step log), {out} (a fresh
-path in the output area), {k80} (a calibration with the unstable gain k = +80).
+path in the output area), {k80} (a calibration with the unstable gain k = +80), {gz} (a
+truncated .gz log), {blf} (a corrupt BLF).
 """
 from __future__ import annotations
 
+import gzip
 import os
 import socket
 import subprocess
@@ -86,12 +88,16 @@ ROWS: list[tuple[str, int, str]] = [
     ("analyze {ref} --bitrate 0", 2, "--bitrate"),
     ("analyze {ref} --bitrate -1", 2, "--bitrate"),
     ("analyze {ref} --bitrate nan", 2, "--bitrate"),
-    ("analyze {ref} --format blf", 1, "log"),
+    ("analyze {ref} --format blf", 1, "ref_dlc_paper.log"),
+    ("analyze {gz}", 1, "trunc.log.gz"),
+    ("analyze {blf}", 1, "bad.blf"),
     ("analyze {ref} --out {file}", 2, "--out"),
     ("analyze {ref} --out {under}/figs", 2, "--out"),
     # --- replay
     ("replay {missing}", 2, "missing"),
     ("replay {dir}", 2, "adir"),
+    ("replay {gz}", 1, "trunc.log.gz"),
+    ("replay {blf}", 1, "bad.blf"),
     ("replay {ref} --tolerance Foo=1", 2, "Foo"),
     ("replay {ref} --tolerance nan", 2, "--tolerance"),
     ("replay {ref} --tolerance -1", 2, "--tolerance"),
@@ -135,6 +141,7 @@ ROWS: list[tuple[str, int, str]] = [
     # --- monitor
     ("monitor {missing} --snapshot", 2, "missing"),
     ("monitor {dir} --snapshot", 2, "adir"),
+    ("monitor {gz} --snapshot", 1, "trunc.log.gz"),
     ("monitor {ref} --snapshot --speed -1", 2, "speed"),
     ("monitor {ref} --snapshot --speed nan", 2, "speed"),
     ("monitor --interface nope --snapshot --duration 0.1", 2, "nope"),
@@ -152,12 +159,15 @@ def area(tmp_path_factory) -> dict[str, str]:
     (d / "binary.bin").write_bytes(bytes(range(256)) * 40 + os.urandom(4096))
     (d / "adir").mkdir()
     (d / "afile").write_text("x\n")
+    (d / "trunc.log.gz").write_bytes(gzip.compress(REF.read_bytes())[:20000])
+    (d / "bad.blf").write_bytes(bytes(range(256)) * 8)       # no LOGG signature
     (d / "k80.toml").write_text('base = "paper_table1.toml"\n[control.paper]\nk = 80.0\n')
     sock = socket.socket(socket.AF_UNIX)
     sock.bind(str(d / "sock"))
     yield {"missing": str(d / "missing.toml"), "empty": str(d / "empty.txt"), "binary": str(d / "binary.bin"),
            "dir": str(d / "adir"), "sock": str(d / "sock"), "under": str(d / "afile"), "file": str(d / "afile"),
-           "ref": str(REF), "out": str(d / "fresh-out"), "k80": str(d / "k80.toml"), "root": str(d)}
+           "ref": str(REF), "out": str(d / "fresh-out"), "k80": str(d / "k80.toml"),
+           "gz": str(d / "trunc.log.gz"), "blf": str(d / "bad.blf"), "root": str(d)}
     sock.close()
 
 

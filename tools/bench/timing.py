@@ -366,7 +366,7 @@ class RssSampler:
         self.series: dict[str, tuple[list[float], list[float]]] = {}
 
     def sample(self, pids: dict[str, int]) -> None:
-        from tools.bench.timing_node import rss_bytes
+        from tools.bench.process_group import rss_bytes
 
         t = time.monotonic() - self.t0
         for name, pid in pids.items():

@@ -24,20 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
+from tools.bench.process_group import rss_bytes
 
 SYNC_WAIT_S = 120.0     # the plant may take long to start (20-40x longer in the emulated VM)
-
-
-def rss_bytes(pid: int | str = "self") -> int | None:
-    """Resident set size of ``pid`` from /proc (None once it is gone)."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError):
-        return None
-    return None
 
 
 def wait_first_sync(bus, sync_id: int, timeout: float) -> float:
