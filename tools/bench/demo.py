@@ -1,7 +1,8 @@
 """``trike demo``: the paper's Section V on the embedded virtual bus.
 
 Table I vehicle, 13.9 m/s, the ``dlc`` manoeuvre at the amplitude that lifts a rear
-wheel without control; three runs: ``off``, ``paper`` (k = -80) and ``threshold``.
+wheel without control; one run per law of the registry: ``off``, ``paper`` (k = -80),
+``threshold`` and ``predictive``.
 """
 from __future__ import annotations
 
@@ -12,10 +13,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from firmware_py.control_laws import LAW_NAMES
 from tools.bench.closed_loop import SimConfig, run_closed_loop
 from tools.bench.sim import METRIC_ROWS, format_value
 
-LAWS = ("off", "paper", "threshold")
+LAWS = LAW_NAMES    # off first: the open-loop reference path of the others
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike demo --out /tmp/demo --json
   trike demo --seed 2 --speed 12
 
-Writes summary.json = {"runs": {"off": {...}, "paper": {...}, "threshold": {...}}, "config": {...}}
+Writes summary.json = {"runs": {"off": {...}, "paper": {...}, "threshold": {...}, "predictive": {...}},
+"config": {...}}
 with the per-run keys of `trike sim --json`."""
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory (default ./out/demo)")
     parser.add_argument("--speed", type=float, default=13.9, help="initial speed in m/s (default 13.9)")
@@ -45,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.cli_args import output_dir
 
     base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed)
-    make_maneuver(base.maneuver, amplitude_deg=base.amplitude_deg, speed=base.speed)   # bad values: exit 2 now
+    man = make_maneuver(base.maneuver, amplitude_deg=base.amplitude_deg, speed=base.speed)  # bad values: exit 2 now
     out: Path = output_dir(args.out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     from tools.logs.logio import write_candump
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from tools.bench.figures import plot_demo
     figs = plot_demo({k: r.series for k, r in results.items()}, out, subtitle=f", {base.speed} m/s")
     summary = {"runs": {k: r.metrics for k, r in results.items()},
-               "config": {"maneuver": "dlc", "speed": base.speed, "amplitude_deg": base.amplitude_deg,
+               "config": {"maneuver": "dlc", "speed": base.speed, "amplitude_deg": man.amplitude_deg,
                           "seed": base.seed, "vehicle": "paper_table1", "bus": "virtual (one process, simulated time)"},
                "files": {"logs": [f"run_{k}.log" for k in LAWS], "figures": [p.name for p in figs]}}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

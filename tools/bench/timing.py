@@ -33,6 +33,7 @@ import can
 import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
+from firmware_py.control_laws import LAW_NAMES
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
 
 from tools.bench.recorder import Recorder
@@ -335,7 +336,7 @@ def _run_report(spec: RunSpec, wall: float, samples: dict, loop: dict, bt: dict,
 
 # ------------------------------------------------------------------ --processes
 
-PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
+PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time", "stopped_early")
 
 
 def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -> list[str]:
@@ -366,7 +367,7 @@ class RssSampler:
         self.series: dict[str, tuple[list[float], list[float]]] = {}
 
     def sample(self, pids: dict[str, int]) -> None:
-        from tools.bench.timing_node import rss_bytes
+        from tools.bench.process_group import rss_bytes
 
         t = time.monotonic() - self.t0
         for name, pid in pids.items():
@@ -427,12 +428,19 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
                 "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json"), env=env)
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
             end = time.monotonic() + spec.duration + 150.0
+            plant_end = None
             while rcu.returncode() is None or plant.returncode() is None:
                 bad = group.unexpected_exit()
                 if bad is not None and bad.returncode() != 0:
                     raise RuntimeError(bad.describe_exit())
                 if time.monotonic() > end:
                     raise RuntimeError(f"the run did not end within {spec.duration + 150:.0f} s")
+                if rcu.returncode() is not None and plant.returncode() is None:
+                    # the measurement is over; a plant behind real time is asked to stop (SIGINT:
+                    # it ends at its next tick and reports, stopped_early)
+                    plant_end = plant_end or time.monotonic() + PLANT_MARGIN + 2.0
+                    if time.monotonic() > plant_end:
+                        group.stop("plant", grace=10.0)
                 rss.sample({n: p for n, p in pids.items() if n == "recorder" or group.children[n].returncode() is None})
                 time.sleep(RSS_EVERY)
         except RuntimeError as exc:
@@ -618,7 +626,7 @@ pass/fail: the machine decides the numbers."""
     r.add_argument("--duration", type=float, default=5.0, help="seconds per run (default 5; 600 for a soak)")
     r.add_argument("--load", type=int, default=0, metavar="N",
                    help="also measure beside N CPU-hog processes (default 0: one run, no load)")
-    r.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+    r.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     r.add_argument("--maneuver", "-m", default="constant",
                    help="plant manoeuvre (default constant: a steady 1 deg turn, the law busy every cycle, "
                         "no rollover to end the run early)")

@@ -53,6 +53,7 @@ import numpy as np
 
 from dbc.batch import BatchDecoder
 from dbc.codec import RCU_NODE, default_contract
+from firmware_py.control_laws import LAW_NAMES
 from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays, iter_log_chunks
 
 INPUTS = default_contract().consumed_by(RCU_NODE)
@@ -614,7 +615,7 @@ cycles compared; 1 = a difference, or nothing (or too little) to compare: the re
 are printed. 2 = usage error."""
     parser.add_argument("log", type=Path, help="recorded log (candump -L or any python-can format)")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default=None,
+    parser.add_argument("--law", choices=LAW_NAMES, default=None,
                         help="control law (default: the one recorded in RcuStatus.ControlLaw)")
     parser.add_argument("--rate", type=in_range(RATE_MIN_HZ, RATE_MAX_HZ, "Hz"), default=None,
                         help="control rate in Hz (default: from the period of Sync.SimTime)")
