@@ -20,7 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plant": ("plant_sim.cli", "run the plant (vehicle, sensors, brake unit) as a CAN node"),
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
     "hil": ("tools.bench.hil", "plant and controller as separate processes on a bus, logged"),
-    "analyze": ("tools.logs.analyze", "analyse a candump/ASC/BLF log: timing, E2E, rollover view"),
+    "analyze": ("tools.logs.analyze", "analyse a CAN log (candump, ASC, BLF, MF4, ...; any DBC): timing, E2E, bus load, rollover view, --plot, --export"),
     "monitor": ("tools.monitor.cli", "live terminal view of a trike bus or a log: RCU mode, RI gauges, brakes, rates, E2E"),
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
@@ -56,8 +56,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     module_name, summary = SUBCOMMANDS[name]
-    from tools.logs.mf4_support import defer
-    defer()   # python-can would import asammdf + pandas (1.8 s) on 'import can'; MF4 loads it when used
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
@@ -80,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141             # 128 + SIGPIPE, what a killed writer reports
     except Exception as exc:
-        verdict = exit_code_for(exc)
+        verdict = exit_code_for(exc, getattr(args, "log", None))
         if verdict is None or os.environ.get("TRIKE_DEBUG"):
             raise              # a bug: keep the traceback
         code, line = verdict

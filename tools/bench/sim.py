@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from firmware_py.control_laws import LAW_NAMES
+
 METRIC_ROWS = [
     ("peak_abs_ri_true", "peak |RI| true", "{:.3f}"),
     ("peak_abs_ri_est", "peak |RI| estimated", "{:.3f}"),
@@ -42,7 +44,7 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
     g.add_argument("--vehicle", type=Path, default=None, help="plant vehicle TOML (default paper_table1)")
     g.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
     if law:
-        g.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
+        g.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     g.add_argument("--physics-dt", type=float, default=0.001, metavar="SECONDS",
@@ -64,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike sim                                     # paper law, dlc at 13.9 m/s, Table I
   trike sim --law off --json                    # uncontrolled: does a wheel lift?
   trike sim --law threshold --maneuver fishhook --speed 12 --plot fishhook.png
-  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --law threshold
+  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --calibration loaded_offset_cog --law threshold
   trike sim --seed 3 --log run.log              # same seed -> same log, byte for byte
 
 JSON keys: peak_abs_ri_true, peak_abs_ri_est, ri_rmse, beta_rmse_rad, wheel_lift_s, lift_ay_mps2,
