@@ -34,8 +34,15 @@ def _need(*tools: str) -> None:
         pytest.skip(msg)
 
 
-def _hil(*args: str, timeout: float = 900) -> dict:
-    r = subprocess.run(TRIKE + ["hil", "--interface", "socketcan", "--channel", "vcan0", "--json", *args],
+# Liveness bounds only (a hung node fails the test instead of hanging it), never part of a
+# result: generous, because the emulated VM on a loaded 2-core host ran one 2 s lock-step
+# run in 9.5 to 19 minutes (the hil's own default --timeout of 600 s was hit there).
+RUN_LIMIT_S = 3600.0
+
+
+def _hil(*args: str, timeout: float = RUN_LIMIT_S) -> dict:
+    r = subprocess.run(TRIKE + ["hil", "--interface", "socketcan", "--channel", "vcan0", "--json",
+                                "--timeout", str(timeout - 60), *args],
                        capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, r.stderr[-3000:]
     return json.loads(r.stdout)
@@ -91,9 +98,10 @@ def test_can_utils_witness(tmp_path):
         candump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.DEVNULL)
     try:
         hil = subprocess.Popen(TRIKE + ["hil", "--interface", "socketcan", "--channel", "vcan0", "--clock", "real",
-                                        "--duration", "4", "--law", "threshold", "--json"],
+                                        "--duration", "4", "--law", "threshold", "--json",
+                                        "--timeout", str(RUN_LIMIT_S - 60)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        end = time.monotonic() + 600
+        end = time.monotonic() + RUN_LIMIT_S
         # wait until both nodes talk: Sync from the plant, RcuStatus from the RCU
         while time.monotonic() < end:
             text = dump.read_text(errors="replace")
@@ -105,7 +113,7 @@ def test_can_utils_witness(tmp_path):
             subprocess.run(["cansend", "vcan0", _crc_bad_brake_cmd()], check=True)
             subprocess.run(["cansend", "vcan0", _spoofed_steering()], check=True)
             time.sleep(0.05)
-        out, err = hil.communicate(timeout=900)
+        out, err = hil.communicate(timeout=RUN_LIMIT_S)
         assert hil.returncode == 0, err[-3000:]
     finally:
         time.sleep(0.5)
@@ -131,7 +139,7 @@ def test_can_utils_witness(tmp_path):
     with open(replayed, "wb") as f:
         witness = subprocess.Popen(["candump", "-L", "vcan0"], stdout=f, stderr=subprocess.DEVNULL)
         time.sleep(1.0)
-        subprocess.run(["canplayer", "-I", str(dump)], check=True, timeout=900)
+        subprocess.run(["canplayer", "-I", str(dump)], check=True, timeout=RUN_LIMIT_S)
         time.sleep(1.0)
         witness.terminate()
         witness.wait(timeout=10)
