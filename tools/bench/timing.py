@@ -539,8 +539,11 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         for n in ("Imu", "Sync", "BrakeCmd", "RcuStatus"):
             j = run["jitter"].get(n, {})
             print(_row(f"{n} period |deviation|", j.get("abs_deviation_us", {})), file=out)
-        print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {c['ticks']} "
-              f"(budget {c['budget_us']:.0f} us per cycle); plant: {run['plant']}", file=out)
+        # the scheduler ran `ticks` cycles and skipped `skipped_cycles` deadlines: both are deadlines
+        deadlines = c["ticks"] + c["skipped_cycles"]
+        print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {deadlines} "
+              f"deadlines (budget {c['budget_us']:.0f} us per cycle)", file=out)
+        print(f"  plant: {_plant_text(run['plant'])}", file=out)
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
               f"load average after {run.get('loadavg_after')}", file=out)
@@ -551,6 +554,20 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         if c["error"]:
             print(f"  controller error: {c['error']}", file=out)
     print("\n  options: " + "; ".join(f"{k} {v}" for k, v in rep["runs"][0]["controller"]["options"].items()), file=out)
+
+
+def _plant_text(p: dict) -> str:
+    """The plant's figures as a sentence (no raw dict in human output)."""
+    parts = [str(p.get("outcome", "?"))]
+    if "ticks" in p:
+        parts.append(f"{p['ticks']} ticks")
+    if "overruns" in p:
+        parts.append(f"{p['overruns']} overruns")
+    if isinstance(p.get("real_time_factor"), (int, float)):
+        parts.append(f"real-time factor {p['real_time_factor']:.3f}")
+    if p.get("error"):
+        parts.append(f"error: {p['error']}")
+    return ", ".join(parts)
 
 
 def plot(rep: dict, path: Path) -> None:
