@@ -160,6 +160,9 @@ def _constant(A: float) -> Callable[[float], float]:
     return lambda t: a
 
 
+MAX_ROAD_WHEEL_ANGLE_DEG = 45.0   # |delta| any manoeuvre may ask for (amplitude or CSV profile)
+
+
 def load_csv_profile(path: str | Path) -> tuple[list[float], list[float]]:
     """(times, deltas in rad) from a CSV of (time, delta). A first row that is not numeric
     is a header; a header naming ``delta_rad`` (or ``rad``) means radians, else degrees."""
@@ -169,24 +172,32 @@ def load_csv_profile(path: str | Path) -> tuple[list[float], list[float]]:
     ts: list[float] = []
     ds: list[float] = []
     scale = _D2R
-    with open(p, newline="") as fh:
-        for i, row in enumerate(csv.reader(fh)):
-            if not row or row[0].strip().startswith("#"):
+    try:
+        with open(p, newline="", encoding="utf-8") as fh:
+            rows = list(enumerate(csv.reader(fh)))
+    except UnicodeDecodeError:
+        raise ValueError(f"{p}: not a CSV text file (binary data)") from None
+    for i, row in rows:
+        if not row or row[0].strip().startswith("#"):
+            continue
+        try:
+            t, d = float(row[0]), float(row[1])
+        except (ValueError, IndexError):
+            if i == 0 or not ts:
+                if any("rad" in c.lower() and "deg" not in c.lower() for c in row[1:2]):
+                    scale = 1.0
                 continue
-            try:
-                t, d = float(row[0]), float(row[1])
-            except (ValueError, IndexError):
-                if i == 0 or not ts:
-                    if any("rad" in c.lower() and "deg" not in c.lower() for c in row[1:2]):
-                        scale = 1.0
-                    continue
-                raise ValueError(f"{p}: line {i + 1}: expected 'time, delta', got {row!r}") from None
-            if ts and t <= ts[-1]:
-                raise ValueError(f"{p}: line {i + 1}: time {t} does not increase")
-            if not (math.isfinite(t) and math.isfinite(d)):
-                raise ValueError(f"{p}: line {i + 1}: non-finite value")
-            ts.append(t)
-            ds.append(d)
+            raise ValueError(f"{p}: line {i + 1}: expected 'time, delta', got {row!r}") from None
+        if ts and t <= ts[-1]:
+            raise ValueError(f"{p}: line {i + 1}: time {t} does not increase")
+        if not (math.isfinite(t) and math.isfinite(d)):
+            raise ValueError(f"{p}: line {i + 1}: non-finite value")
+        if abs(d * scale) > MAX_ROAD_WHEEL_ANGLE_DEG * _D2R + 1e-12:
+            unit = "rad" if scale == 1.0 else "deg"
+            raise ValueError(f"{p}: line {i + 1}: delta {d:g} {unit} is beyond the "
+                             f"±{MAX_ROAD_WHEEL_ANGLE_DEG:g} deg road-wheel limit")
+        ts.append(t)
+        ds.append(d)
     if len(ts) < 2:
         raise ValueError(f"{p}: needs at least two (time, delta) rows")
     return ts, [d * scale for d in ds]
@@ -323,8 +334,10 @@ def make_maneuver(name: str, amplitude_deg: float | None = None, speed: float = 
         speed = DEFAULT_SPEED
     if not (math.isfinite(speed) and 0.0 <= speed <= 60.0):
         raise ValueError(f"speed {speed} m/s is out of range (allowed: 0 .. 60 m/s)")
-    if amplitude_deg is not None and not (math.isfinite(amplitude_deg) and abs(amplitude_deg) <= 45.0):
-        raise ValueError(f"amplitude {amplitude_deg} deg is out of range (allowed: -45 .. 45 deg at the road wheel)")
+    lim = MAX_ROAD_WHEEL_ANGLE_DEG
+    if amplitude_deg is not None and not (math.isfinite(amplitude_deg) and abs(amplitude_deg) <= lim):
+        raise ValueError(f"amplitude {amplitude_deg} deg is out of range (allowed: -{lim:g} .. {lim:g} deg "
+                         "at the road wheel)")
     if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= 3600.0):
         raise ValueError(f"duration {duration} s is out of range (allowed: 0 .. 3600 s)")
     if name.startswith("csv:"):

@@ -6,7 +6,7 @@
 - paths: :func:`input_file` (exists, a regular file, readable), :func:`output_file`
   (not a directory, its parent a directory or creatable), :func:`output_dir` (not an
   existing file, no file on the way);
-- :func:`atomic_write`: an output file appears whole or not at all (no partial output
+- :func:`atomic_output`: an output file appears whole or not at all (no partial output
   after a failure);
 - :func:`exit_code_for`: the one mapping of an exception to ``(exit status, line)``
   that :func:`tools.cli.main` applies: 2 for usage errors (bad option, bad file given
@@ -123,15 +123,15 @@ def output_dir(path: str | os.PathLike, what: str) -> Path:
 
 
 @contextlib.contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator:
-    """Write ``path`` through a temporary file in the same directory, renamed into place
-    only when the block succeeds: a failure leaves no partial file behind."""
+def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write to; renamed into place only when the
+    block succeeds, so a failure (or Ctrl-C) leaves no partial file behind."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part", dir=p.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part" + "".join(p.suffixes), dir=p.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, mode) as fh:
-            yield fh
+        yield Path(tmp)
         os.replace(tmp, p)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -11,7 +11,7 @@ path), {empty} (an empty file), {binary} (random bytes), {dir} (a directory), {s
 UNIX socket: unreadable as a file even for root), {under} (a path below a regular file),
 {file} (an existing regular file), {ref} (the reference lock-step log), {out} (a fresh
 path in the output area), {k80} (a calibration with the unstable gain k = +80), {gz} (a
-truncated .gz log), {blf} (a corrupt BLF).
+truncated .gz log), {blf} (a corrupt BLF), {csv60} (a steering profile beyond ±45 deg).
 """
 from __future__ import annotations
 
@@ -51,6 +51,7 @@ ROWS: list[tuple[str, int, str]] = [
     ("sim --maneuver csv:{missing}", 2, "missing"),
     ("sim --maneuver csv:{binary}", 2, "binary"),
     ("sim --maneuver csv:{empty}", 2, "empty"),
+    ("sim --maneuver csv:{csv60}", 2, "45 deg"),
     ("sim --vehicle {missing}", 2, "missing"),
     ("sim --vehicle {binary}", 2, "binary"),
     ("sim --vehicle {empty}", 2, "empty"),
@@ -159,6 +160,7 @@ def area(tmp_path_factory) -> dict[str, str]:
     (d / "binary.bin").write_bytes(bytes(range(256)) * 40 + os.urandom(4096))
     (d / "adir").mkdir()
     (d / "afile").write_text("x\n")
+    (d / "steer60.csv").write_text("t,delta_deg\n0,0\n1,60\n2,0\n")
     (d / "trunc.log.gz").write_bytes(gzip.compress(REF.read_bytes())[:20000])
     (d / "bad.blf").write_bytes(bytes(range(256)) * 8)       # no LOGG signature
     (d / "k80.toml").write_text('base = "paper_table1.toml"\n[control.paper]\nk = 80.0\n')
@@ -167,7 +169,7 @@ def area(tmp_path_factory) -> dict[str, str]:
     yield {"missing": str(d / "missing.toml"), "empty": str(d / "empty.txt"), "binary": str(d / "binary.bin"),
            "dir": str(d / "adir"), "sock": str(d / "sock"), "under": str(d / "afile"), "file": str(d / "afile"),
            "ref": str(REF), "out": str(d / "fresh-out"), "k80": str(d / "k80.toml"),
-           "gz": str(d / "trunc.log.gz"), "blf": str(d / "bad.blf"), "root": str(d)}
+           "gz": str(d / "trunc.log.gz"), "csv60": str(d / "steer60.csv"), "blf": str(d / "bad.blf"), "root": str(d)}
     sock.close()
 
 
@@ -205,3 +207,17 @@ def test_closed_pipe_exits_quietly():
     r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=120,
                        cwd=Path(__file__).resolve().parents[2])
     assert r.stdout.count("\n") == 1 and r.stderr == "", r.stderr
+
+
+def test_atomic_output_leaves_nothing_on_failure_and_the_whole_file_on_success(tmp_path):
+    from tools.cli_args import atomic_output
+    target = tmp_path / "sub" / "run.log"
+    with pytest.raises(RuntimeError):
+        with atomic_output(target) as tmp:
+            tmp.write_text("half a log")
+            raise RuntimeError("the run died")
+    assert not target.exists() and list(target.parent.iterdir()) == []
+    with atomic_output(target) as tmp:
+        assert tmp.name.endswith(".log") and tmp.parent == target.parent   # same suffix: same writer
+        tmp.write_text("a whole log\n")
+    assert target.read_text() == "a whole log\n" and [p.name for p in target.parent.iterdir()] == ["run.log"]

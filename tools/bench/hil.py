@@ -30,7 +30,7 @@ from tools.bench.process_group import ProcessGroup, child_env, python_module_arg
 from tools.bench.recorder import Recorder
 from tools.bench.run_summary import summarize
 from tools.bench.sim import METRIC_ROWS, add_sim_arguments, config_from_args, format_value
-from tools.cli_args import output_file, positive
+from tools.cli_args import atomic_output, output_file, positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -287,8 +287,8 @@ def run(args: argparse.Namespace) -> int:
     frames = rep.pop("frames")
     if args.log:
         from tools.logs.logio import write_candump
-        args.log.parent.mkdir(parents=True, exist_ok=True)
-        write_candump(args.log, frames, channel=channel)
+        with atomic_output(args.log) as tmp:
+            write_candump(tmp, frames, channel=channel)
     ref = run_closed_loop(SimConfig(**{**vars(cfg), "law": "off"})) if cfg.law != "off" else None
     metrics, _ = summarize(frames, (ref.series.x, ref.series.y) if ref else None)
     ctrl = rep.get("controller") or {}

@@ -78,7 +78,7 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 def run(args: argparse.Namespace) -> int:
     from tools.bench.closed_loop import run_with_reference
-    from tools.cli_args import output_file
+    from tools.cli_args import atomic_output, output_file
 
     cfg = config_from_args(args)
     from dbc.clock import check_control_rate
@@ -90,11 +90,12 @@ def run(args: argparse.Namespace) -> int:
     res, _ = run_with_reference(cfg)
     if args.log:
         from tools.logs.logio import write_candump
-        args.log.parent.mkdir(parents=True, exist_ok=True)
-        write_candump(args.log, res.frames)
+        with atomic_output(args.log) as tmp:
+            write_candump(tmp, res.frames)
     if args.plot:
         from tools.bench.figures import plot_run
-        plot_run(res.series, args.plot, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
+        with atomic_output(args.plot) as tmp:
+            plot_run(res.series, tmp, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
     out = dict(res.metrics)
     out["config"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}
     if args.json:
