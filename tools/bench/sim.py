@@ -47,6 +47,8 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
         g.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    g.add_argument("--physics-dt", type=float, default=0.001, metavar="SECONDS",
+                   help="plant RK4 step in s, at most 1 ms and a divisor of the control period (default 0.001)")
 
 
 def config_from_args(args: argparse.Namespace, law: str | None = None):
@@ -55,7 +57,8 @@ def config_from_args(args: argparse.Namespace, law: str | None = None):
 
     return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
                      duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
-                     law=law or args.law, rate_hz=args.rate, seed=args.seed)
+                     law=law or args.law, rate_hz=args.rate, seed=args.seed,
+                     physics_dt=getattr(args, "physics_dt", 0.001))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,7 +66,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike sim                                     # paper law, dlc at 13.9 m/s, Table I
   trike sim --law off --json                    # uncontrolled: does a wheel lift?
   trike sim --law threshold --maneuver fishhook --speed 12 --plot fishhook.png
-  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --law threshold
+  trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --calibration loaded_offset_cog --law threshold
   trike sim --seed 3 --log run.log              # same seed -> same log, byte for byte
 
 JSON keys: peak_abs_ri_true, peak_abs_ri_est, ri_rmse, beta_rmse_rad, wheel_lift_s, lift_ay_mps2,
@@ -78,7 +81,7 @@ max_lateral_deviation_m (from the law=off path), deadline_misses, frames_rejecte
 
 def run(args: argparse.Namespace) -> int:
     from tools.bench.closed_loop import run_with_reference
-    from tools.cli_args import output_file
+    from tools.cli_args import atomic_output, output_file
 
     cfg = config_from_args(args)
     from dbc.clock import check_control_rate
@@ -90,11 +93,12 @@ def run(args: argparse.Namespace) -> int:
     res, _ = run_with_reference(cfg)
     if args.log:
         from tools.logs.logio import write_candump
-        args.log.parent.mkdir(parents=True, exist_ok=True)
-        write_candump(args.log, res.frames)
+        with atomic_output(args.log) as tmp:
+            write_candump(tmp, res.frames)
     if args.plot:
         from tools.bench.figures import plot_run
-        plot_run(res.series, args.plot, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
+        with atomic_output(args.plot) as tmp:
+            plot_run(res.series, tmp, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
     out = dict(res.metrics)
     out["config"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}
     if args.json:
