@@ -22,9 +22,16 @@ def test_steering_start_of_the_dlc():
 
 
 def test_no_braking_is_the_open_loop_plant():
+    from plant_sim.maneuvers import make_maneuver
+    from plant_sim.simulation import Plant
+
     out = o.evaluate(CASE, o.Schedule())
-    assert out.lifted and not out.rolled_over and out.brake_work_bar_s == 0.0
-    assert out.lift_time_s == pytest.approx(2.57, abs=0.05)     # the plant's documented outcome
+    m = make_maneuver("dlc", amplitude_deg=3.5, speed=13.9)
+    plant = Plant(None, m, seed=0).run(m.duration)
+    assert out.lifted and out.brake_work_bar_s == 0.0         # 3.5 deg lifts open loop
+    assert out.rolled_over == plant.rolled_over
+    assert out.peak_abs_ri == plant.stats["max_abs_ri"]
+    assert out.lift_time_s == pytest.approx(plant.stats["lift_time_total"], abs=0.011)
 
 
 def test_causal_search_never_brakes_before_the_steer_and_beats_no_braking():
