@@ -202,11 +202,13 @@ def test_every_subcommand_has_rows():
 
 
 def test_closed_pipe_exits_quietly():
-    """`trike ... | head -1`: no BrokenPipeError traceback, no message."""
-    cmd = f"{sys.executable} -m tools.cli stability --speed 3 5 8 13.9 20 25 | head -1"
-    r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=120,
+    """`trike ... | head -1`: no BrokenPipeError traceback, no message, exit 141 (128 +
+    SIGPIPE). ~1100 table rows (> 150 kB) so the writer really meets the closed pipe."""
+    speeds = " ".join(f"{3 + 0.02 * i:.2f}" for i in range(1100))
+    cmd = f"{sys.executable} -m tools.cli stability --speed {speeds} | head -1"
+    r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=600,
                        cwd=Path(__file__).resolve().parents[2])
-    assert r.stdout.count("\n") == 1 and r.stderr == "", r.stderr
+    assert r.stdout.count("\n") == 1 and r.stderr == "" and r.returncode == 141, (r.returncode, r.stderr)
 
 
 def test_atomic_output_leaves_nothing_on_failure_and_the_whole_file_on_success(tmp_path):
