@@ -10,10 +10,12 @@ To add rows for a new subcommand: append to ROWS. Placeholders: {missing} (no su
 path), {empty} (an empty file), {binary} (random bytes), {dir} (a directory), {sock} (a
 UNIX socket: unreadable as a file even for root), {under} (a path below a regular file),
 {file} (an existing regular file), {ref} (the reference lock-step log), {out} (a fresh
-path in the output area), {k80} (a calibration with the unstable gain k = +80).
+path in the output area), {k80} (a calibration with the unstable gain k = +80), {gz} (a
+truncated .gz log), {blf} (a corrupt BLF), {csv60} (a steering profile beyond ±45 deg).
 """
 from __future__ import annotations
 
+import gzip
 import os
 import socket
 import subprocess
@@ -49,6 +51,7 @@ ROWS: list[tuple[str, int, str]] = [
     ("sim --maneuver csv:{missing}", 2, "missing"),
     ("sim --maneuver csv:{binary}", 2, "binary"),
     ("sim --maneuver csv:{empty}", 2, "empty"),
+    ("sim --maneuver csv:{csv60}", 2, "45 deg"),
     ("sim --vehicle {missing}", 2, "missing"),
     ("sim --vehicle {binary}", 2, "binary"),
     ("sim --vehicle {empty}", 2, "empty"),
@@ -86,12 +89,16 @@ ROWS: list[tuple[str, int, str]] = [
     ("analyze {ref} --bitrate 0", 2, "--bitrate"),
     ("analyze {ref} --bitrate -1", 2, "--bitrate"),
     ("analyze {ref} --bitrate nan", 2, "--bitrate"),
-    ("analyze {ref} --format blf", 1, "log"),
+    ("analyze {ref} --format blf", 1, "ref_dlc_paper.log"),
+    ("analyze {gz}", 1, "trunc.log.gz"),
+    ("analyze {blf}", 1, "bad.blf"),
     ("analyze {ref} --out {file}", 2, "--out"),
     ("analyze {ref} --out {under}/figs", 2, "--out"),
     # --- replay
     ("replay {missing}", 2, "missing"),
     ("replay {dir}", 2, "adir"),
+    ("replay {gz}", 1, "trunc.log.gz"),
+    ("replay {blf}", 1, "bad.blf"),
     ("replay {ref} --tolerance Foo=1", 2, "Foo"),
     ("replay {ref} --tolerance nan", 2, "--tolerance"),
     ("replay {ref} --tolerance -1", 2, "--tolerance"),
@@ -135,6 +142,7 @@ ROWS: list[tuple[str, int, str]] = [
     # --- monitor
     ("monitor {missing} --snapshot", 2, "missing"),
     ("monitor {dir} --snapshot", 2, "adir"),
+    ("monitor {gz} --snapshot", 1, "trunc.log.gz"),
     ("monitor {ref} --snapshot --speed -1", 2, "speed"),
     ("monitor {ref} --snapshot --speed nan", 2, "speed"),
     ("monitor --interface nope --snapshot --duration 0.1", 2, "nope"),
@@ -152,12 +160,16 @@ def area(tmp_path_factory) -> dict[str, str]:
     (d / "binary.bin").write_bytes(bytes(range(256)) * 40 + os.urandom(4096))
     (d / "adir").mkdir()
     (d / "afile").write_text("x\n")
+    (d / "steer60.csv").write_text("t,delta_deg\n0,0\n1,60\n2,0\n")
+    (d / "trunc.log.gz").write_bytes(gzip.compress(REF.read_bytes())[:20000])
+    (d / "bad.blf").write_bytes(bytes(range(256)) * 8)       # no LOGG signature
     (d / "k80.toml").write_text('base = "paper_table1.toml"\n[control.paper]\nk = 80.0\n')
     sock = socket.socket(socket.AF_UNIX)
     sock.bind(str(d / "sock"))
     yield {"missing": str(d / "missing.toml"), "empty": str(d / "empty.txt"), "binary": str(d / "binary.bin"),
            "dir": str(d / "adir"), "sock": str(d / "sock"), "under": str(d / "afile"), "file": str(d / "afile"),
-           "ref": str(REF), "out": str(d / "fresh-out"), "k80": str(d / "k80.toml"), "root": str(d)}
+           "ref": str(REF), "out": str(d / "fresh-out"), "k80": str(d / "k80.toml"),
+           "gz": str(d / "trunc.log.gz"), "csv60": str(d / "steer60.csv"), "blf": str(d / "bad.blf"), "root": str(d)}
     sock.close()
 
 
@@ -190,8 +202,24 @@ def test_every_subcommand_has_rows():
 
 
 def test_closed_pipe_exits_quietly():
-    """`trike ... | head -1`: no BrokenPipeError traceback, no message."""
-    cmd = f"{sys.executable} -m tools.cli stability --speed 3 5 8 13.9 20 25 | head -1"
-    r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=120,
+    """`trike ... | head -1`: no BrokenPipeError traceback, no message, exit 141 (128 +
+    SIGPIPE). ~1100 table rows (> 150 kB) so the writer really meets the closed pipe."""
+    speeds = " ".join(f"{3 + 0.02 * i:.2f}" for i in range(1100))
+    cmd = f"{sys.executable} -m tools.cli stability --speed {speeds} | head -1"
+    r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=600,
                        cwd=Path(__file__).resolve().parents[2])
-    assert r.stdout.count("\n") == 1 and r.stderr == "", r.stderr
+    assert r.stdout.count("\n") == 1 and r.stderr == "" and r.returncode == 141, (r.returncode, r.stderr)
+
+
+def test_atomic_output_leaves_nothing_on_failure_and_the_whole_file_on_success(tmp_path):
+    from tools.cli_args import atomic_output
+    target = tmp_path / "sub" / "run.log"
+    with pytest.raises(RuntimeError):
+        with atomic_output(target) as tmp:
+            tmp.write_text("half a log")
+            raise RuntimeError("the run died")
+    assert not target.exists() and list(target.parent.iterdir()) == []
+    with atomic_output(target) as tmp:
+        assert tmp.name.endswith(".log") and tmp.parent == target.parent   # same suffix: same writer
+        tmp.write_text("a whole log\n")
+    assert target.read_text() == "a whole log\n" and [p.name for p in target.parent.iterdir()] == ["run.log"]

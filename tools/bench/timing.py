@@ -336,7 +336,7 @@ def _run_report(spec: RunSpec, wall: float, samples: dict, loop: dict, bt: dict,
 
 # ------------------------------------------------------------------ --processes
 
-PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
+PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time", "stopped_early")
 
 
 def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -> list[str]:
@@ -367,7 +367,7 @@ class RssSampler:
         self.series: dict[str, tuple[list[float], list[float]]] = {}
 
     def sample(self, pids: dict[str, int]) -> None:
-        from tools.bench.timing_node import rss_bytes
+        from tools.bench.process_group import rss_bytes
 
         t = time.monotonic() - self.t0
         for name, pid in pids.items():
@@ -428,12 +428,19 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
                 "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json"), env=env)
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
             end = time.monotonic() + spec.duration + 150.0
+            plant_end = None
             while rcu.returncode() is None or plant.returncode() is None:
                 bad = group.unexpected_exit()
                 if bad is not None and bad.returncode() != 0:
                     raise RuntimeError(bad.describe_exit())
                 if time.monotonic() > end:
                     raise RuntimeError(f"the run did not end within {spec.duration + 150:.0f} s")
+                if rcu.returncode() is not None and plant.returncode() is None:
+                    # the measurement is over; a plant behind real time is asked to stop (SIGINT:
+                    # it ends at its next tick and reports, stopped_early)
+                    plant_end = plant_end or time.monotonic() + PLANT_MARGIN + 2.0
+                    if time.monotonic() > plant_end:
+                        group.stop("plant", grace=10.0)
                 rss.sample({n: p for n, p in pids.items() if n == "recorder" or group.children[n].returncode() is None})
                 time.sleep(RSS_EVERY)
         except RuntimeError as exc:
@@ -532,8 +539,11 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         for n in ("Imu", "Sync", "BrakeCmd", "RcuStatus"):
             j = run["jitter"].get(n, {})
             print(_row(f"{n} period |deviation|", j.get("abs_deviation_us", {})), file=out)
-        print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {c['ticks']} "
-              f"(budget {c['budget_us']:.0f} us per cycle); plant: {run['plant']}", file=out)
+        # the scheduler ran `ticks` cycles and skipped `skipped_cycles` deadlines: both are deadlines
+        deadlines = c["ticks"] + c["skipped_cycles"]
+        print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {deadlines} "
+              f"deadlines (budget {c['budget_us']:.0f} us per cycle)", file=out)
+        print(f"  plant: {_plant_text(run['plant'])}", file=out)
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
               f"load average after {run.get('loadavg_after')}", file=out)
@@ -544,6 +554,20 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         if c["error"]:
             print(f"  controller error: {c['error']}", file=out)
     print("\n  options: " + "; ".join(f"{k} {v}" for k, v in rep["runs"][0]["controller"]["options"].items()), file=out)
+
+
+def _plant_text(p: dict) -> str:
+    """The plant's figures as a sentence (no raw dict in human output)."""
+    parts = [str(p.get("outcome", "?"))]
+    if "ticks" in p:
+        parts.append(f"{p['ticks']} ticks")
+    if "overruns" in p:
+        parts.append(f"{p['overruns']} overruns")
+    if isinstance(p.get("real_time_factor"), (int, float)):
+        parts.append(f"real-time factor {p['real_time_factor']:.3f}")
+    if p.get("error"):
+        parts.append(f"error: {p['error']}")
+    return ", ".join(parts)
 
 
 def plot(rep: dict, path: Path) -> None:
