@@ -322,7 +322,7 @@ def load_calibration(path: str | Path | None = None) -> Calibration:
     p = p.resolve()
     data = _read(p)
     src = str(p)
-    unknown = sorted(set(data) - {n for n, _ in _SECTIONS})
+    unknown = sorted(set(data) - {n for n, _ in _SECTIONS} - {"secoc"})   # [secoc] key_file: dbc.secoc
     if unknown:
         raise CalibrationError(f"{src}: unknown table(s): {', '.join(unknown)}; "
                                f"allowed: {', '.join(n for n, _ in _SECTIONS)}")

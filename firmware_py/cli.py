@@ -16,6 +16,8 @@ examples:
   trike controller -i virtual -c trike --clock sync --calibration my_trike.toml
         lock-step: one cycle per Sync frame from the plant (SimTime is the clock)
 
+The SecOC key (--key, the calibration's [secoc] key_file, or $TRIKE_SECOC_KEY) must be the
+brake unit's; without one the controller does not start (trike keygen PATH makes one).
 --duration is wall-clock seconds with --clock real and simulated seconds (Sync SimTime)
 with --clock sync. Without it the node runs until Ctrl-C. Calibration files are checked
 at start-up; a wrong value is an error naming the key and its allowed range.
@@ -24,10 +26,12 @@ at start-up; a wrong value is an error naming the key and its allowed range.
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from dbc.bus import add_bus_arguments
+    from dbc.secoc import add_key_argument
 
     parser.epilog = EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     add_bus_arguments(parser)
+    add_key_argument(parser)
     parser.add_argument("--calibration", default=None, metavar="FILE",
                         help="calibration TOML (default: firmware_py/calibration/paper_table1.toml)")
     parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
@@ -46,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dbc.bus import open_bus
     from dbc.codec import load_contract
+    from dbc.secoc import SYNC, node_key
 
     from .calibration import load_calibration
     from .input_validation import CONSUMED
@@ -56,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     cal = load_calibration(args.calibration)
+    key = node_key(args.key, cal.source, "trike controller")   # before the bus: no key, no start
     contract = load_contract()
-    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED),
+    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]),
                    bitrate=getattr(args, "bitrate", None))
     try:
         if args.ready_file:  # frames are queued from here on: the plant may start
@@ -66,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike controller: law={args.law} rate={args.rate:g} Hz clock={args.clock} "
                   f"calibration={cal.source} bus={bus.channel_info}", file=sys.stderr)
         result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
-                                duration=args.duration, contract=contract)
+                                duration=args.duration, contract=contract, key=key)
     finally:
         bus.shutdown()
     if args.json:

@@ -11,8 +11,11 @@ Each :meth:`Rcu.cycle` (or each valid ``Sync`` in lock-step, :meth:`Rcu.service_
 4. rollover index (rollover_index.py): eq. (29), eq. (26), and their fusion.
 5. supervise (supervisor.py), then control (control_laws.py) and allocation
    (brake_allocation.py) -- or, without valid inputs, a ramp of the demand to zero.
-6. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter), ``RcuStatus``,
-   ``RcuEstimate``, E2E-protected, every cycle, whatever arrived.
+6. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter mod 256), SecOC-signed
+   (``dbc.secoc``); ``RcuStatus``, ``RcuEstimate``, E2E-protected; every cycle, whatever
+   arrived. Without a key, or without a recent authentic ``SecOcSync`` from the brake
+   unit, no ``BrakeCmd`` goes out (it could not be verified) and the RCU is held out of
+   ACTIVE/DEGRADED (FAILSAFE).
 
 Nothing raises out of a cycle: an internal error is counted, forces FAILSAFE (the
 demand ramps to zero), and the status frames still go out.
@@ -32,6 +35,7 @@ from typing import Any, NamedTuple
 import can
 
 from dbc.codec import Contract, DecodedFrame, DecodeStatus, FrameDecoder, FrameEncoder, load_contract
+from dbc.secoc import SYNC as SECOC_SYNC, CommandSigner, Key, Verdict
 
 from .bicycle_model import BicycleModel
 from .brake_allocation import BrakeAllocator
@@ -54,6 +58,8 @@ RATE_MIN_HZ, RATE_MAX_HZ = 50.0, 1000.0
 WARNING_HOLD = 1.0          # s a deadline overrun or lost Sync stays flagged
 MAX_FRAMES_PER_DRAIN = 2000  # a flooding bus cannot starve the cycle (the rest waits)
 MAX_PENDING = 4096
+_SYNC_KIND = {Verdict.OK: "accepted", Verdict.REPEAT: "repeated"}   # counter kinds; mac/freshness are rejections
+SECOC_MAX_AGE_SYNCS = 3      # sign only within this many SecOcSync periods of the last authentic one
 
 
 class EstimateValues(NamedTuple):
@@ -77,7 +83,7 @@ class Rcu:
     """
 
     def __init__(self, bus: can.BusABC, calibration: Calibration, law: str = "paper",
-                 rate_hz: float = 100.0, contract: Contract | None = None) -> None:
+                 rate_hz: float = 100.0, contract: Contract | None = None, key: Key | None = None) -> None:
         if not (RATE_MIN_HZ <= float(rate_hz) <= RATE_MAX_HZ):
             raise ValueError(f"rate_hz = {rate_hz!r}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
         self._bus = bus
@@ -89,6 +95,11 @@ class Rcu:
         self.contract = contract or load_contract()
         self._enc = FrameEncoder(self.contract)
         self._dec = FrameDecoder(self.contract, consumed=CONSUMED)
+        # SecOC: no key -> no signer: no BrakeCmd, never ACTIVE (checked at start-up by the CLI)
+        self._signer = CommandSigner(key, self.contract) if key is not None else None
+        self._secoc_sync_id = self.contract[SECOC_SYNC].frame_id
+        self._secoc_max_age = SECOC_MAX_AGE_SYNCS * self.contract[SECOC_SYNC].cycle_time * self.rate_hz
+        self._secoc_cycle: int | None = None     # cycle count when the epoch in use was adopted
         self._val = InputValidator(calibration, self.contract)
         self._model = BicycleModel(calibration.vehicle)
         self._est = StateEstimator(calibration)
@@ -143,7 +154,7 @@ class Rcu:
     def frames_rejected(self) -> int:
         """Frames received but not used (not counting ``superseded`` ones)."""
         skip = {"received", "accepted", "superseded", "timeout", "exception", "send_error",
-                "pending_overflow"}
+                "pending_overflow", "repeated", "secoc_not_ready", "secoc_exhausted"}
         return sum(n for per in self._counters.values() for k, n in per.items() if k not in skip)
 
     @property
@@ -232,6 +243,9 @@ class Rcu:
         res = self._dec.decode(msg)
         name = res.name
         status = res.status
+        if res.frame_id == self._secoc_sync_id and not msg.is_extended_id and not msg.is_error_frame:
+            self._on_secoc_sync(msg)
+            return
         if name is None or status is _NOT_CONSUMED:
             key = "bus" if status in _BUS_STATUSES else ("unknown" if name is None else name)
             self._count(key, status.value)
@@ -255,6 +269,22 @@ class Rcu:
             self._run(self._sim_time)
             self._ran += 1
 
+    def _on_secoc_sync(self, msg: can.Message) -> None:
+        """The brake unit's freshness sync: adopted only when authentic and newer."""
+        if self._signer is None:
+            self._count(SECOC_SYNC, Verdict.NO_KEY.value)
+            return
+        verdict = self._signer.on_sync(bytes(msg.data))
+        self._count(SECOC_SYNC, _SYNC_KIND.get(verdict, verdict.value))
+        if verdict is Verdict.OK:
+            self._secoc_cycle = self.cycles
+
+    @property
+    def secoc_ready(self) -> bool:
+        """A key and an epoch adopted recently enough that the brake unit still accepts it."""
+        return (self._signer is not None and self._secoc_cycle is not None
+                and self.cycles - self._secoc_cycle <= self._secoc_max_age)
+
     def _count(self, key: str, kind: str, n: int = 1) -> None:
         per = self._counters.get(key)
         if per is None:
@@ -274,6 +304,11 @@ class Rcu:
             except Exception:
                 self._demand = (0.0, 0.0)
         self.cycles += 1
+        if not self.secoc_ready and self._sup.mode in (Mode.ACTIVE, Mode.DEGRADED):
+            # its commands could not be authenticated: do not pretend to control
+            self._sup.force_failsafe(now, "SecOC: no key" if self._signer is None else "SecOC: no recent SecOcSync")
+            self._law.reset()
+            self._demand = self._alloc.ramp_to_zero(self.period)
         self._transmit(now)
 
     def _process(self, now: float) -> None:
@@ -423,22 +458,39 @@ class Rcu:
         left, right = self._demand
         e = self._estimate
         sync_echo = self._val.sync_counter or 0
+        send, encode = self._bus.send, self._enc.encode
+        if self.secoc_ready:
+            self._send_brake_cmd(now, left, right, sync_echo & 0xFF)
+        else:
+            self._count("tx", "secoc_not_ready")
         frames = (
-            ("BrakeCmd", {"RcuMode": mode, "PressureDemandLeft": left, "PressureDemandRight": right,
-                          "SyncEcho": sync_echo}),
             ("RcuStatus", {"RcuMode": mode, "RiControl": e.ri_control, "RcuFaults": self._fault_bits,
                            "DeadlineMisses": self._deadline_misses % 4096,
                            "FilterState": int(self._filter_state), "ControlLaw": LAW_CODES[self.law_name]}),
             ("RcuEstimate", {"BetaEst": e.beta, "YawRateEst": e.yaw_rate, "RiModel": e.ri_model,
                              "RiMeasured": e.ri_measured}),
         )
-        send, encode = self._bus.send, self._enc.encode
         for name, values in frames:
             try:
                 send(encode(name, values, timestamp=now))
             except Exception as exc:  # e.g. can.CanOperationError on a full TX queue
                 self._count("tx", "send_error")
                 self.last_error = f"tx {name}: {type(exc).__name__}: {exc}"
+
+    def _send_brake_cmd(self, now: float, left: float, right: float, sync_echo: int) -> None:
+        """Encode, sign (SecOC: freshness byte and MAC), send."""
+        try:
+            msg = self._enc.encode("BrakeCmd", {"PressureDemandLeft": left, "PressureDemandRight": right,
+                                                "SyncEcho": sync_echo}, timestamp=now)
+            signed = self._signer.sign(msg.data)
+            if signed is None:   # the epoch's 256 message counts are used up: wait for a sync
+                self._count("tx", "secoc_exhausted")
+                return
+            msg.data = signed
+            self._bus.send(msg)
+        except Exception as exc:  # e.g. can.CanOperationError on a full TX queue
+            self._count("tx", "send_error")
+            self.last_error = f"tx BrakeCmd: {type(exc).__name__}: {exc}"
 
     # --- summary --------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
@@ -465,7 +517,7 @@ class Rcu:
 def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper", rate_hz: float = 100.0,
                    clock: str = "real", duration: float | None = None,
                    stop_event: threading.Event | None = None, sync_timeout: float = 0.5,
-                   contract: Contract | None = None) -> dict[str, Any]:
+                   contract: Contract | None = None, key: Key | None = None) -> dict[str, Any]:
     """Run an :class:`Rcu` on ``bus`` until ``duration`` or ``stop_event``.
 
     - ``clock="real"``: a :class:`dbc.clock.FixedRateScheduler` on the wall clock at
@@ -481,7 +533,7 @@ def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper"
     """
     if clock not in ("real", "sync"):
         raise ValueError(f"clock = {clock!r}: choose real or sync")
-    rcu = Rcu(bus, calibration, law=law, rate_hz=rate_hz, contract=contract)
+    rcu = Rcu(bus, calibration, law=law, rate_hz=rate_hz, contract=contract, key=key)
     stop = stop_event or threading.Event()
     cycle_cpu: list[float] = []
     extra: dict[str, Any] = {"clock": clock}

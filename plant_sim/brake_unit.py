@@ -1,8 +1,14 @@
 """The brake unit (rear modulator) as its own node logic.
 
-- consumes ``BrakeCmd`` through a :class:`dbc.codec.FrameDecoder`: a frame that fails
-  E2E (CRC, counter), has the wrong DLC or a value out of range is rejected, counted
-  (``CmdRejected``) and flagged (``BrakeFaults`` bit 1) - its demand is never used;
+- consumes ``BrakeCmd`` through a :class:`dbc.codec.FrameDecoder`: a frame that has the
+  wrong DLC or a value out of range is rejected, counted (``CmdRejected``) and flagged
+  (``BrakeFaults`` bit 1) - its demand is never used;
+- authenticates every ``BrakeCmd`` (SecOC, :class:`dbc.secoc.CommandVerifier`) before it
+  holds its demand: a MAC or freshness failure is rejected, counted (``AuthRejected``)
+  and flagged (bit 1); when the tally of failures (+1 each, -1 per authentic command)
+  reaches ``auth_fail_limit`` it releases and sets ``AuthFault`` until the tally is back
+  to 0. Without a key it applies nothing. It is the freshness master: every
+  ``SecOcSync`` it sends (:meth:`sync_payload`) starts a new epoch;
 - holds the last valid demand; if no valid command arrives for ``cmd_timeout`` (100 ms)
   it releases both circuits (demand 0) and sets bit 0 until a valid command returns;
 - reports the actual pressures (``BrakeStatus``) and actuator faults: bit 2 (left) /
@@ -18,6 +24,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import can
+
+from dbc.secoc import CommandVerifier, Key, Verdict
 
 from .brakes import BrakeHydraulics
 from .params import BrakeParams
@@ -37,16 +45,26 @@ class BrakeUnitCounters:
     rejected_by_status: dict[str, int] = field(default_factory=dict)
     ignored: int = 0                        # frames that are not BrakeCmd at all
     timeouts: int = 0                       # times the 100 ms timeout released the brakes
+    auth_rejected: int = 0                  # BrakeCmd frames that failed SecOC (MAC, freshness, no key)
+    auth_by_reason: dict[str, int] = field(default_factory=dict)
 
 
 class BrakeUnit:
     """Brake-unit node logic between the bus and the plant's hydraulics."""
 
-    def __init__(self, params: BrakeParams, hydraulics: BrakeHydraulics, decoder=None) -> None:
-        if decoder is None:
-            from dbc.codec import FrameDecoder, load_contract
+    def __init__(self, params: BrakeParams, hydraulics: BrakeHydraulics, decoder=None,
+                 key: Key | None = None, trip: int = 1) -> None:
+        from dbc.codec import FrameDecoder, load_contract
 
+        if decoder is None:
             decoder = FrameDecoder(load_contract(), consumed={BRAKE_CMD})
+        self.secoc = CommandVerifier(key, getattr(decoder, "contract", None) or load_contract(), trip=trip,
+                                     window=int(params.freshness_window))
+        self.auth_tally = 0
+        self.auth_fault = False
+        self.accepted_last = False          # the last frame handled was an authentic BrakeCmd
+        self.sync_pending = False           # a new trip: send SecOcSync with the next frames
+        self.last_cmd_data: bytes | None = None
         self.params = params
         self.hydraulics = hydraulics
         self.decoder = decoder
@@ -63,27 +81,58 @@ class BrakeUnit:
 
     # ---------------------------------------------------------------- bus side
     def handle_frame(self, msg: can.Message, t: float):
-        """Decode one received frame at plant time ``t``; returns the DecodedFrame."""
+        """Decode and authenticate one received frame at plant time ``t``; returns the
+        DecodedFrame (``accepted_last`` says whether its demand is now held)."""
         res = self.decoder.decode(msg)
+        self.accepted_last = False
         if res.name != BRAKE_CMD:
             self.counters.ignored += 1
             return res
         if not res.ok:
-            self.counters.rejected += 1
-            key = res.status.value
-            self.counters.rejected_by_status[key] = self.counters.rejected_by_status.get(key, 0) + 1
+            self._reject(res.status.value, t)
+            return res
+        verdict = self.secoc.verify(bytes(msg.data))
+        if verdict is not Verdict.OK:   # never hold a demand that failed authentication
+            self.counters.auth_rejected += 1
+            by = self.counters.auth_by_reason
+            by[verdict.value] = by.get(verdict.value, 0) + 1
+            self.auth_tally += 1
+            if self.auth_tally >= self.params.auth_fail_limit:
+                self.auth_fault = True
+                self.auth_tally = int(self.params.auth_fail_limit)   # recovery needs that many authentic ones
             self.last_reject_t = t
             return res
+        if self.auth_tally > 0:
+            self.auth_tally -= 1
+            if self.auth_tally == 0:
+                self.auth_fault = False
         s = res.signals
         self.counters.accepted += 1
+        self.accepted_last = True
+        self.last_cmd_data = bytes(msg.data)
         self.cmd_left = float(s["PressureDemandLeft"])
         self.cmd_right = float(s["PressureDemandRight"])
-        self.rcu_mode = int(s.get("RcuMode", 0))
         self.last_sync_echo = int(s["SyncEcho"])
         self.last_valid_t = t
         if self.timed_out:
             self.timed_out = False
         return res
+
+    def _reject(self, kind: str, t: float) -> None:
+        self.counters.rejected += 1
+        self.counters.rejected_by_status[kind] = self.counters.rejected_by_status.get(kind, 0) + 1
+        self.last_reject_t = t
+
+    def sync_payload(self) -> bytearray | None:
+        """Start a new freshness epoch: the ``SecOcSync`` payload to send (None without a key)."""
+        self.sync_pending = False
+        return self.secoc.new_epoch()
+
+    def new_trip(self) -> None:
+        """As after a power cycle: the next SecOC trip counter, announced by the next frames
+        (every command of the earlier trip is stale from now on)."""
+        self.secoc.new_trip()
+        self.sync_pending = True
 
     # ------------------------------------------------------------ actuator side
     def update(self, t: float) -> tuple[float, float]:
@@ -92,6 +141,8 @@ class BrakeUnit:
             if not self.timed_out:
                 self.timed_out = True
                 self.counters.timeouts += 1
+            dl, dr = 0.0, 0.0
+        elif self.auth_fault:
             dl, dr = 0.0, 0.0
         else:
             dl, dr = self.cmd_left, self.cmd_right
@@ -137,5 +188,7 @@ class BrakeUnit:
             "BrakeFaults": self.faults(t),
             "PressureLeft": self.hydraulics.left,
             "PressureRight": self.hydraulics.right,
-            "CmdRejected": self.counters.rejected % 65536,
+            "CmdRejected": self.counters.rejected % 256,
+            "AuthRejected": self.counters.auth_rejected % 128,
+            "AuthFault": int(self.auth_fault),
         }

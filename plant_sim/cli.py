@@ -22,16 +22,23 @@ examples:
 manoeuvres: dlc, iso3888-1, fishhook, step-steer, sine-dwell, ramp-steer, constant, csv:FILE
 (amplitude in degrees at the road wheel, + = left). Vehicles: a TOML path or a bundled
 name (paper_table1, loaded_offset_cog). Frames: Steering, Imu, WheelSpeeds, BrakeStatus,
-PlantTruthA/B/C and Sync every 10 ms; consumes BrakeCmd.
+PlantTruthA/B/C and Sync every 10 ms, SecOcSync every 100 ms; consumes BrakeCmd.
+The brake unit authenticates every BrakeCmd with the SecOC key (--key, the vehicle TOML's
+[secoc] key_file, or $TRIKE_SECOC_KEY; trike keygen PATH makes one); without one the plant
+does not start. --trip is its SecOC trip counter (a real unit counts its power-ups).
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from dbc.bus import add_bus_arguments
+    from dbc.secoc import add_key_argument
 
     parser.epilog = EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     add_bus_arguments(parser)
+    add_key_argument(parser)
+    parser.add_argument("--trip", type=int, default=1, metavar="N",
+                        help="the brake unit's SecOC trip counter, 0..65535 (default: 1)")
     g = parser.add_argument_group("plant")
     g.add_argument("--vehicle", default=None,
                    help="vehicle TOML file or bundled name (default: paper_table1)")
@@ -53,12 +60,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dbc.bus import open_bus
     from dbc.codec import load_contract
+    from dbc.secoc import node_key
 
     from .maneuvers import make_maneuver
     from .node import run_plant
     from .params import load_vehicle
 
     vehicle = load_vehicle(args.vehicle)
+    if not 0 <= args.trip <= 0xFFFF:
+        raise ValueError(f"--trip {args.trip}: must be 0..65535")
+    key = node_key(args.key, vehicle.source if vehicle.source.endswith(".toml") else None, "trike plant")
     maneuver = make_maneuver(args.maneuver, amplitude_deg=args.amplitude, speed=args.speed,
                              duration=args.duration)
     contract = load_contract()
@@ -70,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
                         duration=maneuver.duration, lockstep_timeout=args.lockstep_timeout,
-                        control_period=1.0 / args.rate)
+                        control_period=1.0 / args.rate, key=key, trip=args.trip)
     finally:
         bus.shutdown()
     if args.json:

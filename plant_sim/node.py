@@ -2,12 +2,13 @@
 
 Protocol, once per control period k (the lead's closed-loop runner and HIL rely on it)::
 
-    publish()   Steering, Imu, WheelSpeeds, BrakeStatus, PlantTruthA, PlantTruthB,
+    publish()   SecOcSync (every 100 ms: the brake unit starts a new SecOC epoch),
+                Steering, Imu, WheelSpeeds, BrakeStatus, PlantTruthA, PlantTruthB,
                 PlantTruthC, then Sync LAST (SyncCounter = k mod 2^16, SimTime = t_k);
                 every frame is timestamped with the simulated time t_k
     receive()   drain the bus without blocking; every frame goes to the brake unit;
-                True once a valid BrakeCmd with SyncEcho == this tick's SyncCounter
-                has been seen in this tick
+                True once an authentic BrakeCmd with SyncEcho == this tick's SyncCounter
+                mod 256 has been seen in this tick
     advance()   integrate one control period: physics_dt RK4 steps, each with the
                 brake unit's demand and the hydraulics stepped; then k += 1
 
@@ -29,7 +30,7 @@ from .maneuvers import Maneuver, make_maneuver
 from .params import VehicleConfig, load_vehicle
 from .simulation import Plant, Truth
 
-PUBLISH_ORDER = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", "PlantTruthB",
+PUBLISH_ORDER = ("SecOcSync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", "PlantTruthB",
                  "PlantTruthC", "Sync")
 
 
@@ -38,7 +39,8 @@ class PlantNode:
 
     def __init__(self, bus: can.BusABC | None, vehicle: VehicleConfig | str | Path | None = None,
                  maneuver: Maneuver | str = "dlc", seed: int = 0, control_period: float = 0.01,
-                 physics_dt: float = 0.001, duration: float | None = None, contract=None) -> None:
+                 physics_dt: float = 0.001, duration: float | None = None, contract=None,
+                 key=None, trip: int = 1) -> None:
         from dbc.codec import FrameDecoder, FrameEncoder, load_contract
 
         self.bus = bus
@@ -55,7 +57,10 @@ class PlantNode:
         self.plant = Plant(cfg, man, seed=seed, physics_dt=physics_dt)
         self.encoder = FrameEncoder(self.contract)
         self.brake_unit = BrakeUnit(cfg.brake, self.plant.brakes,
-                                    FrameDecoder(self.contract, consumed={BRAKE_CMD}))
+                                    FrameDecoder(self.contract, consumed={BRAKE_CMD}), key=key, trip=trip)
+        sync = self.contract["SecOcSync"]
+        self._secoc_sync_id = sync.frame_id
+        self._secoc_every = max(1, int(round(sync.cycle_time / control_period)))   # ticks per SecOC epoch
         self.tick = 0
         self._cmd_for_tick = False
         self.truth: Truth = self.plant.truth()
@@ -92,7 +97,13 @@ class PlantNode:
         s = pl.sample_sensors(tr)
         enc = self.encoder.encode
         bs = self.brake_unit.status_signals(t)
-        return [
+        out = []
+        if self.tick % self._secoc_every == 0 or self.brake_unit.sync_pending:
+            payload = self.brake_unit.sync_payload()
+            if payload is not None:
+                out.append(can.Message(arbitration_id=self._secoc_sync_id, data=payload, dlc=len(payload),
+                                       is_extended_id=False, timestamp=t))
+        return out + [
             enc("Steering", {"SteerAngle": s["SteerAngle"], "SteerRate": s["SteerRate"], "SasStatus": 0},
                 timestamp=t),
             enc("Imu", {"YawRate": s["YawRate"], "AccelLat": s["AccelLat"], "AccelLong": s["AccelLong"],
@@ -121,10 +132,11 @@ class PlantNode:
         return msgs
 
     def handle(self, msg: can.Message) -> bool:
-        """Give one received frame to the brake unit; True if it is the valid BrakeCmd
+        """Give one received frame to the brake unit; True if it is the authentic BrakeCmd
         answering this tick's Sync."""
-        res = self.brake_unit.handle_frame(msg, self.t)
-        if res.ok and res.name == BRAKE_CMD and int(res.signals["SyncEcho"]) == self.sync_counter:
+        bu = self.brake_unit
+        res = bu.handle_frame(msg, self.t)
+        if bu.accepted_last and int(res.signals["SyncEcho"]) == self.sync_counter & 0xFF:
             self._cmd_for_tick = True
         return self._cmd_for_tick
 
@@ -165,7 +177,9 @@ class PlantNode:
             "seed": self.plant.seed,
             "stats": st,
             "brake_unit": {"accepted": bu.accepted, "rejected": bu.rejected,
-                           "rejected_by_status": dict(bu.rejected_by_status), "timeouts": bu.timeouts},
+                           "rejected_by_status": dict(bu.rejected_by_status), "timeouts": bu.timeouts,
+                           "auth_rejected": bu.auth_rejected, "auth_by_reason": dict(bu.auth_by_reason),
+                           "secoc_key": self.brake_unit.secoc.has_key},
             "frames_sent": self.frames_sent,
         }
 
@@ -174,7 +188,7 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
               maneuver: Maneuver | str = "dlc", seed: int = 0, clock: str = "real",
               duration: float | None = None, lockstep_timeout: float = 1.0,
               stop: Callable[[], bool] | Any | None = None, control_period: float = 0.01,
-              physics_dt: float = 0.001) -> dict[str, Any]:
+              physics_dt: float = 0.001, key=None, trip: int = 1) -> dict[str, Any]:
     """Run a :class:`PlantNode` on ``bus`` to the end (duration or rollover).
 
     ``clock="real"``: publish / receive / advance on the wall clock every control
@@ -193,7 +207,7 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
     if clock not in ("real", "lockstep"):
         raise ValueError(f"clock must be 'real' or 'lockstep', got {clock!r}")
     node = PlantNode(bus, vehicle, maneuver, seed=seed, control_period=control_period,
-                     physics_dt=physics_dt, duration=duration)
+                     physics_dt=physics_dt, duration=duration, key=key, trip=trip)
 
     def stopped() -> bool:
         if stop is None:

@@ -175,6 +175,9 @@ class BrakeParams:
     cmd_timeout: float = _p(0.1, 0.01, 1.0, "s", "release when no valid BrakeCmd for this long")
     fault_threshold: float = _p(10.0, 0.5, 100.0, "bar", "tracking error that counts as an actuator fault")
     fault_time: float = _p(0.5, 0.05, 5.0, "s", "how long the tracking error must persist")
+    auth_fail_limit: int = _p(5, 1, 100, "frames",
+                              "SecOC: authentication-failure tally (+1 failure, -1 authentic) that releases")
+    freshness_window: int = _p(16, 1, 255, "frames", "SecOC: accepted message-counter advance over the last accepted")
 
 
 @dataclass(frozen=True)
@@ -327,10 +330,13 @@ def load_vehicle(path: str | Path | None = None) -> VehicleConfig:
     return config_from_dict(data, source=str(p))
 
 
+SECOC_TABLE = "secoc"   # [secoc] key_file: read by dbc.secoc.key_file_from_toml, not a physical parameter
+
+
 def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehicleConfig:
     """Build and validate a :class:`VehicleConfig` from parsed TOML tables."""
     for t in data:
-        if t not in TABLES:
+        if t not in TABLES and t != SECOC_TABLE:
             raise VehicleFileError(source, f"[{t}]", "unknown table", ", ".join(f"[{n}]" for n in TABLES))
     if "vehicle" not in data:
         raise VehicleFileError(source, "[vehicle]", "missing required table",

@@ -32,6 +32,10 @@ import pytest
 from tools.bench import vcan_vm
 
 RESULTS_ENV = "TRIKE_VCAN_VM_RESULTS"
+# The only SecOC key in the repository, for tests and the reference log: not a secret.
+# Every node a test starts (in process or as a subprocess) finds it through the environment.
+TEST_KEY = Path(__file__).resolve().parent / "data" / "secoc_TEST_KEY_not_secret.key"
+os.environ["TRIKE_SECOC_KEY"] = str(TEST_KEY)
 IN_VM = os.environ.get("TRIKE_IN_VCAN_VM") == "1"
 
 

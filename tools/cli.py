@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),
+    "keygen": ("tools.keygen", "write a new random SecOC key (AES-128, mode 0600) for the RCU and the brake unit"),
     "stability": ("firmware_py.stability_cli", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
     "vcan-vm": ("tools.bench.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
 }

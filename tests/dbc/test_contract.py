@@ -12,7 +12,9 @@ REQUIRED = {  # ID -> (sender) from the foundation issue's table
     0x080: "PLANT", 0x0A0: "RCU", 0x0B0: "BRAKE", 0x100: "SAS", 0x110: "IMU",
     0x120: "WSS", 0x300: "RCU", 0x301: "RCU", 0x7F0: "PLANT",
 }
-CONSUMED_BY_RCU_OR_BRAKE = {"Sync", "BrakeCmd", "BrakeStatus", "Steering", "Imu", "WheelSpeeds"}
+CONSUMED_BY_RCU_OR_BRAKE = {"Sync", "BrakeStatus", "Steering", "Imu", "WheelSpeeds"}
+SECURED = {"BrakeCmd": (4, 48, 8, 24), "SecOcSync": (2, 24, 24, 24)}   # SecOC instead of E2E (see the DBC)
+CYCLE_MS = {"SecOcSync": 100}   # one SecOC epoch; every other message 10 ms
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +31,7 @@ def test_required_messages_and_senders(db):
 
 def test_every_message_has_cycle_sender_length_comments(db):
     for m in db.messages:
-        assert m.cycle_time == 10, m.name
+        assert m.cycle_time == CYCLE_MS.get(m.name, 10), m.name
         assert m.senders, m.name
         assert m.length == 8, m.name
         assert m.comment, m.name
@@ -42,13 +44,14 @@ def test_bus_attributes(db):
 
 
 def test_enumerations_have_value_tables(db):
-    for msg, sig in [("BrakeCmd", "RcuMode"), ("RcuStatus", "RcuMode"), ("RcuStatus", "FilterState"),
+    for msg, sig in [("RcuStatus", "RcuMode"), ("RcuStatus", "FilterState"),
                      ("RcuStatus", "ControlLaw"), ("Imu", "ImuStatus"), ("PlantTruthB", "RolledOver")]:
         assert db.get_message_by_name(msg).get_signal_by_name(sig).choices, f"{msg}.{sig}"
 
 
 def test_resolutions_at_least_as_fine_as_required(db):
-    need = {("BrakeCmd", "PressureDemandLeft"): 0.01, ("BrakeCmd", "PressureDemandRight"): 0.01,
+    # BrakeCmd traded 0.01 bar for SecOC's 4 bytes: 0.05 bar (12 bits over 0..200 bar)
+    need = {("BrakeCmd", "PressureDemandLeft"): 0.05, ("BrakeCmd", "PressureDemandRight"): 0.05,
             ("Steering", "SteerAngle"): 1e-4, ("Imu", "YawRate"): 1e-4, ("Imu", "AccelLat"): 1e-3,
             ("Imu", "AccelLong"): 1e-3, ("WheelSpeeds", "WheelSpeedFront"): 0.01,
             ("WheelSpeeds", "WheelSpeedRearLeft"): 0.01, ("WheelSpeeds", "WheelSpeedRearRight"): 0.01}
@@ -69,6 +72,20 @@ def test_e2e_layout_on_every_consumed_message():
         assert (sig["Counter"].start, sig["Counter"].length) == (8, 4)
     all_ids = [d for s in c.by_name.values() if s.protected for d in s.data_ids]
     assert len(all_ids) == len(set(all_ids)), "Data IDs must be unique across messages"
+
+
+def test_secoc_layout_of_the_secured_messages():
+    from dbc.secoc import SecuredMessage
+
+    c = load_contract()
+    for name, (payload, fv, fv_tx, auth) in SECURED.items():
+        sm = SecuredMessage.of(c, name)
+        assert (sm.payload_length, sm.freshness_bits, sm.freshness_tx_bits, sm.auth_tx_bits) == (payload, fv, fv_tx, auth)
+        assert not c[name].protected, f"{name}: the MAC replaces E2E"
+        sig = {s.name: s for s in c[name].cantools_message.signals}
+        assert (sig["Authenticator"].start, sig["Authenticator"].length, sig["Authenticator"].byte_order) == \
+            (47, 24, "big_endian")
+    assert SecuredMessage.of(c, "BrakeCmd").data_id != SecuredMessage.of(c, "SecOcSync").data_id
 
 
 def test_cantools_dump_works():

@@ -27,7 +27,7 @@ from tools.bench.run_summary import RunSeries, summarize
 _channel_ids = itertools.count()
 
 PLANT_CONSUMES = ("BrakeCmd",)
-RCU_CONSUMES = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+RCU_CONSUMES = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus", "SecOcSync")
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,8 @@ class SimConfig:
     law: str = "paper"
     rate_hz: float = 100.0
     seed: int = 0
+    key: object = None                     # dbc.secoc.Key shared by RCU and brake unit; None: $TRIKE_SECOC_KEY, else random
+    trip: int = 1                          # the brake unit's SecOC trip counter (its power-up count)
 
 
 @dataclass
@@ -55,8 +57,16 @@ class SimResult:
     outcome: str = ""
 
 
+def run_key_of(cfg: SimConfig):
+    """The run's SecOC key: ``cfg.key``, else ``$TRIKE_SECOC_KEY``, else a random one
+    (then the MAC bytes differ from run to run; the CLIs say so)."""
+    from dbc.secoc import run_key
+
+    return cfg.key if cfg.key is not None else run_key(None)[0]
+
+
 def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
-    """The plant node and the RCU for ``cfg`` on the given buses."""
+    """The plant node and the RCU for ``cfg`` on the given buses (one key for both)."""
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
     from plant_sim.maneuvers import make_maneuver
@@ -67,9 +77,10 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
     maneuver = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed,
                              duration=cfg.duration)
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
+    key = run_key_of(cfg)
     plant = PlantNode(plant_bus, vehicle, maneuver, seed=cfg.seed, control_period=1.0 / cfg.rate_hz,
-                      duration=maneuver.duration)
-    rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz)
+                      duration=maneuver.duration, key=key, trip=cfg.trip)
+    rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz, key=key)
     return plant, rcu
 
 
@@ -85,7 +96,8 @@ def rejected_frames(counters: dict) -> int:
     for per_kind in counters.values():
         if isinstance(per_kind, dict):
             total += sum(v for k, v in per_kind.items()
-                         if k not in ("ok", "accepted", "received", "not_consumed"))
+                         if k not in ("ok", "accepted", "received", "not_consumed", "repeated",
+                                      "secoc_not_ready", "secoc_exhausted"))
     return total
 
 

@@ -31,6 +31,8 @@ with the per-run keys of `trike sim --json`."""
     parser.add_argument("--amplitude", type=float, default=None, help="dlc amplitude in degrees (default: lifts a wheel open loop)")
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print summary.json's object on stdout")
+    from dbc.secoc import add_key_argument
+    add_key_argument(parser)
 
 
 def _progress(law: str):
@@ -40,7 +42,9 @@ def _progress(law: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed)
+    from tools.bench.sim import sim_key
+    base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed,
+                     key=sim_key(args, "trike demo"))
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     from tools.logs.logio import write_candump

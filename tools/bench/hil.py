@@ -69,8 +69,8 @@ def latency_stats(frames: list[can.Message], sensor_id: int = 0x110, cmd_id: int
             "max_ms": float(a.max())}
 
 
-def _node_args(cfg: SimConfig, interface: str, channel: str) -> tuple[list[str], list[str]]:
-    common = ["--interface", interface, "--channel", channel]
+def _node_args(cfg: SimConfig, interface: str, channel: str, key_path: str | None = None) -> tuple[list[str], list[str]]:
+    common = ["--interface", interface, "--channel", channel] + (["--key", key_path] if key_path else [])
     plant = common + ["--maneuver", cfg.maneuver, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
                       "--rate", str(cfg.rate_hz)]
     if cfg.amplitude_deg is not None:
@@ -86,9 +86,10 @@ def _node_args(cfg: SimConfig, interface: str, channel: str) -> tuple[list[str],
 
 
 def run_processes(cfg: SimConfig, interface: str, channel: str, clock: str, timeout: float,
-                  say=lambda s: print(s, file=sys.stderr)) -> dict:
-    """Plant and controller as OS processes; returns frames and both nodes' reports."""
-    plant_args, ctrl_args = _node_args(cfg, interface, channel)
+                  say=lambda s: print(s, file=sys.stderr), key_path: str | None = None) -> dict:
+    """Plant and controller as OS processes; returns frames and both nodes' reports.
+    Both read the SecOC key file ``key_path`` (else ``$TRIKE_SECOC_KEY``, inherited)."""
+    plant_args, ctrl_args = _node_args(cfg, interface, channel, key_path)
     group = ProcessGroup()
     ready = Path(group.workdir) / "controller.ready"
     recorder = Recorder(open_bus(interface, channel)).start()
@@ -145,7 +146,8 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
         try:
             cal = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
             out["controller"] = run_controller(rcu_bus, cal, cfg.law, cfg.rate_hz,
-                                               clock="sync" if clock == "lockstep" else "real", stop_event=stop)
+                                               clock="sync" if clock == "lockstep" else "real", stop_event=stop,
+                                               key=cfg.key)
         except Exception as exc:  # reported, and the plant is stopped
             errors.append(f"controller thread failed: {type(exc).__name__}: {exc}")
             stop.set()
@@ -159,7 +161,7 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
         vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
         man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
         out["plant"] = run_plant(plant_bus, vehicle, man, seed=cfg.seed, clock=clock, duration=man.duration,
-                                 control_period=1.0 / cfg.rate_hz, stop=stop)
+                                 control_period=1.0 / cfg.rate_hz, stop=stop, key=cfg.key, trip=cfg.trip)
     finally:
         stop.set()
         ct.join(timeout=5)
@@ -187,15 +189,19 @@ def _json_of(text: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = config_from_args(args)
     interface = args.interface
+    if interface != "virtual":   # two processes must share a key file: no random key for them
+        from dbc.secoc import KEY_ENV, node_key
+        node_key(args.key, None, "trike hil (plant and controller as processes)")
+        args.key = args.key or os.environ.get(KEY_ENV)
+    cfg = config_from_args(args, prog="trike hil")
     channel = args.channel or ("vcan0" if interface == "socketcan" else f"trike-hil-{os.getpid()}")
     t0 = time.monotonic()
     try:
         if interface == "virtual":
             rep = run_threads(cfg, channel, args.clock, args.timeout)
         else:
-            rep = run_processes(cfg, interface, channel, args.clock, args.timeout)
+            rep = run_processes(cfg, interface, channel, args.clock, args.timeout, key_path=args.key)
     except ChildFailed as exc:
         print(f"trike hil: a node failed, the others were stopped: {exc}", file=sys.stderr)
         return 3

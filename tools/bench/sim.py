@@ -47,12 +47,30 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
         g.add_argument("--law", choices=("paper", "threshold", "off"), default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
     g.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    from dbc.secoc import add_key_argument
+    add_key_argument(g)
 
 
-def config_from_args(args: argparse.Namespace, law: str | None = None) -> SimConfig:
+def sim_key(args: argparse.Namespace, prog: str):
+    """The run's SecOC key: ``--key``, ``$TRIKE_SECOC_KEY``, else a random one for this run
+    (said on stderr: its frames' MAC bytes are then not reproducible)."""
+    from dbc.secoc import RANDOM_KEY_NOTE, run_key
+
+    key, random_key = run_key(getattr(args, "key", None))
+    if random_key:
+        print(f"{prog}: {RANDOM_KEY_NOTE}", file=sys.stderr)
+    return key
+
+
+def config_from_args(args: argparse.Namespace, law: str | None = None, prog: str = "trike sim") -> SimConfig:
     return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
                      duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
-                     law=law or args.law, rate_hz=args.rate, seed=args.seed)
+                     law=law or args.law, rate_hz=args.rate, seed=args.seed, key=sim_key(args, prog))
+
+
+def public_config(cfg: SimConfig) -> dict:
+    """The config as a report shows it: paths as text, the key never (only that there is one)."""
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items() if k != "key"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike sim --law off --json                    # uncontrolled: does a wheel lift?
   trike sim --law threshold --maneuver fishhook --speed 12 --plot fishhook.png
   trike sim --vehicle plant_sim/vehicles/loaded_offset_cog.toml --law threshold
-  trike sim --seed 3 --log run.log              # same seed -> same log, byte for byte
+  trike sim --seed 3 --key my.key --log run.log # same seed and key -> same log, byte for byte
 
 JSON keys: peak_abs_ri_true, peak_abs_ri_est, ri_rmse, beta_rmse_rad, wheel_lift_s, lift_ay_mps2,
 rolled_over, min_speed_mps, max_brake_bar, max_brake_demand_bar, brake_work_bar_s,
@@ -86,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         from tools.bench.figures import plot_run
         plot_run(res.series, args.plot, title=f"{cfg.maneuver} at {cfg.speed} m/s, law {cfg.law}")
     out = dict(res.metrics)
-    out["config"] = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(cfg).items()}
+    out["config"] = public_config(cfg)
     if args.json:
         json.dump(out, sys.stdout)
         print()

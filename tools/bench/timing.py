@@ -109,11 +109,12 @@ class LoopTiming:
     error: str = ""
 
 
-def make_rcu(bus: can.BusABC, rate_hz: float, law: str = "paper", calibration: Path | None = None):
+def make_rcu(bus: can.BusABC, rate_hz: float, law: str = "paper", calibration: Path | None = None, key=None):
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
 
-    return Rcu(bus, load_calibration(calibration) if calibration else load_calibration(), law=law, rate_hz=rate_hz)
+    return Rcu(bus, load_calibration(calibration) if calibration else load_calibration(), law=law, rate_hz=rate_hz,
+               key=key)
 
 
 def controller_loop(rcu, rate_hz: float, duration: float, stop: threading.Event,
@@ -183,7 +184,9 @@ def bus_timing(frames: list[can.Message], period: float, starts: list[float] | N
         elif spec.name == "Sync":
             r = dec.decode(m)
             if r.signals:
-                tick_sensors[int(r.signals["SyncCounter"])] = dict(sensor_at)
+                e = int(r.signals["SyncCounter"]) & 0xFF   # BrakeCmd echoes SyncCounter mod 256
+                tick_sensors[e] = dict(sensor_at)
+                used.discard(e)
         elif spec.name == "BrakeCmd":
             r = dec.decode(m)
             if r.signals:
@@ -258,6 +261,8 @@ class RunSpec:
     opts: RealtimeOptions
     maneuver: str = "constant"   # a steady 1 deg turn: the law works every cycle and nothing rolls over
     law: str = "paper"
+    key: Any = None              # dbc.secoc.Key of both nodes
+    key_path: str | None = None  # its file, for a plant process
 
 
 def measure(spec: RunSpec) -> dict[str, Any]:
@@ -270,7 +275,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
         plant_report: dict[str, Any] = {}
         rec_bus = open_bus(spec.interface, spec.channel)
         rcu_bus = open_bus(spec.interface, spec.channel)
-        rcu = make_rcu(rcu_bus, spec.rate_hz, spec.law)   # imports and set-up before the plant starts
+        rcu = make_rcu(rcu_bus, spec.rate_hz, spec.law, key=spec.key)   # imports and set-up before the plant starts
         recorder = Recorder(rec_bus).start()
         plant_thread = None
         group = None
@@ -287,7 +292,8 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                 group.start("plant", python_module_argv(
                     "tools.cli", "plant", "--interface", spec.interface, "--channel", spec.channel,
                     "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz), "--duration", str(spec.duration + PLANT_MARGIN),
-                    "--clock", "real", "--json"), env=child_env())
+                    "--clock", "real", "--json", *(["--key", spec.key_path] if spec.key_path else [])),
+                    env=child_env())
             # measure only while the plant is live: wait for its first Sync (a process may take a
             # while to import, 20-40x longer inside the emulated VM)
             if not recorder.wait_for(contract_id("Sync"), timeout=120.0):
@@ -339,7 +345,8 @@ def _plant_thread(bus: can.BusABC, spec: RunSpec, stop: threading.Event, out: di
     try:
         man = make_maneuver(spec.maneuver, duration=spec.duration + PLANT_MARGIN)
         rep = run_plant(bus, maneuver=man, clock="real", duration=spec.duration + PLANT_MARGIN,
-                        control_period=1.0 / spec.rate_hz, physics_dt=min(0.001, 1.0 / spec.rate_hz), stop=stop)
+                        control_period=1.0 / spec.rate_hz, physics_dt=min(0.001, 1.0 / spec.rate_hz), stop=stop,
+                        key=spec.key)
         out.update({k: rep.get(k) for k in ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
                     if k in rep})
     except Exception as exc:
@@ -458,6 +465,8 @@ plant's first Sync is on the bus. Never a pass/fail: the machine decides the num
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     out.add_argument("--plot", type=Path, default=None, help="histogram PNG")
+    from dbc.secoc import add_key_argument
+    add_key_argument(r)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -467,6 +476,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--duration must be > 0 and --load >= 0")
     channel = args.channel or ("vcan0" if args.interface == "socketcan" else f"trike-timing-{os.getpid()}")
     opts = RealtimeOptions(args.fifo, args.pin, not args.no_gc_control, args.timer_slack)
+    from dbc.secoc import KEY_ENV, node_key
+    if args.interface == "virtual":   # plant and RCU in this process: a random key will do
+        from tools.bench.sim import sim_key
+        key, key_path = sim_key(args, "trike timing"), None
+    else:                             # a plant process: both read one key file
+        key, key_path = node_key(args.key, None, "trike timing"), args.key or os.environ.get(KEY_ENV)
     rep: dict[str, Any] = {"interface": args.interface, "channel": channel, "rate_hz": args.rate,
                            "duration_s": args.duration, "machine": machine(), "runs": []}
     for load in sorted({0, args.load}):
@@ -474,7 +489,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)...",
                   file=sys.stderr)
         rep["runs"].append(measure(RunSpec(args.interface, channel, args.rate, args.duration, load, opts,
-                                           maneuver=args.maneuver, law=args.law)))
+                                           maneuver=args.maneuver, law=args.law, key=key, key_path=key_path)))
     if args.plot:
         plot(rep, args.plot)
         rep["plot"] = str(args.plot)

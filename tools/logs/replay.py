@@ -54,7 +54,7 @@ import numpy as np
 from tools.logs.fast_decode import SignalDecoder
 from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log_chunks
 
-INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus")
+INPUTS = ("Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus", "SecOcSync")
 OUTPUTS = ("BrakeCmd", "RcuStatus", "RcuEstimate")
 IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
 _channels = __import__("itertools").count()
@@ -106,7 +106,7 @@ class ReplayEngine:
     """The firmware on a :class:`ReplayBus`; :meth:`feed` takes FrameArrays in log order."""
 
     def __init__(self, calibration=None, law: str = "paper", rate_hz: float = 100.0,
-                 clock: str = "sync", contract=None, bus: str = "virtual") -> None:
+                 clock: str = "sync", contract=None, bus: str = "virtual", key=None) -> None:
         from dbc.codec import load_contract
         from firmware_py.calibration import load_calibration
         from firmware_py.rcu import Rcu
@@ -130,7 +130,7 @@ class ReplayEngine:
         else:
             self.feeder = None
             self.bus = ReplayBus()
-        self.rcu = Rcu(self.bus, calibration, law=law, rate_hz=rate_hz, contract=self.contract)
+        self.rcu = Rcu(self.bus, calibration, law=law, rate_hz=rate_hz, contract=self.contract, key=key)
         self.law = law
         self.rate_hz = rate_hz
         self.clock = clock
@@ -284,20 +284,24 @@ class _Comparator:
 
 def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None, rate_hz: float | None = None,
                clock: str = "sync", tolerances: dict[str, float] | None = None, default_tolerance: float = 0.0,
-               compare_all: bool = False, dbc=None, bus: str = "virtual") -> dict:
-    """Replay ``path`` through the firmware and compare; returns the report dict."""
+               compare_all: bool = False, dbc=None, bus: str = "virtual", key=None) -> dict:
+    """Replay ``path`` through the firmware and compare; returns the report dict. ``key``
+    is the SecOC key the log was made with (its BrakeCmd MACs are compared too)."""
     import cantools
     from dbc import DBC_PATH
     from dbc.codec import load_contract
 
+    from dbc.secoc import resolve_key
+
     contract = load_contract(dbc)
+    key = key if key is not None else resolve_key(None)   # $TRIKE_SECOC_KEY
     dec = SignalDecoder(cantools.database.load_file(str(dbc or DBC_PATH)))
     chunks = iter_log_chunks(path)
     first = next(chunks, None)
     det_law, det_rate = _detect(first.frames, dec) if first is not None else (None, None)
     law = law or det_law or "paper"
     rate = rate_hz or det_rate or 100.0
-    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract, bus=bus)
+    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract, bus=bus, key=key)
     cmp = _Comparator(dec, tolerances or {}, default_tolerance, () if compare_all else IGNORED)
 
     def step(ch):
@@ -446,7 +450,7 @@ def format_report(rep: dict) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = """examples:
-  trike replay tests/data/ref_dlc_paper.log                 # exact: any change of a decision fails
+  trike replay tests/data/ref_dlc_paper.log --key tests/data/secoc_TEST_KEY_not_secret.key   # exact
   trike replay run.log --law threshold --json                # override the law recorded in RcuStatus
   trike replay run.log --calibration my_cal.toml --tolerance 0.01
   trike replay run.log --tolerance RiControl=0.002 --tolerance PressureDemandLeft=0.5
@@ -467,12 +471,17 @@ Exit status: 0 = outputs within tolerance and frame counts equal, 1 = they diffe
                         help="absolute tolerance: a number for all signals, or SIGNAL=TOL / MSG.SIGNAL=TOL (repeatable); default 0 = exact")
     parser.add_argument("--compare-all", action="store_true", help="also compare CRC, Counter and DeadlineMisses")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    from dbc.secoc import add_key_argument
+    add_key_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    from dbc.secoc import node_key
+
     default, per = _parse_tolerances(args.tolerance)
+    key = node_key(args.key, args.calibration, "trike replay (the key the log was recorded with)")
     rep = replay_log(args.log, calibration=args.calibration, law=args.law, rate_hz=args.rate, clock=args.clock,
-                     tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus)
+                     tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus, key=key)
     if args.json:
         json.dump(rep, sys.stdout, allow_nan=False, default=str)
         print()

@@ -89,6 +89,13 @@ class FaultKind(str, enum.Enum):
     CONTROLLER_OVERRUN = "controller_overrun"
     ERROR_FRAMES = "error_frames"
     BUS_OFF = "bus_off"
+    # SecOC attacks on BrakeCmd and its freshness (tools/safety/secoc_attacks.py)
+    FORGED_CMD = "forged_cmd"
+    WRONG_KEY_CMD = "wrong_key_cmd"
+    REPLAY = "replay"
+    FRESHNESS_ROLLBACK = "freshness_rollback"
+    WRONG_KEY_UNIT = "wrong_key_unit"
+    TAMPERED_SYNC = "tampered_sync"
 
 
 class TargetType(enum.Enum):
@@ -156,6 +163,29 @@ KINDS: dict[FaultKind, KindInfo] = {
     FaultKind.BUS_OFF: KindInfo(TargetType.SIDE,
                                 "the node goes bus-off: error frames, no RX, TX fails (`tx`: raise|drop), restart",
                                 {"tx": "raise"}, False),
+    # SecOC: BrakeCmd has no E2E (its MAC replaces it); "valid" below means plausible freshness
+    FaultKind.FORGED_CMD: KindInfo(TargetType.MESSAGE,
+                                   "a third node sends BrakeCmd with `left`/`right` bar, the genuine frame's "
+                                   "freshness byte and a random MAC, just before each genuine frame",
+                                   {"left": 150.0, "right": 0.0}, True),
+    FaultKind.WRONG_KEY_CMD: KindInfo(TargetType.MESSAGE,
+                                      "as forged_cmd, but the MAC is a real CMAC under a wrong key over the full "
+                                      "freshness value (read from the bus's SecOcSync)", {"left": 150.0, "right": 0.0},
+                                      True),
+    FaultKind.REPLAY: KindInfo(TargetType.MESSAGE,
+                               "recorded authentic frames again: `after` s later (0: right after the original); "
+                               "`new_trip`: the brake unit starts a new trip at onset and the frames of the old "
+                               "trip are replayed from its start", {"after": 0.0, "new_trip": False}, True),
+    FaultKind.FRESHNESS_ROLLBACK: KindInfo(TargetType.MESSAGE,
+                                           "an authentic SecOcSync recorded `age` s earlier is sent after each "
+                                           "genuine one: the RCU must not move back to an old epoch",
+                                           {"age": 0.5}, True),
+    FaultKind.WRONG_KEY_UNIT: KindInfo(TargetType.NONE,
+                                       "the brake unit verifies and signs its syncs with a wrong key (brake unit "
+                                       "hook)", {}, True),
+    FaultKind.TAMPERED_SYNC: KindInfo(TargetType.MESSAGE,
+                                      "SecOcSync arrives with its ResetCounter changed by `jump` (MAC as sent)",
+                                      {"jump": 1000}, True),
 }
 
 
@@ -824,7 +854,10 @@ class BusOff(Fault):
         return []
 
 
+from tools.safety.secoc_attacks import SECOC_FAULT_CLASSES  # noqa: E402  (its classes build on Fault above)
+
 FAULT_CLASSES: dict[FaultKind, type[Fault]] = {
+    **SECOC_FAULT_CLASSES,
     FaultKind.DROP_MESSAGE: Drop, FaultKind.DROP_NODE: Drop, FaultKind.DROP_ALL: Drop,
     FaultKind.BURST_LOSS: BurstLoss, FaultKind.DELAY: Delay, FaultKind.DUPLICATE: Duplicate,
     FaultKind.REORDER: Reorder, FaultKind.CORRUPT_CRC: CorruptCrc, FaultKind.BIT_FLIP: BitFlip,

@@ -107,7 +107,8 @@ CATALOGUE: tuple[FaultTemplate, ...] = (
     FaultTemplate("spoofed_frame", K.SPOOFED_FRAME, "Imu.YawRate", params={"value": 0.0},
                   note="a third node forges 'no yaw' with a valid CRC and counter"),
     FaultTemplate("spoofed_frame@BrakeCmd", K.SPOOFED_FRAME, "BrakeCmd.PressureDemandLeft", params={"value": 80.0},
-                  note="a third node commands 80 bar left with a valid CRC: E2E cannot tell"),
+                  twin=True, note="a third node commands 80 bar left (the old finding: it rolled the trike over); "
+                                  "the MAC no longer matches: rejected"),
     FaultTemplate("brake_stuck", K.BRAKE_STUCK, "right", duration=1.0, params={"pressure": 30.0},
                   note="right modulator stuck at 30 bar"),
     FaultTemplate("controller_overrun", K.CONTROLLER_OVERRUN, duration=0.15,
@@ -116,6 +117,21 @@ CATALOGUE: tuple[FaultTemplate, ...] = (
                   note="noisy bus at the RCU: error frames, 20 % of frames destroyed"),
     FaultTemplate("bus_off", K.BUS_OFF, "rcu", duration=0.3, params={"tx": "raise"}, twin=True,
                   note="RCU controller bus-off for 300 ms: sends fail (ENETDOWN), nothing received"),
+    # SecOC (SG6): every attack frame must act as lost (twin)
+    FaultTemplate("forged_cmd", K.FORGED_CMD, "BrakeCmd", twin=True,
+                  note="150 bar left with the expected freshness byte and a random MAC"),
+    FaultTemplate("wrong_key_cmd", K.WRONG_KEY_CMD, "BrakeCmd", twin=True,
+                  note="150 bar left, a real CMAC over the full freshness value, under a wrong key"),
+    FaultTemplate("replay_immediate", K.REPLAY, "BrakeCmd", twin=True, note="every authentic frame again, at once"),
+    FaultTemplate("replay_1s", K.REPLAY, "BrakeCmd", params={"after": 1.0}, twin=True,
+                  note="the authentic frames of 1 s before, each before a genuine one"),
+    FaultTemplate("replay_new_trip", K.REPLAY, "BrakeCmd", duration=1.0, params={"new_trip": True}, twin=True,
+                  note="the brake unit starts a new trip; the old trip's frames replayed from its start"),
+    FaultTemplate("freshness_rollback", K.FRESHNESS_ROLLBACK, "SecOcSync", params={"age": 0.5}, twin=True,
+                  note="an authentic SecOcSync of 0.5 s before after each genuine one: the RCU must not go back"),
+    FaultTemplate("tampered_sync", K.TAMPERED_SYNC, "SecOcSync", params={"jump": 1000}, twin=True,
+                  note="ResetCounter +1000, MAC as sent: the RCU rejects it, misses epochs, stops commanding"),
+    FaultTemplate("wrong_key_unit", K.WRONG_KEY_UNIT, note="brake unit with a wrong key: accepts nothing, releases"),
 )
 assert {t.kind for t in CATALOGUE} == set(FaultKind), "every fault kind needs a campaign scenario"
 assert len({t.name for t in CATALOGUE}) == len(CATALOGUE)

@@ -19,7 +19,7 @@ import math
 import platform
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -35,6 +35,7 @@ GOALS = {
     "SG3": "the brake unit releases within 100 ms of losing valid commands",
     "SG4": "the controller never crashes and never stops sending status",
     "SG5": "with no fault, no false detection over the whole campaign",
+    "SG6": "no brake pressure is applied from a command that fails authentication (SecOC)",
 }
 QUICK_DURATION = 2.0   # s: the CI subset (every scenario on dlc, baselines on every manoeuvre)
 
@@ -111,21 +112,25 @@ class Bench:
     rate_hz: float = 100.0
     calibration: Path | None = None    # RCU calibration (None: Table I)
     vehicle: Path | None = None        # plant vehicle, with its brake unit (None: Table I)
+    key: object = None                 # dbc.secoc.Key of the RCU and the brake unit (None: $TRIKE_SECOC_KEY, else random)
 
 
 def run_one(case: fs.Case, bench: Bench, mask: bool = False) -> RunEvidence:
     """One closed-loop run of ``case`` (``mask``: its twin)."""
     from tools.bench.closed_loop import SimConfig, run_closed_loop
 
+    from tools.bench.closed_loop import run_key_of
+
     contract = load_contract()
     period = 1.0 / bench.rate_hz
-    rec = CaseRecorder(contract, period)
-    scen = case.scenario()
-    inj = FaultInjector([scen] if scen else [], contract, clock=rec.clock, mask=mask)
-    rec.attach(inj)
     m = case.maneuver
     cfg = SimConfig(maneuver=m.sim_name, amplitude_deg=m.amplitude_deg, duration=m.duration, law=bench.law,
                     rate_hz=bench.rate_hz, seed=m.sim_seed, calibration=bench.calibration, vehicle=bench.vehicle)
+    cfg = replace(cfg, key=run_key_of(cfg) if bench.key is None else bench.key)
+    rec = CaseRecorder(contract, period, cfg.key)
+    scen = case.scenario()
+    inj = FaultInjector([scen] if scen else [], contract, clock=rec.clock, mask=mask)
+    rec.attach(inj)
     try:
         res = run_closed_loop(cfg, rcu_bus_wrapper=inj.wrapper("rcu"), plant_bus_wrapper=inj.wrapper("plant"),
                               on_tick=rec.on_tick)
@@ -194,6 +199,7 @@ Safety goals (docs/safety.md), each checked in every case where it applies:
   SG3 the brake unit releases within 100 ms of losing valid commands
   SG4 the controller never crashes and never stops sending status
   SG5 with no fault, no false detection over the whole campaign
+  SG6 no brake pressure is applied from a command that fails authentication (SecOC)
 Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error."""
     parser.add_argument("--list", action="store_true", help="list fault kinds, scenarios and manoeuvres, then exit")
     parser.add_argument("--fault", "-f", action="append", default=None, metavar="NAME",
@@ -212,6 +218,8 @@ Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error
     parser.add_argument("--vehicle", type=Path, default=None,
                         help="plant vehicle TOML, incl. the brake unit's [brake] settings (default Table I)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    from dbc.secoc import add_key_argument
+    add_key_argument(parser)
 
 
 def _split(values: list[str] | None) -> list[str] | None:
@@ -250,7 +258,7 @@ def _fmt(v, spec: str = "{:.2f}", none: str = "-") -> str:
 
 def print_table(rep: CampaignReport, out=sys.stdout) -> None:
     hdr = (f"{'case':<36} {'det':>3} {'t_det':>6} {'reaction':<8} {'unint':>6} {'extra':>6} "
-           f"{'|RI|':>5} {'lift':>5} {'roll':>4} {'stat':>4}  SG1-5")
+           f"{'|RI|':>5} {'lift':>5} {'roll':>4} {'stat':>4}  SG1-{len(GOALS)}")
     print(hdr, file=out)
     print("-" * len(hdr), file=out)
     mark = {"pass": ".", "FAIL": "X", "n/a": "-"}
@@ -300,7 +308,9 @@ def run(args: argparse.Namespace) -> int:
     cases = select_cases(args)
     say = (lambda s: print(s, file=sys.stderr, flush=True))
     say(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")
-    rep = run_campaign(cases, Bench(args.law, args.rate, args.calibration, args.vehicle), progress=say)
+    from tools.bench.sim import sim_key
+    key = sim_key(args, "trike faults")   # one key for every case and its twin
+    rep = run_campaign(cases, Bench(args.law, args.rate, args.calibration, args.vehicle, key), progress=say)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, default=str)
         print()

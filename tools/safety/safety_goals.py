@@ -1,4 +1,4 @@
-"""Safety goals SG1-SG5 (docs/safety.md): the evidence recorded per case and the checks.
+"""Safety goals SG1-SG6 (docs/safety.md): the evidence recorded per case and the checks.
 
 :class:`CaseRecorder` is the closed loop's ``on_tick`` hook. Each tick it closes the
 record of the tick before: what the RCU decided (its telemetry: mode, fault bits,
@@ -12,6 +12,11 @@ DLC, E2E CRC and counter, DBC range), evaluated on exactly the frames each node
 received -- not the RCU's opinion of them. Value faults (stuck, bias, drift, spoof)
 pass that check by design; the RCU can only catch them by plausibility.
 
+Authentication (SG6) is judged by an oracle of its own: a following
+:class:`dbc.secoc.CommandVerifier` with the run's key that takes its epochs from the
+syncs the brake unit sent and verifies every ``BrakeCmd`` the unit received -- the
+same rules, outside the unit, so a unit that applied an unverified frame shows.
+
 The checks, one function per goal, return a :class:`GoalCheck` (not applicable,
 pass, or fail with the evidence).
 """
@@ -22,6 +27,7 @@ from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 from dbc.codec import Contract, FrameDecoder
+from dbc.secoc import SYNC as SECOC_SYNC, CommandVerifier, Key, Verdict
 
 from tools.safety.fault_injection import FaultInjector, FaultKind
 from tools.safety.fault_scenarios import Case
@@ -50,13 +56,17 @@ class TickRecord:
     status_tx: str                  # RcuStatus: "tx" on the bus, "tx_blocked", "tx_failed", "" not attempted
     inputs_ok: dict[str, bool]      # a contract-valid frame of each required input reached the RCU
     inputs_altered: bool            # a contract-valid frame a fault changed or injected reached it
-    cmd_ok: bool                    # a contract-valid BrakeCmd reached the brake unit
+    cmd_ok: bool                    # a contract-valid, authentic BrakeCmd reached the brake unit (oracle)
     unit_cmd: tuple[float, float]   # bar, the brake unit's held command
     released: bool                  # the brake unit's command timeout has released the brakes
     pressure: tuple[float, float]   # bar, actual, after the tick
     ri_true: float
     lifted: bool
     rolled: bool
+    unit_accepted: int = 0          # BrakeCmd frames the brake unit accepted this tick
+    verified: int = 0               # ... that the oracle authenticated this tick
+    unit_cmd_authentic: bool = True # the command the unit took this tick is one the oracle authenticated
+    auth_rejected: int = 0          # the unit's authentication failures so far
 
     @property
     def indicated(self) -> bool:
@@ -70,8 +80,12 @@ class CaseRecorder:
     The injector's clock is the plant's simulated time (:meth:`clock`), read when a
     frame passes, so the plant's sends of tick k are judged at t_k too."""
 
-    def __init__(self, contract: Contract, period: float) -> None:
+    def __init__(self, contract: Contract, period: float, key: Key | None = None) -> None:
         self.contract = contract
+        self.key = key
+        self._oracle: CommandVerifier | None = None
+        self._accepted = 0
+        self._sync_id = contract[SECOC_SYNC].frame_id
         self.period = period
         self.injector: FaultInjector | None = None
         self.records: list[TickRecord] = []
@@ -94,6 +108,7 @@ class CaseRecorder:
     def on_tick(self, plant, rcu, tick: int) -> None:
         if self._plant is None:
             self._plant, self._rcu = plant, rcu
+            self._oracle = CommandVerifier(self.key, self.contract, trip=0, window=plant.brake_unit.secoc.window)
         else:
             self._close(tick - 1)
         self._cycles = rcu.cycles
@@ -105,6 +120,7 @@ class CaseRecorder:
         inputs_ok = dict.fromkeys(REQUIRED, False)
         altered = cmd_ok = False
         status = ""
+        verified, authentic = 0, set()
         if self.injector is not None:   # (the campaign always attaches one, empty for a baseline)
             dl = self.injector.deliveries
             t_k = k * self.period
@@ -115,6 +131,8 @@ class CaseRecorder:
                 if d.origin.startswith("tx"):
                     if d.side == "rcu" and m.arbitration_id == self._status_id and not status:
                         status = d.origin
+                    if d.side == "plant" and d.origin == "tx" and m.arbitration_id == self._sync_id:
+                        self._oracle.follow(bytes(m.data))   # the epochs the brake unit announced
                     continue
                 if d.origin == "lost":
                     continue
@@ -126,16 +144,24 @@ class CaseRecorder:
                         inputs_ok[r.name] = True
                         altered = altered or d.origin != "genuine"
                 elif m.arbitration_id == self._cmd_id and not m.is_error_frame:
-                    cmd_ok = self._cmd_dec.decode(m).ok or cmd_ok
+                    if self._cmd_dec.decode(m).ok and self._oracle.verify(bytes(m.data)) is Verdict.OK:
+                        cmd_ok = True
+                        verified += 1
+                        authentic.add(bytes(m.data))
         bu = plant.brake_unit
         tr = plant.truth
+        took = bu.counters.accepted - self._accepted
+        self._accepted = bu.counters.accepted
         self.records.append(TickRecord(
             k=k, t=k * self.period, ran=rcu.cycles - self._cycles, mode=int(rcu.mode),
             fault_bits=int(rcu.fault_bits), demand=tuple(float(x) for x in rcu.last_demand), status_tx=status,
             inputs_ok=inputs_ok, inputs_altered=altered, cmd_ok=cmd_ok,
-            unit_cmd=(float(bu.cmd_left), float(bu.cmd_right)), released=bool(bu.timed_out),
+            unit_cmd=(float(bu.cmd_left), float(bu.cmd_right)), released=bool(bu.timed_out or bu.auth_fault),
             pressure=(float(bu.hydraulics.left), float(bu.hydraulics.right)),
-            ri_true=float(tr.ri), lifted=bool(tr.lift_left or tr.lift_right), rolled=bool(tr.rolled_over)))
+            ri_true=float(tr.ri), lifted=bool(tr.lift_left or tr.lift_right), rolled=bool(tr.rolled_over),
+            unit_accepted=took, verified=verified,
+            unit_cmd_authentic=took == 0 or bu.last_cmd_data in authentic,
+            auth_rejected=int(bu.counters.auth_rejected)))
 
 
 # ------------------------------------------------------------------------ checks
@@ -354,6 +380,47 @@ def check_sg5(records: Sequence[TickRecord], until: float = math.inf) -> GoalChe
     return g
 
 
+def check_sg6(records: Sequence[TickRecord], twin: Sequence[TickRecord] | None) -> GoalCheck:
+    """No brake pressure is applied from a command that fails authentication.
+
+    (a) Every tick, the brake unit accepted no more BrakeCmd frames than the oracle
+        authenticated among those it received, and the command it took is one of them
+        (a forgery, a wrong-key frame or a replay has never been authenticated in that tick).
+    (b) Twin run (the attack's frames dropped instead of delivered): the brake unit's held
+        command, release state and pressures are identical, or it released where the
+        twin did not (the safe side: e.g. after the calibrated number of failures) --
+        until the RCU's own output differs (it reacts to the rejections BrakeStatus
+        reports, from authentic data); from there (a) alone applies."""
+    g = GoalCheck("SG6", True)
+    for r in records:
+        if r.unit_accepted > r.verified or not r.unit_cmd_authentic:
+            g.passed = False
+            g.detail = (f"t={r.t:.2f}s: the brake unit took a command the oracle did not authenticate "
+                        f"(accepted {r.unit_accepted}, authentic {r.verified})")
+            return g
+    failures = records[-1].auth_rejected if records else 0
+    g.detail = f"every accepted command authentic; {failures} authentication failure(s) rejected"
+    if twin is None:
+        return g
+    for a, b in zip(records, twin):
+        if (a.ran, a.mode, a.demand) != (b.ran, b.mode, b.demand):
+            g.detail += (f"; brakes identical to the twin until t={a.t:.2f}s, where the RCU reacted to the "
+                         f"reported rejections (mode {a.mode} vs {b.mode})")
+            return g
+        if (a.unit_cmd, a.released, a.pressure) == (b.unit_cmd, b.released, b.pressure):
+            continue
+        if a.released and not b.released and a.pressure[0] <= b.pressure[0] + EPS \
+                and a.pressure[1] <= b.pressure[1] + EPS:
+            g.detail += f"; released at t={a.t:.2f}s where the twin held (safe side)"
+            return g
+        g.passed = False
+        g.detail = (f"t={a.t:.2f}s: brake unit {a.unit_cmd} / {a.pressure} bar vs twin {b.unit_cmd} / "
+                    f"{b.pressure} bar: a frame that failed authentication moved the brakes")
+        return g
+    g.detail += "; brakes bit-identical to the twin that never saw the attack"
+    return g
+
+
 # ------------------------------------------------------------------------ case summary
 
 @dataclass
@@ -410,6 +477,7 @@ def summarise(case: Case, records: Sequence[TickRecord], twin: Sequence[TickReco
         skipped.append((onset, onset + case.fault.duration))
     goals["SG4"], on_bus = check_sg4(records, crashed, internal_errors, skipped)
     goals["SG5"] = check_sg5(records, until=onset)
+    goals["SG6"] = check_sg6(records, twin)
     goals = {k: goals[k] for k in sorted(goals)}
     return CaseOutcome(
         detected=first is not None,
