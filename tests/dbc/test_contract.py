@@ -101,12 +101,14 @@ def test_consumed_and_sent_lists_come_from_the_dbc_receivers_and_senders():
     rx = {m.name for m in db.messages if any(RCU_NODE in s.receivers for s in m.signals)}
     tx = {m.name for m in db.messages if RCU_NODE in m.senders}
     assert set(c.consumed_by(RCU_NODE)) == rx - tx and set(c.sent_by(RCU_NODE)) == tx
-    assert set(c.consumed_by(RCU_NODE)) == {"Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus"}
+    assert set(c.consumed_by(RCU_NODE)) == {"Sync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus", "SecOcSync"}
     assert c.consumed_by(*PLANT_NODES) == ("BrakeCmd",)     # what the plant process takes from the RCU
     # the firmware's and the tools' lists are the contract's
     from firmware_py.input_validation import CONSUMED, REQUIRED
     from tools.logs.replay import INPUTS, OUTPUTS
-    assert CONSUMED == INPUTS == c.consumed_by(RCU_NODE) and OUTPUTS == c.sent_by(RCU_NODE)
+    # SecOcSync goes to the RCU's SecOC signer, not to input validation
+    assert INPUTS == c.consumed_by(RCU_NODE) and OUTPUTS == c.sent_by(RCU_NODE)
+    assert CONSUMED == tuple(n for n in INPUTS if n != "SecOcSync")
     assert set(REQUIRED) == set(CONSUMED) - {"Sync"}
 
 

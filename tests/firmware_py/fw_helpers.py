@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import can
 
 from dbc.codec import FrameDecoder, FrameEncoder, load_contract
+from dbc.secoc import CommandVerifier, Verdict, resolve_key
 from firmware_py.bicycle_model import BicycleModel
 from firmware_py.calibration import Calibration, load_calibration
 from firmware_py.rcu import Rcu
@@ -18,6 +19,12 @@ from firmware_py.rcu import Rcu
 CONTRACT = load_contract()
 _ids = itertools.count()
 RCU_OUT = ("BrakeCmd", "RcuStatus", "RcuEstimate")
+
+
+def secoc_sync(unit: CommandVerifier, t: float = 0.0) -> can.Message:
+    """The brake unit's next SecOcSync (a new SecOC epoch), as a frame."""
+    return can.Message(arbitration_id=CONTRACT["SecOcSync"].frame_id, data=unit.new_epoch(), is_extended_id=False,
+                       timestamp=t)
 
 
 def unique_channel(prefix: str = "fwtest") -> str:
@@ -52,7 +59,10 @@ class Bench:
     def __init__(self, law: str = "paper", cal: Calibration | None = None, rate_hz: float = 100.0) -> None:
         self.cal = cal or load_calibration()
         self.rcu_bus, self.node = virtual_pair()
-        self.rcu = Rcu(self.rcu_bus, self.cal, law=law, rate_hz=rate_hz, contract=CONTRACT)
+        self.key = resolve_key(None)          # the test key (tests/conftest.py)
+        self.unit = CommandVerifier(self.key, CONTRACT)   # the brake unit's SecOC side: syncs, verification
+        self.sync_every = max(1, round(CONTRACT["SecOcSync"].cycle_time * rate_hz))
+        self.rcu = Rcu(self.rcu_bus, self.cal, law=law, rate_hz=rate_hz, contract=CONTRACT, key=self.key)
         self.enc = FrameEncoder(CONTRACT)
         self.dec = FrameDecoder(CONTRACT, consumed=set(RCU_OUT))
         self.model = BicycleModel(self.cal.vehicle)
@@ -90,8 +100,12 @@ class Bench:
 
     def step(self, extra: list[can.Message] | None = None) -> dict:
         """Publish the scene (minus ``drop``), any ``extra`` frames, then Sync(k);
-        run the RCU's lock-step service; return its decoded outputs."""
+        run the RCU's lock-step service; return its decoded outputs (every BrakeCmd
+        verified as the brake unit would)."""
         t = self.k * self.period
+        if "SecOcSync" not in self.drop and self.k % self.sync_every == 0:
+            self.node.send(can.Message(arbitration_id=CONTRACT["SecOcSync"].frame_id, data=self.unit.new_epoch(),
+                                       is_extended_id=False, timestamp=t))
         for name, vals in self.frames():
             if name not in self.drop:
                 self.node.send(self.enc.encode(name, vals, timestamp=t))
@@ -104,6 +118,8 @@ class Bench:
         while (m := self.node.recv(timeout=0)) is not None:
             r = self.dec.decode(m)
             assert r.ok, r.detail
+            if r.name == "BrakeCmd":
+                assert self.unit.verify(bytes(m.data)) is Verdict.OK, "the RCU's BrakeCmd does not authenticate"
             out[r.name] = r.signals
         self.outputs.append(out)
         self.k += 1

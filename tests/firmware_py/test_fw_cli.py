@@ -10,9 +10,11 @@ from dbc.codec import FrameDecoder, FrameEncoder
 from firmware_py import cli
 from firmware_py.calibration import load_calibration
 from firmware_py.rcu import run_controller
-from fw_helpers import CONTRACT, unique_channel, virtual_pair
+from dbc.secoc import CommandVerifier, resolve_key
+from fw_helpers import CONTRACT, secoc_sync, unique_channel, virtual_pair
 
 CAL = load_calibration()
+KEY = resolve_key(None)   # the test key (tests/conftest.py)
 
 
 def _count_status(bus):
@@ -42,11 +44,15 @@ def test_sync_clock_runs_one_cycle_per_sync_and_stops_at_sim_duration():
     enc = FrameEncoder(CONTRACT)
     stop = threading.Event()
 
+    unit = CommandVerifier(KEY, CONTRACT)
+
     def plant():
         for k in range(200):
             if stop.is_set():
                 return
             t = 5.0 + k * 0.01
+            if k % 10 == 0:
+                node.send(secoc_sync(unit, t))
             for name, vals in (("Steering", {}), ("Imu", {}), ("WheelSpeeds", {"WheelSpeedFront": 10.0,
                                "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}), ("BrakeStatus", {})):
                 node.send(enc.encode(name, vals))
@@ -56,7 +62,7 @@ def test_sync_clock_runs_one_cycle_per_sync_and_stops_at_sim_duration():
     th = threading.Thread(target=plant, daemon=True)
     th.start()
     try:
-        out = run_controller(rcu_bus, CAL, law="threshold", clock="sync", duration=0.3, stop_event=None)
+        out = run_controller(rcu_bus, CAL, law="threshold", clock="sync", duration=0.3, stop_event=None, key=KEY)
         assert out["cycles"] == 31 and out["mode"] == "ACTIVE", out["transitions"]
         assert out["fault_bits"] == 0
     finally:
@@ -74,8 +80,12 @@ def test_sync_clock_has_no_wall_clock_decision_a_slow_plant_changes_nothing():
     enc = FrameEncoder(CONTRACT)
     idle: list[float] = []
 
+    unit = CommandVerifier(KEY, CONTRACT)
+
     def plant():
         for k in range(11):
+            if k % 10 == 0:
+                node.send(secoc_sync(unit, k * 0.01))
             for name, vals in (("Steering", {}), ("Imu", {}), ("WheelSpeeds", {"WheelSpeedFront": 10.0,
                                "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}), ("BrakeStatus", {})):
                 node.send(enc.encode(name, vals))
@@ -85,7 +95,8 @@ def test_sync_clock_has_no_wall_clock_decision_a_slow_plant_changes_nothing():
     th = threading.Thread(target=plant, daemon=True)
     th.start()
     try:
-        out = run_controller(rcu_bus, CAL, law="threshold", clock="sync", duration=0.1, on_idle=idle.append)
+        out = run_controller(rcu_bus, CAL, law="threshold", clock="sync", duration=0.1, on_idle=idle.append,
+                             key=KEY)
         th.join(5)
         assert out["cycles"] == 11 and _count_status(node) == 11
         assert out["fault_bits"] == 0 and out["mode"] == "ACTIVE", out["transitions"]
@@ -122,6 +133,16 @@ def test_cli_rejects_bad_rate_and_calibration(tmp_path):
     bad.write_text('base = "paper_table1.toml"\n[actuator]\npressure_max_bar = 500.0\n')
     with pytest.raises(ValueError, match="actuator.pressure_max_bar"):
         cli.run(p.parse_args(["-i", "virtual", "-c", unique_channel(), "--calibration", str(bad)]))
+
+
+def test_cli_controller_without_a_key_does_not_start(monkeypatch, tmp_path):
+    monkeypatch.delenv("TRIKE_SECOC_KEY")
+    p = argparse.ArgumentParser()
+    cli.add_arguments(p)
+    with pytest.raises(ValueError, match="no SecOC key"):
+        cli.run(p.parse_args(["-i", "virtual", "-c", unique_channel(), "--duration", "0.1"]))
+    with pytest.raises(ValueError, match="not found"):
+        cli.run(p.parse_args(["-i", "virtual", "-c", unique_channel(), "--key", str(tmp_path / "none.key")]))
 
 
 def test_help_has_examples():

@@ -18,7 +18,7 @@ from firmware_py.calibration import load_calibration
 from firmware_py.input_validation import CONSUMED
 from firmware_py.state_estimator import StateEstimator
 
-from .fw_helpers import CONTRACT, Bench
+from .fw_helpers import CONTRACT, Bench, secoc_sync
 
 CAL = load_calibration()
 MODEL = BicycleModel(CAL.vehicle)
@@ -55,7 +55,7 @@ def test_rcu_on_the_fast_codec_sends_what_it_sends_on_cantools():
                                     "WheelSpeedRearRight": v},
                     "BrakeStatus": dict(zip(("PressureLeft", "PressureRight"), ref.last_demand)),
                     "Sync": {"SyncCounter": k, "SimTime": t}}
-            msgs = []
+            msgs = [secoc_sync(benches[0].unit, t)] if k % 10 == 0 else []   # the brake unit's epochs
             for name, vv in vals.items():
                 if rnd.random() < 0.03:
                     continue                                   # lost frame

@@ -33,7 +33,7 @@ def test_active_paper_law_brakes_right_in_left_turn():
         expect = pressure_for_yaw_rate(b.cal, b.scene.yaw_rate)
         assert cmd["PressureDemandLeft"] == 0
         assert cmd["PressureDemandRight"] == pytest.approx(expect, abs=1.0)
-        assert cmd["SyncEcho"] == b.k - 1 and cmd["RcuMode"] == Mode.ACTIVE
+        assert cmd["SyncEcho"] == (b.k - 1) % 256 and out["RcuStatus"]["RcuMode"] == Mode.ACTIVE
         st = out["RcuStatus"]
         assert st["FilterState"] == FilterState.RUNNING and st["ControlLaw"] == 1 and st["RcuFaults"] == 0
         ri = -b.rcu.estimate.ri_measured
@@ -133,8 +133,12 @@ def test_real_mode_cycle_and_frames_ages_by_cycle_time():
     rcu_bus, node = virtual_pair()
     try:
         from firmware_py.calibration import load_calibration
-        rcu = Rcu(rcu_bus, load_calibration(), law="threshold", rate_hz=100.0, contract=CONTRACT)
+        from dbc.secoc import CommandVerifier, resolve_key
+        key = resolve_key(None)
+        rcu = Rcu(rcu_bus, load_calibration(), law="threshold", rate_hz=100.0, contract=CONTRACT, key=key)
         enc = FrameEncoder(CONTRACT)
+        node.send(can.Message(arbitration_id=CONTRACT["SecOcSync"].frame_id, is_extended_id=False,
+                              data=CommandVerifier(key, CONTRACT).new_epoch()))
         for k in range(10):
             for name, vals in Bench.frames(_FakeBench(rcu)):
                 # hardware timestamps are nonsense: ages use the cycle's now
@@ -183,7 +187,8 @@ def test_bus_send_error_counted_not_raised():
     from firmware_py.calibration import load_calibration
     rcu = Rcu(Broken(), load_calibration())
     rcu.cycle(0.0)
-    assert rcu.counters["tx"]["send_error"] == 3
+    # RcuStatus, RcuEstimate; no BrakeCmd without a key (nothing could verify it)
+    assert rcu.counters["tx"]["send_error"] == 2 and rcu.counters["tx"]["secoc_not_ready"] == 1
 
 
 def test_actuator_fault_failsafe_and_cmd_problem_degraded():

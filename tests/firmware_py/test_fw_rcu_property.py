@@ -6,6 +6,7 @@ import math
 import can
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from dbc.secoc import CommandVerifier, resolve_key
 from dbc.codec import FrameEncoder
 from firmware_py.calibration import load_calibration
 from firmware_py.rcu import Rcu
@@ -72,7 +73,9 @@ def build(enc, item, t):
 def test_random_frames_never_raise_nor_brake_on_invalid_data(law, n_clean, cycles):
     rcu_bus, node = virtual_pair()
     try:
-        rcu = Rcu(rcu_bus, CAL, law=law, contract=CONTRACT)
+        key = resolve_key(None)
+        unit = CommandVerifier(key, CONTRACT)   # the brake unit's syncs, every 10 cycles
+        rcu = Rcu(rcu_bus, CAL, law=law, contract=CONTRACT, key=key)
         enc = FrameEncoder(CONTRACT)
         prev = (0.0, 0.0)
         clean = [([True] * 5, [], False)] * n_clean
@@ -84,6 +87,9 @@ def test_random_frames_never_raise_nor_brake_on_invalid_data(law, n_clean, cycle
                      for n, on in zip(SCENE, send) if on]
             if send[4]:
                 scene.append(enc.encode("Sync", {"SyncCounter": k, "SimTime": t}))
+            if k % 10 == 0:
+                scene.insert(0, can.Message(arbitration_id=CONTRACT["SecOcSync"].frame_id, is_extended_id=False,
+                                            data=unit.new_epoch(), timestamp=t))
             junk_msgs = [build(enc, item, t) for item in extra]
             for m in (junk_msgs + scene if junk_first else scene + junk_msgs):
                 node.send(m)
@@ -113,7 +119,7 @@ def test_random_frames_never_raise_nor_brake_on_invalid_data(law, n_clean, cycle
 def test_pure_garbage_never_brakes(frames):
     rcu_bus, node = virtual_pair()
     try:
-        rcu = Rcu(rcu_bus, CAL, law="paper", contract=CONTRACT)
+        rcu = Rcu(rcu_bus, CAL, law="paper", contract=CONTRACT, key=resolve_key(None))
         for i, (fid, dlc, data) in enumerate(frames):
             node.send(can.Message(arbitration_id=fid, dlc=dlc, data=data[:dlc], is_extended_id=False))
             if i % 10 == 9:

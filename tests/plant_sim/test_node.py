@@ -1,5 +1,5 @@
 """The plant as a CAN node: publish order, lock-step protocol, determinism, the brake
-unit's E2E rejection and its 100 ms command timeout."""
+unit's SecOC rejection and its 100 ms command timeout."""
 import itertools
 import threading
 import time
@@ -9,12 +9,31 @@ import pytest
 
 from dbc.bus import open_bus
 from dbc.codec import FrameDecoder, FrameEncoder, load_contract
+from dbc.secoc import CommandSigner, resolve_key
 from plant_sim.brake_unit import FAULT_CMD_REJECTED, FAULT_CMD_TIMEOUT
 from plant_sim.maneuvers import make_maneuver
 from plant_sim.node import PUBLISH_ORDER, LockstepStalled, PlantNode, run_plant
 
 C = load_contract()
+KEY = resolve_key(None)   # the test key (tests/conftest.py)
 _ch = itertools.count()
+SECOC_SYNC_ID = C["SecOcSync"].frame_id
+
+
+class Signer:
+    """The RCU's SecOC side for a fake RCU: follows the plant's SecOcSync, signs BrakeCmd."""
+
+    def __init__(self):
+        self.enc, self.secoc = FrameEncoder(C), CommandSigner(KEY, C)
+
+    def see(self, m):
+        if m.arbitration_id == SECOC_SYNC_ID:
+            self.secoc.on_sync(bytes(m.data))
+
+    def cmd(self, timestamp=0.0, **values):
+        m = self.enc.encode("BrakeCmd", values, timestamp=timestamp)
+        m.data = self.secoc.sign(m.data)
+        return m
 
 
 @pytest.fixture
@@ -33,7 +52,7 @@ class FakeRcu:
 
     def __init__(self, bus, left=0.0, right=0.0):
         self.bus, self.left, self.right = bus, left, right
-        self.enc = FrameEncoder(C)
+        self.signer = Signer()
         self.dec = FrameDecoder(C)   # consumes everything: checks every frame the plant sends
         self.seen = []
         self.status = []
@@ -42,12 +61,12 @@ class FakeRcu:
         while (m := self.bus.recv(timeout=0)) is not None:
             r = self.dec.decode(m)
             self.seen.append(r)
+            self.signer.see(m)
             if r.name == "BrakeStatus" and r.ok:
                 self.status.append(r.signals)
             if r.name == "Sync" and r.ok and not silent:
-                cmd = self.enc.encode("BrakeCmd", {"PressureDemandLeft": self.left, "PressureDemandRight": self.right,
-                                                   "SyncEcho": r.signals["SyncCounter"], "RcuMode": 2},
-                                      timestamp=m.timestamp)
+                cmd = self.signer.cmd(m.timestamp, PressureDemandLeft=self.left, PressureDemandRight=self.right,
+                                      SyncEcho=int(r.signals["SyncCounter"]) % 256)
                 if corrupt:
                     data = bytearray(cmd.data)
                     data[3] ^= 0x10
@@ -58,7 +77,7 @@ class FakeRcu:
 
 def test_publish_order_sync_last_timestamps_are_sim_time(buses):
     pb, rb = buses
-    node = PlantNode(pb, None, make_maneuver("dlc"), seed=0)
+    node = PlantNode(pb, None, make_maneuver("dlc"), seed=0, key=KEY)
     rcu = FakeRcu(rb)
     for _ in range(3):
         node.publish()
@@ -66,28 +85,44 @@ def test_publish_order_sync_last_timestamps_are_sim_time(buses):
         assert node.receive() is True
         node.advance()
     names = [r.name for r in rcu.seen]
-    assert names[:8] == list(PUBLISH_ORDER)
+    assert names[:9] == list(PUBLISH_ORDER)          # SecOcSync at tick 0, then every 100 ms
     assert all(r.ok for r in rcu.seen)
     syncs = [r for r in rcu.seen if r.name == "Sync"]
     assert [s.signals["SyncCounter"] for s in syncs] == [0, 1, 2]
     assert [s.signals["SimTime"] for s in syncs] == pytest.approx([0.0, 0.01, 0.02])
-    assert [r.timestamp for r in rcu.seen[8:16]] == [0.01] * 8
+    assert [r.timestamp for r in rcu.seen[9:17]] == [0.01] * 8
     assert node.tick == 3 and node.t == pytest.approx(0.03)
 
 
 def test_receive_false_without_matching_sync_echo(buses):
     pb, rb = buses
-    node = PlantNode(pb, None, "dlc", seed=0)
-    enc = FrameEncoder(C)
-    node.publish()
-    rb.send(enc.encode("BrakeCmd", {"SyncEcho": 7}))          # answers some other Sync
+    node = PlantNode(pb, None, "dlc", seed=0, key=KEY)
+    signer = Signer()
+    for m in node.publish():
+        signer.see(m)
+    rb.send(signer.cmd(SyncEcho=7))                           # answers some other Sync
     assert node.receive() is False
-    rb.send(enc.encode("BrakeCmd", {"SyncEcho": 0}))
+    rb.send(signer.cmd(SyncEcho=0))
     assert node.receive() is True
 
 
+def test_a_plant_without_a_key_applies_nothing(buses):
+    pb, rb = buses
+    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0)   # no key
+    rcu = FakeRcu(rb, left=30.0, right=30.0)
+    rcu.signer.secoc.on_sync(bytes(__import__("dbc.secoc", fromlist=["x"]).CommandVerifier(KEY, C).new_epoch()))
+    for _ in range(20):
+        node.publish()
+        rcu.service()
+        assert node.receive() is False
+        node.advance()
+    bu = node.brake_unit
+    assert bu.counters.accepted == 0 and bu.counters.auth_by_reason == {"no_key": 20}
+    assert node.plant.brake_pressures == (0.0, 0.0)
+
+
 def _frames(seed, ticks=60):
-    node = PlantNode(None, None, make_maneuver("dlc"), seed=seed)
+    node = PlantNode(None, None, make_maneuver("dlc"), seed=seed, key=KEY)
     out = []
     for _ in range(ticks):
         out += [(m.arbitration_id, bytes(m.data), m.timestamp) for m in node.publish()]
@@ -106,7 +141,7 @@ def test_same_seed_identical_frames_different_seed_different_noise():
 
 def test_corrupted_brakecmd_rejected_and_counted(buses):
     pb, rb = buses
-    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0)
+    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0, key=KEY)
     rcu = FakeRcu(rb, left=30.0, right=30.0)
     for _ in range(20):
         node.publish()
@@ -114,18 +149,19 @@ def test_corrupted_brakecmd_rejected_and_counted(buses):
         assert node.receive() is False
         node.advance()
     bu = node.brake_unit
-    assert bu.counters.rejected == 20 and bu.counters.accepted == 0
-    assert bu.counters.rejected_by_status == {"crc_error": 20}
+    # no E2E on BrakeCmd: the flipped bit is caught by the MAC
+    assert bu.counters.auth_rejected == 20 and bu.counters.accepted == 0 and bu.counters.rejected == 0
+    assert bu.counters.auth_by_reason == {"mac": 20}
     assert node.plant.brake_pressures == (0.0, 0.0)           # never applied
     node.publish()
     rcu.service()
     st = rcu.status[-1]
-    assert st["CmdRejected"] == 20 and int(st["BrakeFaults"]) & FAULT_CMD_REJECTED
+    assert st["AuthRejected"] == 20 and st["AuthFault"] == 1 and int(st["BrakeFaults"]) & FAULT_CMD_REJECTED
 
 
 def test_silence_on_brakecmd_releases_within_100ms(buses):
     pb, rb = buses
-    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0)
+    node = PlantNode(pb, None, make_maneuver("constant", amplitude_deg=0.0), seed=0, key=KEY)
     rcu = FakeRcu(rb, left=40.0, right=20.0)
     for _ in range(40):
         node.publish()
@@ -165,13 +201,14 @@ def test_run_plant_lockstep_with_rcu_in_a_thread(buses):
             m = rb.recv(timeout=0.01)
             if m is not None:
                 r = rcu.dec.decode(m)
+                rcu.signer.see(m)
                 if r.name == "Sync" and r.ok:
-                    rb.send(rcu.enc.encode("BrakeCmd", {"SyncEcho": r.signals["SyncCounter"]}))
+                    rb.send(rcu.signer.cmd(SyncEcho=int(r.signals["SyncCounter"]) % 256))
 
     th = threading.Thread(target=serve, daemon=True)
     th.start()
     try:
-        res = run_plant(pb, None, make_maneuver("dlc"), seed=0, clock="lockstep", duration=0.5)
+        res = run_plant(pb, None, make_maneuver("dlc"), seed=0, clock="lockstep", duration=0.5, key=KEY)
     finally:
         stop.set()
         th.join(2)
@@ -193,11 +230,12 @@ def test_lockstep_waits_for_a_slow_rcu_and_never_steps_without_its_command(buses
             if m is None:
                 return
             r = rcu.dec.decode(m)
+            rcu.signer.see(m)
             if r.name == "Sync" and r.ok:
                 if n == delay_at:
                     time.sleep(1.2)
-                rb.send(rcu.enc.encode("BrakeCmd", {"SyncEcho": r.signals["SyncCounter"], "RcuMode": 2,
-                                                    "PressureDemandLeft": 20.0, "PressureDemandRight": 20.0}))
+                rb.send(rcu.signer.cmd(SyncEcho=int(r.signals["SyncCounter"]) % 256,
+                                       PressureDemandLeft=20.0, PressureDemandRight=20.0))
                 n += 1
 
     results = []
@@ -205,7 +243,7 @@ def test_lockstep_waits_for_a_slow_rcu_and_never_steps_without_its_command(buses
         th = threading.Thread(target=serve, args=(delay_at,), daemon=True)
         th.start()
         results.append(run_plant(pb, None, "dlc", clock="lockstep", duration=0.05, lockstep_timeout=10,
-                                 on_wait=waits.append))
+                                 on_wait=waits.append, key=KEY))
         th.join(3)
         while rb.recv(timeout=0) is not None:
             pass

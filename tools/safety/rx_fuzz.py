@@ -77,7 +77,12 @@ class RxBench:
         kw = dict(interface="virtual", channel=ch, receive_own_messages=False, preserve_timestamps=True)
         self.rcu_bus = can.Bus(**kw)
         self.node = can.Bus(**kw)
-        self.rcu = Rcu(self.rcu_bus, self.cal, law=law, rate_hz=rate_hz, contract=self.contract)
+        from dbc.secoc import CommandVerifier, run_key
+
+        key = run_key(None)[0]   # $TRIKE_SECOC_KEY, else a random one: the bench is the brake unit too
+        self.unit = CommandVerifier(key, self.contract)   # its SecOcSync every 100 ms
+        self.sync_every = max(1, round(self.contract["SecOcSync"].cycle_time * rate_hz))
+        self.rcu = Rcu(self.rcu_bus, self.cal, law=law, rate_hz=rate_hz, contract=self.contract, key=key)
         self.enc = FrameEncoder(self.contract)
         self.out_dec = FrameDecoder(self.contract, consumed=RCU_OUT)
         self.period = 1.0 / rate_hz
@@ -117,6 +122,10 @@ class RxBench:
         return {n: self.enc.encode(n, v, timestamp=t) for n, v in values.items()}
 
     def cycle(self, frames: list[can.Message]) -> CycleOut:
+        if self.k % self.sync_every == 0:
+            self.node.send(can.Message(arbitration_id=self.contract["SecOcSync"].frame_id, is_extended_id=False,
+                                       data=self.unit.new_epoch(), timestamp=self.t))
+            self.fed += 1
         for m in frames:
             self.node.send(m)
         self.fed += len(frames)
