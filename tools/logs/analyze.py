@@ -641,6 +641,7 @@ class LogAnalyzer:
         if "SyncEcho" not in {s.name for s in md.signals}:
             return
         echo = md.decode_data(fa.data[cmd_rows], {"SyncEcho"})["SyncEcho"].astype(np.int64)
+        echo_mask = (1 << next(s.length for s in md.signals if s.name == "SyncEcho")) - 1
         r = rows_ok.get("Sync")
         sl = [c[0] for c in self.sync_carry]
         stt = [c[1] for c in self.sync_carry]
@@ -662,7 +663,7 @@ class LogAnalyzer:
             if not cand.any():
                 break
             m = cand.copy()
-            m[cand] = sc[jj[cand]] == echo[cand]
+            m[cand] = (sc[jj[cand]] & echo_mask) == echo[cand]   # SyncEcho carries SyncCounter's low bits
             lat[m] = (ct[m] - stt[jj[m]]) / 1e6
         self.sync_unmatched += int(np.isnan(lat).sum())
         self.lat["Sync"].add(lat[~np.isnan(lat)])
@@ -869,23 +870,29 @@ def load_db(dbc: str | os.PathLike | None):
 
 def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, bitrate: int | None = None,
                 out_dir: str | os.PathLike | None = None, reestimate: bool = False,
-                calibration=None, fmt: str | None = None, chunk_bytes: int | None = None) -> dict:
+                calibration=None, fmt: str | None = None, chunk_bytes: int | None = None, key=None) -> dict:
     """Analyse one log; returns the report dict (the ``--json`` object).
 
     ``reestimate`` runs the firmware on the sensor frames to recompute RI offline
-    (needs :mod:`firmware_py`); ``out_dir`` writes the figures there."""
+    (needs :mod:`firmware_py`); ``out_dir`` writes the figures there; ``key`` (a
+    :class:`dbc.secoc.Key`) verifies every BrakeCmd (``auth_errors``)."""
+    from tools.logs.secoc_check import NOT_CHECKED, AuthCheck
     db = load_db(dbc)
     re_obj = None
     if reestimate:
         from tools.logs.replay import OfflineReestimator
         re_obj = OfflineReestimator.create(calibration=calibration)
     an = LogAnalyzer(db, bitrate, re_obj)
+    auth = AuthCheck.build(db, {"key": key})
     kw = {}
     if chunk_bytes:
         kw["chunk_bytes"] = chunk_bytes
     for ch in iter_log_chunks(path, fmt=fmt, **kw):
         an.feed(ch)
+        if auth is not None:
+            auth.feed_frames(ch.frames)
     rep = an.report()
+    rep.update(auth.report() if auth is not None else {"auth_errors": dict(NOT_CHECKED)})
     head = {"log": str(path),
             "format": "candump" if (fmt == "candump" or (fmt is None and is_candump_path(path)))
             else (fmt or Path(str(path).removesuffix(".gz")).suffix.lower()),
@@ -959,9 +966,20 @@ def format_report(rep: dict) -> str:
         if d.get("count"):
             L.append(f"  latency {src:<11} -> BrakeCmd: p50 {d['p50_ms']:.3f} ms, p99 {d['p99_ms']:.3f} ms, max {d['max_ms']:.3f} ms"
                      + (f" ({d['unmatched']} unmatched)" if d.get("unmatched") else ""))
+    a = rep.get("auth_errors") or NOT_CHECKED_TEXT
+    if a.get("checked"):
+        L.append(f"SecOC: {a['verified']} BrakeCmd verified, {a['mac']} MAC failures, {a['freshness']} freshness "
+                 f"failures, {a['no_sync']} before any SecOcSync; syncs {a['syncs']}")
+        for ev in a["first"][:5]:
+            L.append(f"  line {ev['line']}: t={ev['t_s']:.6f} s BrakeCmd {ev['reason']}")
+    else:
+        L.append(f"SecOC: {a.get('reason', 'not verified')}")
     for p in rep.get("figures", []):
         L.append(f"figure: {p}")
     return "\n".join(L)
+
+
+NOT_CHECKED_TEXT = {"checked": False, "reason": "MACs were not verified"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -971,6 +989,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike analyze run.log.gz --out figs/           # + ri_brakes.png and periods.png in figs/
   trike analyze bench.asc --bitrate 250000       # any python-can format: .asc .blf .csv .trc .mf4
   trike analyze run.log --reestimate             # also recompute RI offline with the firmware
+  trike analyze run.log --key secoc.key          # also verify every BrakeCmd (SecOC freshness and MAC)
 
 Input: candump -L text (can-utils or python-can, 6/9-digit fractions, R/T suffixes, remote,
 CAN FD and error frames; .gz too). Unparseable lines are counted and listed, never fatal."""
@@ -982,14 +1001,21 @@ CAN FD and error frames; .gz too). Unparseable lines are counted and listed, nev
     parser.add_argument("--reestimate", action="store_true", help="recompute RI offline by running the firmware on the sensor frames")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration for --reestimate")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--key", default=None, metavar="PATH",
+                        help="SecOC key file: verify every BrakeCmd's freshness and MAC (auth_errors); "
+                             "without it the MACs are not verified")
 
 
 def run(args: argparse.Namespace) -> int:
     fmt = args.fmt
     if fmt and fmt != "candump" and not fmt.startswith("."):
         fmt = "." + fmt
+    key = None
+    if args.key:
+        from dbc.secoc import Key
+        key = Key.load(args.key)   # SecOcKeyError: one line, exit 2
     rep = analyze_log(args.log, dbc=args.dbc, bitrate=args.bitrate, out_dir=args.out,
-                      reestimate=args.reestimate, calibration=args.calibration, fmt=fmt)
+                      reestimate=args.reestimate, calibration=args.calibration, fmt=fmt, key=key)
     if args.json:
         json.dump(rep, sys.stdout, allow_nan=False)
         print()

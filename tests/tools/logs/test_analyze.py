@@ -126,7 +126,9 @@ N_TICKS = 401   # 4 s at 100 Hz, plus the final state
 
 def test_the_reference_log_itself_is_clean():
     rep = analyze_log(REF)
-    assert all(d["count"] == N_TICKS for d in rep["messages"].values())
+    sync_every = 10   # the brake unit's SecOcSync: one per 100 ms SecOC epoch
+    assert all(d["count"] == (N_TICKS + sync_every - 1) // sync_every if n == "SecOcSync" else N_TICKS
+               for n, d in rep["messages"].items())
     assert all(d["missing"] == 0 and d["dlc_errors"] == 0 for d in rep["messages"].values())
     e = rep["e2e_errors"]
     assert (e["crc"], e["counter_repeated"], e["counter_jumps"]) == (0, 0, 0)
