@@ -1,6 +1,8 @@
 """µs per encode and per decode with E2E: the trike codec's fast path (generated from the
 DBC's signal definitions), its cantools reference path (``fast=False``) and plain
-cantools, side by side in one run (thread CPU time, best of 5).
+cantools, side by side in one run (thread CPU time, best of 5); and the SecOC cost of a
+BrakeCmd: AES-128-CMAC sign (RCU) and verify (brake unit), on the byte-aligned path and
+through cantools' ``apply_authenticator`` / ``verify_authenticator``.
 
     .venv/bin/python benchmarks/codec.py [--n 20000]
 """
@@ -79,6 +81,46 @@ def main() -> None:
         sigs = len([s for s in spec.cantools_message.signals if s.name not in E2E_SIGNALS])
         print(f"  {name:<14}{sigs:>2} signals   decode {cols[0]:6.2f} / {cols[1]:6.2f}   "
               f"encode {cols[2]:6.2f} / {cols[3]:6.2f}")
+    secoc_cost(c, n)
+
+
+def secoc_cost(c, n: int) -> None:
+    """SecOC per BrakeCmd: sign = freshness + CMAC + trailer; verify = freshness
+    reconstruction + CMAC + compare (the brake unit's whole check). A throwaway key."""
+    from dbc.secoc import CommandSigner, CommandVerifier, Key, SecuredMessage, freshness_value
+
+    key = Key.generate()
+    cmac = key.cmac()
+    sm = SecuredMessage.of(c, "BrakeCmd")
+    payload = FrameEncoder(c).encode("BrakeCmd", {"PressureDemandLeft": 42.0, "SyncEcho": 7}).data
+    unit, rcu = CommandVerifier(key, c), CommandSigner(key, c)
+    rcu.on_sync(bytes(unit.new_epoch()))
+    frames = []
+    for _ in range(250):
+        frames.append(bytes(rcu.sign(payload)))
+    j = [0]
+
+    def sign():
+        rcu.msg = 0            # stay inside the epoch's 256 counts
+        return rcu.sign(payload)
+
+    def verify():
+        j[0] = (j[0] + 1) % 250
+        if j[0] == 0:
+            unit._last.clear()
+        return unit.verify(frames[j[0]])
+    fv = freshness_value(1, 0, 5)
+    ref = bytes(sm.apply_reference(cmac, payload, fv))
+    rows = [("AES-128-CMAC of 12 bytes (cryptography)", per_call_us(lambda: cmac.mac(bytes(12)), n)),
+            ("sign BrakeCmd (RCU: CommandSigner.sign)", per_call_us(sign, n)),
+            ("verify BrakeCmd (brake unit: CommandVerifier.verify)", per_call_us(verify, n)),
+            ("sign, cantools apply_authenticator", per_call_us(lambda: sm.apply_reference(cmac, payload, fv), n // 4)),
+            ("verify, cantools verify_authenticator",
+             per_call_us(lambda: __import__("cantools").autosar.verify_authenticator(ref, sm.dbmsg, cmac.authenticator_fn,
+                                                                                     fv), n // 4))]
+    print("\nSecOC (profile 1, 24Bit-CMAC-8Bit-FV) per BrakeCmd:")
+    for name, us in rows:
+        print(f"  {name:<50} {us:7.2f} µs")
 
 
 if __name__ == "__main__":

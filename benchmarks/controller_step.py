@@ -39,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import can  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dbc.secoc import CommandSigner, CommandVerifier, Key  # noqa: E402
 from dbc.codec import FrameDecoder, FrameEncoder, load_contract  # noqa: E402
 from firmware_py.bicycle_model import BicycleModel  # noqa: E402
 from firmware_py.calibration import load_calibration  # noqa: E402
@@ -104,7 +105,10 @@ class Bench:
         else:
             self.rcu_bus = _MemoryBus()
             self.node = _MemoryNode(self.rcu_bus)
-        self.rcu = Rcu(self.rcu_bus, cal, law=law, rate_hz=100.0, contract=contract)
+        key = Key.generate()   # SecOC: the cycle signs its BrakeCmd (a throwaway key; the bench is the brake unit)
+        self.unit = CommandVerifier(key, contract)
+        self.sync_id = contract["SecOcSync"].frame_id
+        self.rcu = Rcu(self.rcu_bus, cal, law=law, rate_hz=100.0, contract=contract, key=key)
         if codec == "cantools":   # the reference path of the same codec (what the RCU used before)
             self.rcu._encoder = FrameEncoder(contract, fast=False)
             self.rcu._decoder = FrameDecoder(contract, consumed=CONSUMED, fast=False)
@@ -131,6 +135,9 @@ class Bench:
                 enc.encode("BrakeStatus", {"PressureLeft": left, "PressureRight": right}, timestamp=t),
                 enc.encode("Sync", {"SyncCounter": k % 65536, "SimTime": t}, timestamp=t),
             ]
+            if k % 10 == 0:    # the brake unit's SecOcSync every 100 ms: a new epoch
+                frames.insert(0, can.Message(arbitration_id=self.sync_id, data=self.unit.new_epoch(),
+                                             is_extended_id=False, timestamp=t))
             for m in frames:
                 node.send(m)
             c0, w0 = tt(), time.perf_counter_ns()
@@ -326,6 +333,14 @@ def stages() -> list[tuple[str, float]]:
                                                             "DeadlineMisses": 0, "FilterState": 0,
                                                             "ControlLaw": 1}))))
     imu = imus[0]
+    signer = CommandSigner(Key.generate(), contract)
+    signer.epoch = (1, 0)
+    cmd = FrameEncoder(contract).encode("BrakeCmd", {"PressureDemandLeft": 40.0}).data
+
+    def sign():
+        signer.msg = 0
+        return signer.sign(cmd)
+    rows.append(("SecOC sign BrakeCmd (freshness + AES-128-CMAC)", stage(sign)))
 
     def send_recv():
         a.send(imu)

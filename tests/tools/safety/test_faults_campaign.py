@@ -46,7 +46,7 @@ def test_the_ci_subset_holds_every_safety_goal(quick):
     bad = {sg: g["violations"] for sg, g in quick.goals.items() if not g["passed"]}
     assert not bad, json.dumps(bad, indent=1)
     # each goal was actually exercised, not vacuously true
-    for sg in ("SG1", "SG2", "SG3", "SG4", "SG5"):
+    for sg in ("SG1", "SG2", "SG3", "SG4", "SG5", "SG6"):
         assert quick.goals[sg]["checked_in"] >= 3, sg
 
 
@@ -114,9 +114,33 @@ def test_a_brake_unit_that_holds_commands_too_long_violates_sg3(tmp_path):
     text = DEFAULT_VEHICLE.read_text()
     assert "cmd_timeout = 0.1" in text
     veh = tmp_path / "sticky_brake_unit.toml"
-    veh.write_text(text.replace("cmd_timeout = 0.1", "cmd_timeout = 0.3"))
+    # (and no early release on authentication failures, which would hide the long timeout)
+    assert "auth_fail_limit = 5" in text
+    veh.write_text(text.replace("cmd_timeout = 0.1", "cmd_timeout = 0.3").replace("auth_fail_limit = 5",
+                                                                                  "auth_fail_limit = 100"))
     rep = _one("corrupt_crc@BrakeCmd", vehicle=veh)
     assert not rep.goals["SG3"]["passed"]
+
+
+@pytest.mark.parametrize("attack", ["forged_cmd", "replay_1s"])
+def test_a_brake_unit_that_skips_authentication_violates_sg6(monkeypatch, attack):
+    """Mutant brake unit: it believes every BrakeCmd is authentic (the pre-SecOC unit)."""
+    from dbc.secoc import CommandVerifier, Verdict
+
+    monkeypatch.setattr(CommandVerifier, "verify", lambda self, data: Verdict.OK)
+    rep = _one(attack)
+    assert not rep.goals["SG6"]["passed"]
+    assert "did not authenticate" in rep.goals["SG6"]["violations"][0]["detail"]
+
+
+def test_the_secoc_attacks_never_move_a_brake():
+    rep = run_campaign(fs.cases(fs.templates(["forged_cmd", "wrong_key_cmd", "replay", "spoofed_frame@BrakeCmd"]),
+                                fs.maneuvers(["straight"], 2.0)))
+    assert rep.goals["SG6"]["passed"] and rep.goals["SG1"]["passed"], rep.goals
+    for c in rep.cases:
+        d = c.to_dict()
+        if d["fault"]:
+            assert d["extra_brake_work_bar_s"] < 1.0 and d["goals"]["SG6"]["verdict"] == "pass", d
 
 
 def test_a_controller_that_stops_sending_status_violates_sg4(monkeypatch):
@@ -192,7 +216,7 @@ def test_list_json_is_one_object_with_every_kind(capsys):
     assert run(_args("--list", "--json")) == 0
     data = json.loads(capsys.readouterr().out)
     assert set(data["kinds"]) == {k.value for k in FaultKind}
-    assert set(data["goals"]) == {"SG1", "SG2", "SG3", "SG4", "SG5"}
+    assert {"SG1", "SG2", "SG3", "SG4", "SG5", "SG6"} <= set(data["goals"])
     assert data == listing()
 
 
