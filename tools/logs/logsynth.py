@@ -5,7 +5,8 @@ Every 10 ms tick carries, in this order: ``Sync``; the sensor frames ``Steering`
 ``RcuEstimate``, ``BrakeCmd`` (≈ 1.5 ms after the Sync); and the plant truth
 ``PlantTruthA/B/C``. The signals follow a sine-steer manoeuvre whose rollover index peaks
 above 1, so the log has brake interventions, threshold crossings and a wheel lift.
-All frames are encoded by :class:`dbc.codec.FrameEncoder` (valid CRC and alive counters).
+All frames are encoded by :class:`dbc.codec.FrameEncoder` (valid CRC and alive counters;
+``BrakeCmd`` without its SecOC freshness and MAC, which need a key).
 
 :func:`synth_messages` builds a list of ``can.Message``; :func:`write_synth_candump` writes a
 big log fast by repeating a 16 s tile (1600 ticks: counters, a multiple of 16, continue
@@ -60,8 +61,8 @@ def synth_ticks(n_ticks: int, seed: int = 0, period_s: float = 4.0, ri_amp: floa
             "BrakeStatus": {"PressureLeft": pl * 0.9, "PressureRight": pr * 0.9},
             "RcuStatus": {"RcuMode": mode, "RiControl": ri, "RcuFaults": 0, "ControlLaw": 2},
             "RcuEstimate": {"BetaEst": 0.01 * ri, "YawRateEst": yaw, "RiModel": ri, "RiMeasured": ri},
-            "BrakeCmd": {"RcuMode": mode, "PressureDemandLeft": pl, "PressureDemandRight": pr,
-                         "SyncEcho": k & 0xFFFF},
+            "BrakeCmd": {"PressureDemandLeft": pl, "PressureDemandRight": pr,
+                         "SyncEcho": k & 0xFF},      # (not SecOC-signed: these logs carry no MAC)
             "PlantTruthA": {"RiTrue": ri, "BetaTrue": 0.01 * ri, "FzRearLeftNorm": fzl, "FzRearRightNorm": fzr},
             "PlantTruthB": {"WheelLiftLeft": int(lift_l), "WheelLiftRight": int(lift_r), "RolledOver": 0,
                             "RollAngle": 0.02 * ri, "SpeedTrue": v, "YawRateTrue": yaw, "FzFrontNorm": 0.3},

@@ -24,7 +24,8 @@ Clock (``--clock``):
 - ``log`` (free-running logs): one :meth:`Rcu.cycle` at the log time of each logged
   ``BrakeCmd``, with the input frames logged before it.
 
-Compared: every signal of the three output messages except the E2E ``CRC``/``Counter`` and
+Compared: every signal of the three output messages except the E2E ``CRC``/``Counter``, the
+SecOC ``FreshnessValue``/``Authenticator`` of ``BrakeCmd``, and
 ``RcuStatus.DeadlineMisses`` (wall-clock dependent; ``--compare-all`` includes them).
 ``--tolerance`` is an absolute tolerance in physical units: ``0`` (default) means
 bit-exact; ``--tolerance RiControl=0.002`` or ``--tolerance RcuStatus.RiControl=0.002`` sets
@@ -57,7 +58,9 @@ from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_RTR, FrameArrays, iter_log
 
 INPUTS = default_contract().consumed_by(RCU_NODE)
 OUTPUTS = default_contract().sent_by(RCU_NODE)
-IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
+# derived, not decided: E2E CRC/Counter, SecOC freshness/MAC (they differ wherever a payload does;
+# identical_payloads still compares every byte) and the wall-clock DeadlineMisses
+IGNORED = ("CRC", "Counter", "FreshnessValue", "Authenticator", "RcuStatus.DeadlineMisses")
 _channels = __import__("itertools").count()
 
 

@@ -197,7 +197,8 @@ def _strip(rep: dict) -> dict:
 
 def test_asc_and_blf_give_the_same_report_as_the_log(tmp_path):
     msgs = synth_messages(3.0, t0=T0)
-    msgs[40].data[0] ^= 1                                     # a CRC error
+    crc_at = next(i for i in range(40, 80) if msgs[i].arbitration_id == 0x110)
+    msgs[crc_at].data[0] ^= 1                                 # a CRC error (Imu: BrakeCmd has a MAC, no CRC)
     del msgs[500:503]                                         # dropped frames
     msgs.insert(700, can.Message(timestamp=msgs[700].timestamp, arbitration_id=0x555, data=b"\1"))
     msgs.insert(900, can.Message(timestamp=msgs[900].timestamp, is_error_frame=True, arbitration_id=0x80,

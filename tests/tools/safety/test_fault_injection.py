@@ -198,7 +198,7 @@ def test_e2e_profile2_residual_errors_over_bytes_1_to_7():
     E2EDataIDList values were searched so that no such pair exists (docs/safety.md)."""
     import itertools
 
-    for name, counter in (("Imu", 0), ("BrakeCmd", 7), ("Steering", 13)):
+    for name, counter in (("Imu", 0), ("BrakeStatus", 7), ("Steering", 13)):
         spec = C[name]
         base = bytearray(FrameEncoder(C).encode(name, {}, counter=counter).data)
         passed = {1: [], 2: [], 3: []}

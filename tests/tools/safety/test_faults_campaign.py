@@ -63,7 +63,8 @@ def test_what_the_campaign_shows(quick):
     crc = _case(quick, "corrupt_crc/dlc")
     assert crc["twin_compared"] and crc["goals"]["SG1"]["verdict"] == "pass"
     # the brake unit releases by itself when the commands stop being valid
-    assert _case(quick, "corrupt_crc@BrakeCmd/dlc")["brake_release_s"] == pytest.approx(0.1, abs=0.011)
+    # every command fails its MAC: released after auth_fail_limit = 5 of them, before the 100 ms timeout
+    assert _case(quick, "corrupt_crc@BrakeCmd/dlc")["brake_release_s"] == pytest.approx(0.05, abs=0.011)
     # E2E is no security: a spoofed BrakeCmd with a valid CRC brakes the vehicle
     spoof = _case(quick, "spoofed_frame@BrakeCmd/dlc")
     assert spoof["extra_brake_work_bar_s"] > 10.0
