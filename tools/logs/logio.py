@@ -44,6 +44,8 @@ def iter_log_chunks(path: str | os.PathLike, *, chunk_bytes: int = DEFAULT_CHUNK
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"no such log: {p}")
+    if p.is_dir():
+        raise IsADirectoryError(f"log {p} is a directory, not a file")
     if fmt == "candump" or (fmt is None and is_candump_path(p)):
         yield from iter_candump_chunks(p, chunk_bytes=chunk_bytes, max_issues=max_issues)
     else:
@@ -66,6 +68,9 @@ def read_log(path: str | os.PathLike, **kwargs) -> tuple[FrameArrays, LogChunk]:
 
 
 def _iter_logreader_chunks(path: Path, chunk_frames: int, fmt: str | None) -> Iterator[LogChunk]:
+    if (fmt or "".join(path.suffixes[-2:] if path.suffix == ".gz" else path.suffixes[-1:])).lower().startswith(".mf4"):
+        from dbc.mf4_support import mf4_module
+        mf4_module()     # asammdf, loaded now (see dbc.mf4_support)
     if fmt is not None and fmt != "candump":
         suffix = fmt if fmt.startswith(".") else "." + fmt
         reader_cls = can.io.player.MESSAGE_READERS.get(suffix.lower())

@@ -16,17 +16,19 @@ import numpy as np
 
 from dbc.secoc import SECURED, SYNC, CommandVerifier, Key, Verdict
 
+from tools.logs.accumulator import Accumulator
+
 FIRST = 10              # failures listed with their line numbers (all are counted)
 FLAG_EXT_ERR_RTR = 0x7  # logio flags: extended, error and remote frames are not these messages
 
 NOT_CHECKED = {"checked": False, "reason": "no --key given: BrakeCmd MACs and freshness were not verified"}
 
 
-class AuthCheck:
-    """Follows the log's SecOcSync epochs and verifies every BrakeCmd."""
+class AuthCheck(Accumulator):
+    """Follows the log's SecOcSync epochs and verifies every BrakeCmd (without a key: says so)."""
 
-    def __init__(self, contract, key: Key, window: int) -> None:
-        self.verifier = CommandVerifier(key, contract, trip=0, window=window)
+    def __init__(self, contract, key: Key | None, window: int) -> None:
+        self.verifier = CommandVerifier(key, contract, trip=0, window=window) if key is not None else None
         self.cmd_id = contract[SECURED].frame_id
         self.sync_id = contract[SYNC].frame_id
         self.counts = {"verified": 0, "mac": 0, "freshness": 0, "no_sync": 0}
@@ -36,9 +38,12 @@ class AuthCheck:
 
     @classmethod
     def build(cls, contract, options: dict) -> "AuthCheck | None":
-        key = options.get("key")
-        if key is None or SECURED not in contract.by_name or SYNC not in contract.by_name:
+        """``options["key"]``: a :class:`Key` or a key file path (``--key``), or None."""
+        if SECURED not in contract.by_name or SYNC not in contract.by_name:
             return None
+        key = options.get("key")
+        if key is not None and not isinstance(key, Key):
+            key = Key.load(key)
         from plant_sim.params import BrakeParams   # the brake unit's acceptance window
         return cls(contract, key, int(options.get("freshness_window") or BrakeParams().freshness_window))
 
@@ -46,7 +51,7 @@ class AuthCheck:
         self.feed_frames(getattr(batch, "frames", batch))
 
     def feed_frames(self, fa) -> None:
-        if not len(fa):
+        if self.verifier is None or not len(fa):
             return
         if self.t0 is None:
             self.t0 = int(fa.ts_ns.min())
@@ -68,6 +73,8 @@ class AuthCheck:
                 self.first.append((int(fa.line[r]), int(fa.ts_ns[r]), reason))
 
     def report(self, time=None) -> dict:
+        if self.verifier is None:
+            return {"auth_errors": dict(NOT_CHECKED)}
         t0 = getattr(time, "t_min", None) or self.t0 or 0
         return {"auth_errors": {"checked": True, **self.counts, "syncs": dict(self.syncs),
                                 "first": [{"line": ln, "t_s": round((ts - t0) / 1e9, 6), "reason": why}

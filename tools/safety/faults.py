@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Callable
 
 from dbc.codec import load_contract
+from firmware_py.control_laws import LAW_NAMES
 
+from tools.cli_args import positive
 from tools.safety import fault_scenarios as fs
 from tools.safety.fault_injection import KINDS, FaultInjector, FaultKind, load_scenarios
 from tools.safety.safety_goals import CaseOutcome, CaseRecorder, TickRecord, summarise
@@ -210,14 +212,16 @@ Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error
                         help="run the scenarios of this TOML/JSON file instead of the catalogue")
     parser.add_argument("--quick", action="store_true",
                         help=f"CI subset: every scenario on dlc ({QUICK_DURATION:g} s runs) plus the three baselines")
-    parser.add_argument("--duration", type=float, default=None, help="cap each run at this many simulated seconds")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
+    parser.add_argument("--duration", type=positive("s"), default=None,
+                        help="cap each run at this many simulated seconds")
+    parser.add_argument("--law", choices=LAW_NAMES, default="paper",
                         help="control law under test (default paper: always active, so faults always matter)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate in Hz (default 100)")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default Table I)")
     parser.add_argument("--vehicle", type=Path, default=None,
                         help="plant vehicle TOML, incl. the brake unit's [brake] settings (default Table I)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     from dbc.secoc import add_key_argument
     add_key_argument(parser)
 
@@ -305,12 +309,24 @@ def run(args: argparse.Namespace) -> int:
         return 0
     from dbc.clock import check_control_rate
     check_control_rate(args.rate, "--rate")
+    # configuration errors are usage errors before any case runs, never "goal violated"
+    from firmware_py.calibration import load_calibration
+    from firmware_py.control_laws import make_law
+    from plant_sim.params import load_vehicle
+    make_law(args.law, load_calibration(args.calibration))
+    load_vehicle(args.vehicle)
     cases = select_cases(args)
-    say = (lambda s: print(s, file=sys.stderr, flush=True))
-    say(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")
     from tools.bench.sim import sim_key
+    from tools.progress import Progress
     key = sim_key(args, "trike faults")   # one key for every case and its twin
-    rep = run_campaign(cases, Bench(args.law, args.rate, args.calibration, args.vehicle, key), progress=say)
+    with Progress("trike faults", total=len(cases), unit="cases", quiet=getattr(args, "quiet", False)) as bar:
+        bar.message(f"trike faults: {len(cases)} cases (simulated time, law {args.law})")
+
+        def case_done(line: str) -> None:
+            if "VIOLATES" in line:
+                bar.message(line)        # a violated goal is always shown, not only at the next tick
+            bar.advance(1, note=line.split("]", 1)[-1].split()[0])
+        rep = run_campaign(cases, Bench(args.law, args.rate, args.calibration, args.vehicle, key), progress=case_done)
     if args.json:
         json.dump(rep.to_dict(), sys.stdout, default=str)
         print()
