@@ -142,6 +142,23 @@ ROWS: list[tuple[str, int, str]] = [
     # --- vcan-vm (never boots a VM on these)
     ("vcan-vm", 2, "command"),
     ("vcan-vm --timeout -1 -- true", 2, "--timeout"),
+    # --- SecOC keys: keygen never overwrites; --key on every command that runs the RCU or the brake unit
+    ("keygen {file}", 2, "already exists"),
+    ("keygen {dir}", 2, "already exists"),
+    ("keygen {under}/k.key", 2, "does not exist"),
+    ("sim --duration 0.05 --key {missing}", 2, "not found"),
+    ("sim --duration 0.05 --key {binary}", 2, "128-bit"),
+    ("sim --duration 0.05 --key {dir}", 2, "directory"),
+    ("sim --duration 0.05 --key {sock}", 2, "sock"),
+    ("demo --key {empty} --out {out}", 2, "128-bit"),
+    ("controller --key {missing} --duration 0.05", 2, "not found"),
+    ("plant --key {binary} --duration 0.05", 2, "128-bit"),
+    ("plant --trip 70000 --duration 0.05", 2, "--trip"),
+    ("hil --key {missing} --duration 0.05", 2, "not found"),
+    ("timing --key {empty} --duration 0.2", 2, "128-bit"),
+    ("faults --key {dir} --quick", 2, "directory"),
+    ("replay {ref} --key {binary}", 2, "128-bit"),
+    ("analyze {ref} --key {missing}", 2, "not found"),
 ]
 
 
