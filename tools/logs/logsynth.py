@@ -118,11 +118,14 @@ SENSOR_ORDER = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", 
 
 
 def record_open_loop(duration_s: float = 6.0, law: str = "paper", calibration=None, seed: int = 0,
-                     rate_hz: float = 100.0) -> list[can.Message]:
+                     rate_hz: float = 100.0, key=None) -> list[can.Message]:
     """An open-loop lock-step recording: the synthetic sensor frames of each tick, then
     ``Sync(k)``, then what the real firmware (:class:`firmware_py.rcu.Rcu`) sends in
     answer, in the closed-loop runner's order (for replay tests until a plant is at hand:
-    the brake pressures do not react to the commands). Log time = SimTime."""
+    the brake pressures do not react to the commands). Log time = SimTime. The brake unit's
+    ``SecOcSync`` comes every 100 ms under ``key`` (default ``$TRIKE_SECOC_KEY``, else a
+    random one), so the RCU signs its commands."""
+    from dbc.secoc import SYNC, CommandVerifier, run_key
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
     from tools.logs.replay import ReplayBus
@@ -132,11 +135,19 @@ def record_open_loop(duration_s: float = 6.0, law: str = "paper", calibration=No
     cal = calibration if calibration is not None and not isinstance(calibration, (str, os.PathLike)) \
         else load_calibration(calibration)
     bus = ReplayBus()
-    rcu = Rcu(bus, cal, law=law, rate_hz=rate_hz, contract=contract)
+    key = key if key is not None else run_key(None)[0]
+    unit = CommandVerifier(key, contract)
+    every = max(1, round(contract[SYNC].cycle_time / TICK))
+    rcu = Rcu(bus, cal, law=law, rate_hz=rate_hz, contract=contract, key=key)
     n = int(round(duration_s / TICK))
     out: list[can.Message] = []
     for k, vals in enumerate(synth_ticks(n, seed)):
         t = round(k * TICK, 6)
+        if k % every == 0:
+            m = can.Message(arbitration_id=contract[SYNC].frame_id, data=unit.new_epoch(), is_extended_id=False,
+                            timestamp=t)
+            out.append(m)
+            bus.rx.append(m)
         for name in SENSOR_ORDER:
             m = enc.encode(name, vals[name], timestamp=t)
             out.append(m)

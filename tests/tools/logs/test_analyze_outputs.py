@@ -217,7 +217,7 @@ def test_an_accumulator_plugs_in_with_its_own_option(small_log, monkeypatch):
 
         @classmethod
         def build(cls, contract, options):
-            return cls(options["key"]) if options.get("key") and "BrakeCmd" in contract.by_name else None
+            return cls(options["tag"]) if options.get("tag") and "BrakeCmd" in contract.by_name else None
 
         def feed(self, batch):
             self.n += batch.accepted.get("BrakeCmd", np.zeros(0)).size
@@ -227,5 +227,5 @@ def test_an_accumulator_plugs_in_with_its_own_option(small_log, monkeypatch):
 
     monkeypatch.setattr(A, "ACCUMULATORS", A.ACCUMULATORS + (CountBrakeCmd,))
     assert "brakecmd_seen" not in analyze_log(small_log)
-    rep = analyze_log(small_log, options={"key": "k1"})
+    rep = analyze_log(small_log, options={"tag": "k1"})   # ("key" is the SecOC view's own option)
     assert rep["brakecmd_seen"] == {"key": "k1", "frames": rep["messages"]["BrakeCmd"]["count"]}

@@ -67,9 +67,9 @@ def test_degenerate_log_fails_with_its_reason(case, tmp_path, capsys):
 
 def test_unparsed_threshold_is_a_knob(tmp_path):
     log = _write(tmp_path, "few garbage", LINES + ["garbage"])
-    assert replay_log(log)["passed"] is True                     # 1 of 4412 lines: below 0.1 %
+    assert replay_log(log)["passed"] is True                     # 1 of 4453 lines: below 0.1 %
     rep = replay_log(log, max_unparsed=0.0)
-    assert rep["passed"] is False and "1 of 4412 lines" in rep["reasons"][0]
+    assert rep["passed"] is False and "1 of 4453 lines" in rep["reasons"][0]
 
 
 def test_trailing_frames_fail_and_the_verdict_says_so(tmp_path, capsys):

@@ -65,9 +65,10 @@ def test_what_the_campaign_shows(quick):
     # the brake unit releases by itself when the commands stop being valid
     # every command fails its MAC: released after auth_fail_limit = 5 of them, before the 100 ms timeout
     assert _case(quick, "corrupt_crc@BrakeCmd/dlc")["brake_release_s"] == pytest.approx(0.05, abs=0.011)
-    # E2E is no security: a spoofed BrakeCmd with a valid CRC brakes the vehicle
+    # SecOC: the spoofed BrakeCmd that braked (and rolled the trike over) before is rejected
     spoof = _case(quick, "spoofed_frame@BrakeCmd/dlc")
-    assert spoof["extra_brake_work_bar_s"] > 10.0
+    assert spoof["extra_brake_work_bar_s"] == 0.0 and not spoof["rolled_over"]
+    assert spoof["goals"]["SG6"]["verdict"] == "pass" and spoof["twin_compared"]
     # baselines are clean
     for m in ("straight", "dlc", "fishhook"):
         base = _case(quick, f"no_fault/{m}")
@@ -125,10 +126,16 @@ def test_a_brake_unit_that_holds_commands_too_long_violates_sg3(tmp_path):
 
 @pytest.mark.parametrize("attack", ["forged_cmd", "replay_1s"])
 def test_a_brake_unit_that_skips_authentication_violates_sg6(monkeypatch, attack):
-    """Mutant brake unit: it believes every BrakeCmd is authentic (the pre-SecOC unit)."""
+    """Mutant brake unit: it believes every BrakeCmd is authentic (the pre-SecOC unit). Only
+    the unit's verifier is the mutant's; the campaign's oracle keeps the real one."""
+    import plant_sim.brake_unit as bu_mod
     from dbc.secoc import CommandVerifier, Verdict
 
-    monkeypatch.setattr(CommandVerifier, "verify", lambda self, data: Verdict.OK)
+    class Credulous(CommandVerifier):
+        def verify(self, data):
+            return Verdict.OK
+
+    monkeypatch.setattr(bu_mod, "CommandVerifier", Credulous)
     rep = _one(attack)
     assert not rep.goals["SG6"]["passed"]
     assert "did not authenticate" in rep.goals["SG6"]["violations"][0]["detail"]
