@@ -24,20 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
+from tools.bench.process_group import rss_bytes
 
 SYNC_WAIT_S = 120.0     # the plant may take long to start (20-40x longer in the emulated VM)
-
-
-def rss_bytes(pid: int | str = "self") -> int | None:
-    """Resident set size of ``pid`` from /proc (None once it is gone)."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError):
-        return None
-    return None
 
 
 def wait_first_sync(bus, sync_id: int, timeout: float) -> float:
@@ -135,16 +124,16 @@ def main(argv: list[str] | None = None) -> int:
     from dbc.bus import open_bus
     from dbc.codec import load_contract
     from dbc.secoc import SYNC, node_key
+    from firmware_py.calibration import load_calibration
     from firmware_py.input_validation import CONSUMED
-
-    from tools.bench.timing import make_rcu
+    from firmware_py.rcu import Rcu
 
     key = node_key(args.key, None, "timing node")
     contract = load_contract()
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]))
     out: dict = {"pid": os.getpid(), "bus": bus.trike_bus.describe(), "error": ""}
     try:
-        rcu = make_rcu(bus, args.rate, args.law, key=key)
+        rcu = Rcu(bus, load_calibration(), law=args.law, rate_hz=args.rate, contract=contract, key=key)
         out["options"] = apply_realtime(opts)     # start-up done: now the process becomes real-time
         out["rss_after_startup"] = rss_bytes()
         if args.ready_file:
