@@ -44,6 +44,7 @@ class SimConfig:
     law: str = "paper"
     rate_hz: float = 100.0
     seed: int = 0
+    physics_dt: float = 0.001              # s, the plant's RK4 step (the control rate is rate_hz)
     mu: float | None = None                # None: the vehicle file's [tire] mu; else road friction override
     key: object = None                     # dbc.secoc.Key shared by RCU and brake unit; None: $TRIKE_SECOC_KEY, else random
     trip: int = 1                          # the brake unit's SecOC trip counter (its power-up count)
@@ -83,7 +84,7 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
     key = run_key_of(cfg)
     plant = PlantNode(plant_bus, vehicle, maneuver, seed=cfg.seed, control_period=1.0 / cfg.rate_hz,
-                      duration=maneuver.duration, key=key, trip=cfg.trip)
+                      physics_dt=cfg.physics_dt, duration=maneuver.duration, key=key, trip=cfg.trip)
     rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz, key=key)
     return plant, rcu
 
