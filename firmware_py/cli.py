@@ -18,6 +18,8 @@ examples:
   trike controller -i virtual -c trike --clock sync --calibration my_trike.toml
         lock-step: one cycle per Sync frame from the plant (SimTime is the clock)
 
+The SecOC key (--key, the calibration's [secoc] key_file, or $TRIKE_SECOC_KEY) must be the
+brake unit's; without one the controller does not start (trike keygen PATH makes one).
 --duration is wall-clock seconds with --clock real and simulated seconds (Sync SimTime)
 with --clock sync. Without it the node runs until Ctrl-C. Calibration files are checked
 at start-up; a wrong value is an error naming the key and its allowed range.
@@ -26,10 +28,12 @@ at start-up; a wrong value is an error naming the key and its allowed range.
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from dbc.bus import add_bus_arguments
+    from dbc.secoc import add_key_argument
 
     parser.epilog = EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     add_bus_arguments(parser)
+    add_key_argument(parser)
     parser.add_argument("--calibration", default=None, metavar="FILE",
                         help="calibration TOML (default: firmware_py/calibration/paper_table1.toml)")
     parser.add_argument("--law", choices=LAW_NAMES, default="paper",
@@ -50,6 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dbc.bus import open_bus
     from dbc.codec import load_contract
+    from dbc.secoc import SYNC, node_key
 
     from .calibration import load_calibration
     from .input_validation import CONSUMED
@@ -62,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     rt = options_from_args(args)
     cal = load_calibration(args.calibration)
+    key = node_key(args.key, cal.source, "trike controller")   # before the bus: no key, no start
     contract = load_contract()
-    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED),
+    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]),
                    bitrate=getattr(args, "bitrate", None))
     try:
         if args.ready_file:  # frames are queued from here on: the plant may start
@@ -76,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
         with loop_gc(rt):
             result = run_controller(bus, cal, law=args.law, rate_hz=args.rate, clock=args.clock,
-                                    duration=args.duration, contract=contract,
+                                    duration=args.duration, contract=contract, key=key,
                                     on_idle=_sync_wait_hint(bus.channel_info))
         result["realtime"] = realtime
         result["bus"] = bus.trike_bus.describe()

@@ -61,7 +61,8 @@ class Fault(enum.IntFlag):
     SYNC_LOST = 1 << 15
 
 
-CONSUMED = default_contract().consumed_by(RCU_NODE)
+# what validation judges; SecOcSync is the SecOC signer's (rcu.py), not an input of control
+CONSUMED = tuple(n for n in default_contract().consumed_by(RCU_NODE) if n != "SecOcSync")
 # the sensor messages control needs (the bench's Sync tick is consumed, not a sensor)
 REQUIRED = tuple(n for n in CONSUMED if BENCH_NODE not in default_contract()[n].senders)
 TIMEOUT_BIT = {"Steering": int(Fault.STEER_TIMEOUT), "Imu": int(Fault.IMU_TIMEOUT),

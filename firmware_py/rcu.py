@@ -14,8 +14,11 @@ Each :meth:`Rcu.cycle` (or each valid ``Sync`` in lock-step, :meth:`Rcu.service_
 4. command (:meth:`Rcu._command`): supervise (supervisor.py, which also holds the
    loop's warnings), then control (control_laws.py, wheel slips included) and
    allocation (brake_allocation.py) -- or, without valid inputs, a ramp of the demand to zero.
-5. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter), ``RcuStatus``,
-   ``RcuEstimate``, E2E-protected, every cycle, whatever arrived.
+5. TX: ``BrakeCmd`` (SyncEcho = the last Sync's SyncCounter mod 256), SecOC-signed
+   (``dbc.secoc``); ``RcuStatus``, ``RcuEstimate``, E2E-protected; every cycle, whatever
+   arrived. Without a key, or without a recent authentic ``SecOcSync`` from the brake
+   unit, no ``BrakeCmd`` goes out (it could not be verified) and the RCU is held out of
+   ACTIVE/DEGRADED (FAILSAFE).
 
 Nothing raises out of a cycle: an internal error is counted, forces FAILSAFE (the
 demand ramps to zero), and the status frames still go out.
@@ -36,6 +39,7 @@ import can
 
 from dbc.clock import CONTROL_RATE_MAX_HZ as RATE_MAX_HZ, CONTROL_RATE_MIN_HZ as RATE_MIN_HZ
 from dbc.codec import Contract, DecodedFrame, DecodeStatus, FrameDecoder, FrameEncoder, load_contract
+from dbc.secoc import SYNC as SECOC_SYNC, CommandSigner, Key, Verdict
 
 from .bicycle_model import BicycleModel
 from .brake_allocation import BrakeAllocator
@@ -56,6 +60,8 @@ _RUNNING, _DIVERGED = FilterState.RUNNING, FilterState.DIVERGED
 
 MAX_FRAMES_PER_DRAIN = 2000  # a flooding bus cannot starve the cycle (the rest waits)
 MAX_PENDING = 4096
+_SYNC_KIND = {Verdict.OK: "accepted", Verdict.REPEAT: "superseded"}   # counter kinds; mac/freshness are rejections
+SECOC_MAX_AGE_SYNCS = 3      # sign only within this many SecOcSync periods of the last authentic one
 
 
 class EstimateValues(NamedTuple):
@@ -97,7 +103,7 @@ def frames_rejected(counters: dict[str, dict[str, int]]) -> int:
     (``not_consumed``, e.g. the bench's PlantTruth), unknown IDs (``unknown``), error
     frames (``bus``) and frames dropped from a full queue (``rcu.pending_overflow``)."""
     total = 0
-    for name in CONSUMED:
+    for name in CONSUMED + (SECOC_SYNC,):    # SecOcSync: received - accepted (newer) - superseded (repeats)
         per = counters.get(name)
         if per:
             total += per.get("received", 0) - per.get("accepted", 0) - per.get("superseded", 0)
@@ -112,7 +118,7 @@ class Rcu:
     """
 
     def __init__(self, bus: can.BusABC, calibration: Calibration, law: str = "paper",
-                 rate_hz: float = 100.0, contract: Contract | None = None) -> None:
+                 rate_hz: float = 100.0, contract: Contract | None = None, key: Key | None = None) -> None:
         if not (RATE_MIN_HZ <= float(rate_hz) <= RATE_MAX_HZ):
             raise ValueError(f"rate_hz = {rate_hz!r}: must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz")
         self._bus = bus
@@ -124,6 +130,11 @@ class Rcu:
         self.contract = contract or load_contract()
         self._encoder = FrameEncoder(self.contract)
         self._decoder = FrameDecoder(self.contract, consumed=CONSUMED)
+        # SecOC: no key -> no signer: no BrakeCmd, never ACTIVE (checked at start-up by the CLI)
+        self._signer = CommandSigner(key, self.contract) if key is not None else None
+        self._secoc_sync_id = self.contract[SECOC_SYNC].frame_id
+        self._secoc_max_age = SECOC_MAX_AGE_SYNCS * self.contract[SECOC_SYNC].cycle_time * self.rate_hz
+        self._secoc_cycle: int | None = None     # cycle count when the epoch in use was adopted
         self._val = InputValidator(calibration, self.contract)
         self._model = BicycleModel(calibration.vehicle)
         self._est = StateEstimator(calibration)
@@ -263,6 +274,9 @@ class Rcu:
         res = self._decoder.decode(msg)
         name = res.name
         status = res.status
+        if res.frame_id == self._secoc_sync_id and not msg.is_extended_id and not msg.is_error_frame:
+            self._on_secoc_sync(msg)
+            return
         if name is None or status is _NOT_CONSUMED:
             key = "bus" if status in _BUS_STATUSES else ("unknown" if name is None else name)
             self._count(key, status.value)
@@ -286,6 +300,24 @@ class Rcu:
             self._run(self._sim_time)
             self._ran += 1
 
+    def _on_secoc_sync(self, msg: can.Message) -> None:
+        """The brake unit's freshness sync: adopted only when authentic and newer."""
+        if self._signer is None:
+            self._count(SECOC_SYNC, "received")
+            self._count(SECOC_SYNC, Verdict.NO_KEY.value)
+            return
+        verdict = self._signer.on_sync(bytes(msg.data))
+        self._count(SECOC_SYNC, "received")
+        self._count(SECOC_SYNC, _SYNC_KIND.get(verdict, verdict.value))
+        if verdict is Verdict.OK:
+            self._secoc_cycle = self.cycles
+
+    @property
+    def secoc_ready(self) -> bool:
+        """A key and an epoch adopted recently enough that the brake unit still accepts it."""
+        return (self._signer is not None and self._secoc_cycle is not None
+                and self.cycles - self._secoc_cycle <= self._secoc_max_age)
+
     def _count(self, key: str, kind: str, n: int = 1) -> None:
         per = self._counters.get(key)
         if per is None:
@@ -305,6 +337,11 @@ class Rcu:
             except Exception:
                 self._demand = (0.0, 0.0)
         self.cycles += 1
+        if not self.secoc_ready and self._sup.mode in (Mode.ACTIVE, Mode.DEGRADED):
+            # its commands could not be authenticated: do not pretend to control
+            self._sup.force_failsafe(now, "SecOC: no key" if self._signer is None else "SecOC: no recent SecOcSync")
+            self._law.reset()
+            self._demand = self._alloc.ramp_to_zero(self.period)
         self._transmit(now)
 
     def _process(self, now: float) -> None:
@@ -456,9 +493,11 @@ class Rcu:
         left, right = self._demand
         e = self._estimate
         sync_echo = self._val.sync_counter or 0
+        if self.secoc_ready:
+            self._send_brake_cmd(now, left, right, sync_echo & 0xFF)
+        else:
+            self._count("tx", "secoc_not_ready")
         frames = (
-            ("BrakeCmd", {"RcuMode": mode, "PressureDemandLeft": left, "PressureDemandRight": right,
-                          "SyncEcho": sync_echo}),
             ("RcuStatus", {"RcuMode": mode, "RiControl": e.ri_control, "RcuFaults": self._fault_bits,
                            "DeadlineMisses": self._deadline_misses % 4096,
                            "FilterState": int(self._filter_state), "ControlLaw": LAW_CODES[self.law_name]}),
@@ -472,6 +511,21 @@ class Rcu:
             except Exception as exc:  # e.g. can.CanOperationError on a full TX queue
                 self._count("tx", "send_error")
                 self.last_error = f"tx {name}: {type(exc).__name__}: {exc}"
+
+    def _send_brake_cmd(self, now: float, left: float, right: float, sync_echo: int) -> None:
+        """Encode, sign (SecOC: freshness byte and MAC), send."""
+        try:
+            msg = self._encoder.encode("BrakeCmd", {"PressureDemandLeft": left, "PressureDemandRight": right,
+                                                "SyncEcho": sync_echo}, timestamp=now)
+            signed = self._signer.sign(msg.data)
+            if signed is None:   # the epoch's 256 message counts are used up: wait for a sync
+                self._count("tx", "secoc_exhausted")
+                return
+            msg.data = signed
+            self._bus.send(msg)
+        except Exception as exc:  # e.g. can.CanOperationError on a full TX queue
+            self._count("tx", "send_error")
+            self.last_error = f"tx BrakeCmd: {type(exc).__name__}: {exc}"
 
     # --- summary --------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
@@ -499,7 +553,7 @@ def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper"
                    clock: str = "real", duration: float | None = None,
                    stop_event: threading.Event | None = None,
                    contract: Contract | None = None,
-                   on_idle: Callable[[float], None] | None = None) -> dict[str, Any]:
+                   on_idle: Callable[[float], None] | None = None, key: Key | None = None) -> dict[str, Any]:
     """Run an :class:`Rcu` on ``bus`` until ``duration`` or ``stop_event``.
 
     - ``clock="real"``: a :class:`dbc.clock.FixedRateScheduler` on the wall clock at
@@ -519,7 +573,7 @@ def run_controller(bus: can.BusABC, calibration: Calibration, law: str = "paper"
     """
     if clock not in ("real", "sync"):
         raise ValueError(f"clock = {clock!r}: choose real or sync")
-    rcu = Rcu(bus, calibration, law=law, rate_hz=rate_hz, contract=contract)
+    rcu = Rcu(bus, calibration, law=law, rate_hz=rate_hz, contract=contract, key=key)
     stop = stop_event or threading.Event()
     cycle_cpu: list[float] = []
     extra: dict[str, Any] = {"clock": clock}

@@ -157,6 +157,10 @@ class BrakeParams:
     cmd_timeout: float = param(0.01, 1.0, 's', 'release when no valid BrakeCmd for this long', default=0.1)
     fault_threshold: float = param(0.5, 100.0, 'bar', 'tracking error that counts as an actuator fault', default=10.0)
     fault_time: float = param(0.05, 5.0, 's', 'how long the tracking error must persist', default=0.5)
+    auth_fail_limit: int = param(1, 100, 'frames', 'SecOC: authentication-failure tally (+1 failure, -1 '
+                                 'authentic) that releases', default=5, kind=int)
+    freshness_window: int = param(1, 255, 'frames', 'SecOC: accepted message-counter advance over the last accepted',
+                                  default=16, kind=int)
 
 
 @dataclass(frozen=True)
@@ -260,10 +264,13 @@ def load_vehicle(path: str | Path | None = None) -> VehicleConfig:
     return config_from_dict(data, source=str(p))
 
 
+SECOC_TABLE = "secoc"   # [secoc] key_file: read by dbc.secoc.key_file_from_toml, not a physical parameter
+
+
 def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> VehicleConfig:
     """Build and validate a :class:`VehicleConfig` from parsed TOML tables."""
     for t in data:
-        if t not in TABLES:
+        if t not in TABLES and t != SECOC_TABLE:
             raise VehicleFileError(f"{source}: unknown table [{t}]; allowed: {', '.join(f'[{n}]' for n in TABLES)}")
     if "vehicle" not in data:
         raise VehicleFileError(f"{source}: missing table [vehicle] (m, J, l_f, l_r, b_l, b_r, h, C_alpha_f, "

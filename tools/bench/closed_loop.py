@@ -46,6 +46,8 @@ class SimConfig:
     seed: int = 0
     physics_dt: float = 0.001              # s, the plant's RK4 step (the control rate is rate_hz)
     mu: float | None = None                # None: the vehicle file's [tire] mu; else road friction override
+    key: object = None                     # dbc.secoc.Key shared by RCU and brake unit; None: $TRIKE_SECOC_KEY, else random
+    trip: int = 1                          # the brake unit's SecOC trip counter (its power-up count)
 
 
 @dataclass
@@ -58,8 +60,16 @@ class SimResult:
     outcome: str = ""
 
 
+def run_key_of(cfg: SimConfig):
+    """The run's SecOC key: ``cfg.key``, else ``$TRIKE_SECOC_KEY``, else a random one
+    (then the MAC bytes differ from run to run; the CLIs say so)."""
+    from dbc.secoc import run_key
+
+    return cfg.key if cfg.key is not None else run_key(None)[0]
+
+
 def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
-    """The plant node and the RCU for ``cfg`` on the given buses."""
+    """The plant node and the RCU for ``cfg`` on the given buses (one key for both)."""
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
     from plant_sim.maneuvers import make_maneuver
@@ -72,9 +82,10 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
     maneuver = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed,
                              duration=cfg.duration)
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
+    key = run_key_of(cfg)
     plant = PlantNode(plant_bus, vehicle, maneuver, seed=cfg.seed, control_period=1.0 / cfg.rate_hz,
-                      physics_dt=cfg.physics_dt, duration=maneuver.duration)
-    rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz)
+                      physics_dt=cfg.physics_dt, duration=maneuver.duration, key=key, trip=cfg.trip)
+    rcu = Rcu(rcu_bus, calibration, law=cfg.law, rate_hz=cfg.rate_hz, key=key)
     return plant, rcu
 
 

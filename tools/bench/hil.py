@@ -83,8 +83,9 @@ def latency_stats(frames: list[can.Message], sensor_id: int = 0x110, cmd_id: int
             "max_ms": float(a.max())}
 
 
-def _node_args(cfg: SimConfig) -> tuple[list[str], list[str]]:
-    plant = ["--maneuver", cfg.maneuver, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
+def _node_args(cfg: SimConfig, key_path: str | None = None) -> tuple[list[str], list[str]]:
+    key = ["--key", key_path] if key_path else []     # both nodes read the same key file
+    plant = key + ["--maneuver", cfg.maneuver, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
              "--rate", str(cfg.rate_hz)]
     if cfg.amplitude_deg is not None:
         plant += ["--amplitude", str(cfg.amplitude_deg)]
@@ -92,7 +93,7 @@ def _node_args(cfg: SimConfig) -> tuple[list[str], list[str]]:
         plant += ["--duration", str(cfg.duration)]
     if cfg.vehicle is not None:
         plant += ["--vehicle", str(cfg.vehicle)]
-    ctrl = ["--law", cfg.law, "--rate", str(cfg.rate_hz)]
+    ctrl = key + ["--law", cfg.law, "--rate", str(cfg.rate_hz)]
     if cfg.calibration is not None:
         ctrl += ["--calibration", str(cfg.calibration)]
     return plant, ctrl
@@ -116,9 +117,10 @@ def bus_argv_env(choice: BusChoice) -> tuple[list[str], dict[str, str]]:
 
 
 def run_processes(cfg: SimConfig, choice: BusChoice, clock: str, timeout: float,
-                  say=lambda s: print(s, file=sys.stderr)) -> dict:
-    """Plant and controller as OS processes; returns frames and both nodes' reports."""
-    plant_args, ctrl_args = _node_args(cfg)
+                  say=lambda s: print(s, file=sys.stderr), key_path: str | None = None) -> dict:
+    """Plant and controller as OS processes; returns frames and both nodes' reports.
+    Both read the SecOC key file ``key_path`` (else ``$TRIKE_SECOC_KEY``, inherited)."""
+    plant_args, ctrl_args = _node_args(cfg, key_path)
     bus_args, env = bus_argv_env(choice)
     group = ProcessGroup()
     ready = Path(group.workdir) / "controller.ready"
@@ -207,7 +209,8 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
         try:
             cal = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()
             out["controller"] = run_controller(rcu_bus, cal, cfg.law, cfg.rate_hz,
-                                               clock="sync" if clock == "lockstep" else "real", stop_event=stop)
+                                               clock="sync" if clock == "lockstep" else "real", stop_event=stop,
+                                               key=cfg.key)
         except Exception as exc:  # reported, and the plant is stopped
             errors.append(f"controller thread failed: {type(exc).__name__}: {exc}")
             stop.set()
@@ -221,7 +224,7 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
         vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
         man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
         out["plant"] = run_plant(plant_bus, vehicle, man, seed=cfg.seed, clock=clock, duration=man.duration,
-                                 control_period=1.0 / cfg.rate_hz, stop=stop)
+                                 control_period=1.0 / cfg.rate_hz, stop=stop, key=cfg.key, trip=cfg.trip)
         if clock == "lockstep" and not errors:
             wait_rcu_answered_last_sync(recorder, ct.is_alive, time.monotonic() + timeout)
     finally:
@@ -261,11 +264,15 @@ def choose_bus(interface: str | None, channel: str | None) -> BusChoice:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = config_from_args(args)
     if not args.timeout > 0:
         raise ValueError(f"--timeout {args.timeout}: must be > 0 s")
     choice = choose_bus(args.interface, args.channel)
     interface, channel = choice.interface, choice.channel
+    if interface != "virtual":   # two processes must share a key file: no random key for them
+        from dbc.secoc import KEY_ENV, node_key
+        node_key(args.key, None, "trike hil (plant and controller as processes)")
+        args.key = args.key or os.environ.get(KEY_ENV)
+    cfg = config_from_args(args, prog="trike hil")
     if args.log:
         output_file(args.log, "--log")
     t0 = time.monotonic()
@@ -273,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
         if interface == "virtual":
             rep = run_threads(cfg, channel, args.clock, args.timeout)
         else:
-            rep = run_processes(cfg, choice, args.clock, args.timeout)
+            rep = run_processes(cfg, choice, args.clock, args.timeout, key_path=args.key)
     except ChildFailed as exc:
         print(f"trike hil: a node failed, the others were stopped: {exc}", file=sys.stderr)
         return 3

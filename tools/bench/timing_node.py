@@ -115,21 +115,25 @@ def main(argv: list[str] | None = None) -> int:
                    help="cycle k starts this long after the plant's Sync k (default 500 us)")
     p.add_argument("--samples", type=Path, required=True, help=".npz file for the per-cycle samples")
     p.add_argument("--ready-file", type=Path, default=None)
+    from dbc.secoc import add_key_argument
+    add_key_argument(p)
     add_realtime_arguments(p, "this process")
     args = p.parse_args(argv)
     opts: RealtimeOptions = options_from_args(args)
 
     from dbc.bus import open_bus
     from dbc.codec import load_contract
+    from dbc.secoc import SYNC, node_key
     from firmware_py.calibration import load_calibration
     from firmware_py.input_validation import CONSUMED
     from firmware_py.rcu import Rcu
 
+    key = node_key(args.key, None, "timing node")
     contract = load_contract()
-    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(CONSUMED))
+    bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]))
     out: dict = {"pid": os.getpid(), "bus": bus.trike_bus.describe(), "error": ""}
     try:
-        rcu = Rcu(bus, load_calibration(), law=args.law, rate_hz=args.rate, contract=contract)
+        rcu = Rcu(bus, load_calibration(), law=args.law, rate_hz=args.rate, contract=contract, key=key)
         out["options"] = apply_realtime(opts)     # start-up done: now the process becomes real-time
         out["rss_after_startup"] = rss_bytes()
         if args.ready_file:

@@ -252,6 +252,7 @@ class CommandLatency(Accumulator):
     def __init__(self, sources: tuple[str, ...], with_sync: bool) -> None:
         self.sources = sources
         self.with_sync = with_sync
+        self.echo_mask = -1     # SyncEcho's bits (set from the DBC by build)
         self.lat = {s: Sample(SAMPLE_CAP) for s in sources + (("Sync",) if with_sync else ())}
         self.carry: dict[str, tuple[int, int]] = {}           # source -> (line, ts) of its last frame
         self.sync_carry = (np.zeros(0, np.int64),) * 3       # (line, ts, counter) of the last Syncs
@@ -261,8 +262,13 @@ class CommandLatency(Accumulator):
     def build(cls, contract, options: dict):
         if not _has(contract, "BrakeCmd"):
             return None
-        sources = tuple(n for n in contract.consumed_by(RCU_NODE) if BENCH_NODE not in contract[n].senders)
-        return cls(sources, _has(contract, "BrakeCmd", "SyncEcho") and _has(contract, "Sync", "SyncCounter"))
+        sources = tuple(n for n in contract.consumed_by(RCU_NODE)
+                        if BENCH_NODE not in contract[n].senders and n != "SecOcSync")   # inputs, not the SecOC sync
+        out = cls(sources, _has(contract, "BrakeCmd", "SyncEcho") and _has(contract, "Sync", "SyncCounter"))
+        if out.with_sync:
+            sig = contract["BrakeCmd"].cantools_message.get_signal_by_name("SyncEcho")
+            out.echo_mask = (1 << sig.length) - 1
+        return out
 
     def feed(self, batch: FrameBatch) -> None:
         cmd = batch.accepted.get("BrakeCmd")
@@ -303,7 +309,7 @@ class CommandLatency(Accumulator):
             if not cand.any():
                 break
             m = cand.copy()
-            m[cand] = sc[jj[cand]] == echo[cand]
+            m[cand] = (sc[jj[cand]] & self.echo_mask) == echo[cand]   # SyncEcho: SyncCounter's low bits
             lat[m] = (ct[m] - stt[jj[m]]) / 1e6
         self.sync_unmatched += int(np.isnan(lat).sum())
         self.lat["Sync"].add(lat[~np.isnan(lat)])

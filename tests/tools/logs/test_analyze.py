@@ -126,7 +126,9 @@ N_TICKS = 401   # 4 s at 100 Hz, plus the final state
 
 def test_the_reference_log_itself_is_clean():
     rep = analyze_log(REF)
-    assert all(d["count"] == N_TICKS for d in rep["messages"].values())
+    sync_every = 10   # the brake unit's SecOcSync: one per 100 ms SecOC epoch
+    assert all(d["count"] == (N_TICKS + sync_every - 1) // sync_every if n == "SecOcSync" else N_TICKS
+               for n, d in rep["messages"].items())
     assert all(d["missing"] == 0 and d["dlc_errors"] == 0 for d in rep["messages"].values())
     e = rep["e2e_errors"]
     assert (e["crc"], e["counter_repeated"], e["counter_jumps"]) == (0, 0, 0)
@@ -197,7 +199,8 @@ def _strip(rep: dict) -> dict:
 
 def test_asc_and_blf_give_the_same_report_as_the_log(tmp_path):
     msgs = synth_messages(3.0, t0=T0)
-    msgs[40].data[0] ^= 1                                     # a CRC error
+    crc_at = next(i for i in range(40, 80) if msgs[i].arbitration_id == 0x110)
+    msgs[crc_at].data[0] ^= 1                                 # a CRC error (Imu: BrakeCmd has a MAC, no CRC)
     del msgs[500:503]                                         # dropped frames
     msgs.insert(700, can.Message(timestamp=msgs[700].timestamp, arbitration_id=0x555, data=b"\1"))
     msgs.insert(900, can.Message(timestamp=msgs[900].timestamp, is_error_frame=True, arbitration_id=0x80,
