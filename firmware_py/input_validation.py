@@ -192,8 +192,8 @@ class Inputs(NamedTuple):
     """The last accepted value of every signal the RCU uses, as of one cycle (SI units:
     rad, rad/s, m/s^2, m/s; pressures in bar). A value is only to be used when its
     message is valid (:attr:`Health.valid`); before any frame it reads 0.
-    ``speed`` is :meth:`InputValidator.speed`; ``imu_fresh``: an IMU frame was
-    accepted in this cycle (a new measurement for the filter)."""
+    ``speed`` is :meth:`InputValidator.speed`; ``imu_fresh`` / ``steer_fresh``: a frame
+    was accepted in this cycle (a new measurement)."""
 
     steer_angle: float
     yaw_rate: float
@@ -206,6 +206,7 @@ class Inputs(NamedTuple):
     pressure_right: float
     speed: float
     imu_fresh: bool
+    steer_fresh: bool
 
 
 @dataclass
@@ -404,7 +405,7 @@ class InputValidator:
                       get(imu, "AccelLong", 0.0), get(wheels, "WheelSpeedFront", 0.0),
                       get(wheels, "WheelSpeedRearLeft", 0.0), get(wheels, "WheelSpeedRearRight", 0.0),
                       get(brakes, "PressureLeft", 0.0), get(brakes, "PressureRight", 0.0),
-                      self.speed(), mons["Imu"].fresh)
+                      self.speed(), mons["Imu"].fresh, mons["Steering"].fresh)
 
     def _feed_stuck(self, now: float) -> None:
         vc = self.params

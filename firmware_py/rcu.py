@@ -41,7 +41,8 @@ from .bicycle_model import BicycleModel
 from .brake_allocation import BrakeAllocator
 from .calibration import Calibration
 from .control_laws import LAW_CODES, LawInput, make_law, rear_wheel_slips
-from .input_validation import CONSUMED, F_YAW, Fault, Health, InputValidator
+from .input_validation import CONSUMED, F_STUCK, F_YAW, Fault, Health, InputValidator
+from .redundancy import NO_VALUE_FAULTS, AnalyticRedundancy, ValueFaults
 from .rollover_index import RolloverIndex, fuse
 from .state_estimator import FilterState, StateEstimator
 from .supervisor import CycleWarnings, Mode, SpeedGate, Supervisor, WarningHold
@@ -77,7 +78,7 @@ class _Cycle:
     the verdict (fault bits, critical/degraded, reasons) that each step may add to."""
 
     __slots__ = ("now", "dt", "health", "speed", "speed_ok", "sensors_ok", "brakes_ok", "brake_moment", "dm",
-                 "faults", "critical", "degraded", "use_measured", "reasons")
+                 "faults", "critical", "degraded", "use_measured", "reasons", "values")
 
     def __init__(self, now: float, dt: float, health: Health) -> None:
         self.now, self.dt, self.health = now, dt, health
@@ -85,6 +86,7 @@ class _Cycle:
         self.critical, self.degraded = health.critical, health.degraded
         self.use_measured = False            # the law should use the measurements, not the estimate
         self.reasons = list(health.reasons)
+        self.values = NO_VALUE_FAULTS        # analytic redundancy's verdict (redundancy.py)
 
 
 def frames_rejected(counters: dict[str, dict[str, int]]) -> int:
@@ -102,6 +104,19 @@ def frames_rejected(counters: dict[str, dict[str, int]]) -> int:
         if per:
             total += per.get("received", 0) - per.get("accepted", 0) - per.get("superseded", 0)
     return total
+
+
+def _resolutions(contract: Contract) -> dict[str, float]:
+    """DBC resolution (scale) of the signals the redundancy monitor checks for repeats."""
+    out = {}
+    for msg, sig in (("Imu", "YawRate"), ("Imu", "AccelLat"), ("Steering", "SteerAngle")):
+        out[sig] = float(contract[msg].cantools_message.get_signal_by_name(sig).scale)
+    return out
+
+
+def value_fault_monitor(calibration: Calibration, period: float, contract: Contract | None = None) -> AnalyticRedundancy:
+    """The RCU's analytic-redundancy monitor for ``calibration`` at ``period`` s."""
+    return AnalyticRedundancy(calibration, period, _resolutions(contract or load_contract()))
 
 
 class Rcu:
@@ -125,6 +140,7 @@ class Rcu:
         self._encoder = FrameEncoder(self.contract)
         self._decoder = FrameDecoder(self.contract, consumed=CONSUMED)
         self._val = InputValidator(calibration, self.contract)
+        self._redundancy = value_fault_monitor(calibration, self.period, self.contract)
         self._model = BicycleModel(calibration.vehicle)
         self._est = StateEstimator(calibration)
         self._ri = RolloverIndex.from_vehicle(calibration.vehicle)
@@ -352,7 +368,9 @@ class Rcu:
         c.brake_moment = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(inp.accel_lat),
                                                          self._rear_load, self._tyre_friction)
         c.dm = self._model.zoh(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
-        self._check_plausibility(c, p_l if p_l >= p_r else p_r)   # max(p_l, p_r)
+        p_max = p_l if p_l >= p_r else p_r   # max(p_l, p_r)
+        self._check_plausibility(c, p_max)
+        self._check_values(c, p_max)
         return c
 
     def _take_frames(self, now: float) -> None:
@@ -383,6 +401,28 @@ class Rcu:
             c.faults |= F_YAW
             c.degraded = c.use_measured = True
             c.reasons.append("yaw rate disagrees with the steering model")
+
+    def _check_values(self, c: _Cycle, pressure_max_bar: float) -> None:
+        """Analytic redundancy (redundancy.py): a gyro, a_y or steering value that
+        disagrees with the physics is invalid (DEGRADED, the law does without it); a
+        gyro/a_y disagreement nothing can attribute is critical."""
+        inp = c.health.inputs
+        vf = c.values = self._redundancy.update(
+            c.now, c.dt, c.sensors_ok and c.speed_ok, inp.imu_fresh, inp.steer_fresh, inp.yaw_rate, inp.accel_lat,
+            inp.steer_angle, inp.wheel_rear_left, inp.wheel_rear_right, c.speed, pressure_max_bar, c.brake_moment,
+            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), max(rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left,
+                                                                     inp.wheel_rear_right)))
+        if not (vf.gyro or vf.accel_lat or vf.steer or vf.imu_inconsistent):
+            return
+        c.faults |= F_YAW
+        if vf.reasons:
+            c.reasons.extend(vf.reasons)
+        if vf.imu_inconsistent:
+            c.critical = True
+        else:
+            c.degraded = c.use_measured = True
+        if self._redundancy.frozen():
+            c.faults |= F_STUCK
 
     # --- 3-4. estimate ---------------------------------------------------------------
     def _estimate_state(self, c: _Cycle) -> None:
@@ -446,7 +486,9 @@ class Rcu:
         inp, e = c.health.inputs, self._estimate
         slip_l, slip_r = rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right)
         if use_measured:
-            return LawInput(inp.yaw_rate, e.ri_measured, c.speed, slip_l, slip_r)
+            vf = c.values   # a signal with a value fault is not there (nan): the law cannot brake on it
+            return LawInput(math.nan if vf.gyro else inp.yaw_rate, math.nan if vf.accel_lat else e.ri_measured,
+                            c.speed, slip_l, slip_r)
         return LawInput(e.yaw_rate, e.ri_control, c.speed, slip_l, slip_r)
 
     def _transmit(self, now: float) -> None:

@@ -44,6 +44,7 @@ class Scene:
     brake_echo: bool = True         # BrakeStatus reports the last demand (ideal actuator)
     brake_faults: int = 0
     status: dict = field(default_factory=dict)   # e.g. {"ImuStatus": 2}
+    dither: bool = True             # one LSB of alternating "noise" on yaw rate, a_y, steering angle
 
 
 class Bench:
@@ -79,9 +80,13 @@ class Bench:
         ay = s.accel_lat if s.accel_lat is not None else s.v * s.yaw_rate
         left, right = self.rcu.last_demand if s.brake_echo else (0.0, 0.0)
         st = s.status
+        # a real sensor is never noise-free: one LSB of dither (DBC resolution), or the
+        # RCU rightly reads a bit-identical stream as frozen (redundancy.py)
+        lsb = (self.k % 2) * (1 if s.dither else 0)
         return [
-            ("Steering", {"SteerAngle": delta, "SteerRate": s.steer_rate, "SasStatus": st.get("SasStatus", 0)}),
-            ("Imu", {"YawRate": s.yaw_rate, "AccelLat": ay, "AccelLong": s.accel_long,
+            ("Steering", {"SteerAngle": delta + lsb * 1e-4, "SteerRate": s.steer_rate,
+                          "SasStatus": st.get("SasStatus", 0)}),
+            ("Imu", {"YawRate": s.yaw_rate + lsb * 1e-4, "AccelLat": ay + lsb * 1e-3, "AccelLong": s.accel_long,
                      "ImuStatus": st.get("ImuStatus", 0)}),
             ("WheelSpeeds", {"WheelSpeedFront": s.v, "WheelSpeedRearLeft": s.v, "WheelSpeedRearRight": s.v,
                              "WssStatus": st.get("WssStatus", 0)}),

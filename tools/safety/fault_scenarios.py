@@ -62,6 +62,12 @@ class FaultTemplate:
     note: str = ""
     onset: float | None = None  # fixed onset (a scenario file's); None: the manoeuvre's
 
+    @property
+    def value_fault(self) -> bool:
+        """A wrong value with a valid CRC on a signal the analytic redundancy checks (SG7)."""
+        return (self.kind in (FaultKind.BIAS_STEP, FaultKind.DRIFT, FaultKind.STUCK_SIGNAL)
+                and self.target in VALUE_FAULT_TARGETS)
+
     def scenario(self, onset: float, seed: int) -> FaultScenario:
         at = self.onset if self.onset is not None else onset
         return FaultScenario(self.kind, self.target, at, self.duration, dict(self.params), seed, self.name)
@@ -73,6 +79,7 @@ class FaultTemplate:
         return cls(s.name, s.kind, s.target, s.duration, dict(s.params), twin, "from file", s.onset)
 
 
+VALUE_FAULT_TARGETS = ("Imu.YawRate", "Imu.AccelLat", "Steering.SteerAngle")
 K = FaultKind
 CATALOGUE: tuple[FaultTemplate, ...] = (
     FaultTemplate("drop_message", K.DROP_MESSAGE, "Imu", note="yaw-rate sensor frames lost"),
@@ -100,6 +107,15 @@ CATALOGUE: tuple[FaultTemplate, ...] = (
                   note="gyro offset jump of 0.25 rad/s (14 deg/s), CRC valid"),
     FaultTemplate("drift", K.DRIFT, "Imu.YawRate", duration=1.5, params={"rate": 0.2},
                   note="gyro drifting at 0.2 rad/s^2, CRC valid"),
+    # SG7, analytic redundancy: value faults of the gyro, a_y and the steering angle
+    FaultTemplate("gyro_bias_0.1", K.BIAS_STEP, "Imu.YawRate", duration=1.0, params={"bias": 0.1},
+                  note="gyro offset of 0.1 rad/s (5.7 deg/s), CRC valid"),
+    FaultTemplate("gyro_drift_0.05", K.DRIFT, "Imu.YawRate", duration=1.5, params={"rate": 0.05},
+                  note="gyro drifting at 0.05 rad/s^2, CRC valid"),
+    FaultTemplate("steer_bias_2deg", K.BIAS_STEP, "Steering.SteerAngle", duration=1.0,
+                  params={"bias": math.radians(2.0)}, note="steering-angle offset of 2 deg, CRC valid"),
+    FaultTemplate("accel_lat_bias_1", K.BIAS_STEP, "Imu.AccelLat", duration=1.0, params={"bias": 1.0},
+                  note="lateral-accelerometer offset of 1 m/s^2, CRC valid"),
     FaultTemplate("noise_spike", K.NOISE_SPIKE, "Imu.AccelLat", params={"amplitude": 15.0, "frames": 2}, twin=True,
                   note="two frames with a 15 m/s^2 spike, CRC valid"),
     FaultTemplate("babbling_node", K.BABBLING_NODE, duration=0.3, params={"id": 0x000, "rate": 3700.0}, twin=True,

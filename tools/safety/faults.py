@@ -35,6 +35,8 @@ GOALS = {
     "SG3": "the brake unit releases within 100 ms of losing valid commands",
     "SG4": "the controller never crashes and never stops sending status",
     "SG5": "with no fault, no false detection over the whole campaign",
+    "SG7": "a value fault (gyro, a_y, steering) detected within 0.3 s of crossing its band, "
+           "at most 5 bar*s of brake work beyond the fault-free run",
 }
 QUICK_DURATION = 2.0   # s: the CI subset (every scenario on dlc, baselines on every manoeuvre)
 
@@ -142,6 +144,7 @@ def run_campaign(cases: list[fs.Case], bench: Bench = Bench(),
     cal = load_calibration(bench.calibration) if bench.calibration else load_calibration()
     ramp = cal.actuator.failsafe_ramp_bar_per_s
     period = 1.0 / bench.rate_hz
+    value_band = _value_band(cal, period)
     t0 = time.perf_counter()
     baselines: dict[str, list[TickRecord]] = {}
     reports: list[CaseReport] = []
@@ -160,7 +163,7 @@ def run_campaign(cases: list[fs.Case], bench: Bench = Bench(),
         if case.fault is not None and case.fault.twin and not ev.crashed:
             twin = run_one(case, bench, mask=True).records
         out = summarise(case, ev.records, twin, base if case.fault else None, ev.crashed, ev.internal_errors,
-                        ramp, period)
+                        ramp, period, value_band)
         rep = CaseReport(case, out, ev.metrics, twin is not None, time.perf_counter() - c0)
         reports.append(rep)
         if progress is not None:
@@ -168,6 +171,12 @@ def run_campaign(cases: list[fs.Case], bench: Bench = Bench(),
             progress(f"[{i}/{len(ordered)}] {case.name:<36} {rep.wall_s:5.1f} s"
                      + (f"  VIOLATES {' '.join(bad)}" if bad else ""))
     return CampaignReport(reports, bench.law, time.perf_counter() - t0)
+
+
+def _value_band(cal, period: float):
+    """SG7's band: the RCU's own detection band of each value-checked signal."""
+    from firmware_py.rcu import value_fault_monitor
+    return value_fault_monitor(cal, period).detection_band
 
 
 # ------------------------------------------------------------------------ CLI
@@ -194,6 +203,7 @@ Safety goals (docs/safety.md), each checked in every case where it applies:
   SG3 the brake unit releases within 100 ms of losing valid commands
   SG4 the controller never crashes and never stops sending status
   SG5 with no fault, no false detection over the whole campaign
+  SG7 a value fault detected within 0.3 s of crossing its band, <= 5 bar*s extra brake work
 Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error."""
     parser.add_argument("--list", action="store_true", help="list fault kinds, scenarios and manoeuvres, then exit")
     parser.add_argument("--fault", "-f", action="append", default=None, metavar="NAME",
@@ -205,7 +215,8 @@ Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error
     parser.add_argument("--quick", action="store_true",
                         help=f"CI subset: every scenario on dlc ({QUICK_DURATION:g} s runs) plus the three baselines")
     parser.add_argument("--duration", type=float, default=None, help="cap each run at this many simulated seconds")
-    parser.add_argument("--law", choices=("paper", "threshold", "off"), default="paper",
+    from firmware_py.control_laws import LAW_CODES
+    parser.add_argument("--law", choices=tuple(LAW_CODES), default="paper",
                         help="control law under test (default paper: always active, so faults always matter)")
     parser.add_argument("--rate", type=float, default=100.0, help="control rate in Hz (default 100)")
     parser.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default Table I)")

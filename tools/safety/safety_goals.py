@@ -56,6 +56,8 @@ class TickRecord:
     ri_true: float
     lifted: bool
     rolled: bool
+    yaw_rate_true: float = 0.0      # rad/s (SG7: the effect of a gyro fault)
+    speed_true: float = 0.0         # m/s
 
     @property
     def indicated(self) -> bool:
@@ -134,7 +136,8 @@ class CaseRecorder:
             inputs_ok=inputs_ok, inputs_altered=altered, cmd_ok=cmd_ok,
             unit_cmd=(float(bu.cmd_left), float(bu.cmd_right)), released=bool(bu.timed_out),
             pressure=(float(bu.hydraulics.left), float(bu.hydraulics.right)),
-            ri_true=float(tr.ri), lifted=bool(tr.lift_left or tr.lift_right), rolled=bool(tr.rolled_over)))
+            ri_true=float(tr.ri), lifted=bool(tr.lift_left or tr.lift_right), rolled=bool(tr.rolled_over),
+            yaw_rate_true=float(tr.yaw_rate), speed_true=float(tr.speed)))
 
 
 # ------------------------------------------------------------------------ checks
@@ -353,6 +356,63 @@ def check_sg5(records: Sequence[TickRecord], until: float = math.inf) -> GoalChe
     return g
 
 
+# ------------------------------------------------------------------------ SG7: value faults
+
+SG7_DETECT_WITHIN = 0.3      # s after the fault's effect crosses the detection band
+SG7_EXTRA_WORK = 5.0         # bar*s of brake work beyond the fault-free twin
+VALUE_FAULT_SIGNALS = ("Imu.YawRate", "Imu.AccelLat", "Steering.SteerAngle")
+
+
+def value_fault_effect(case: Case, records: Sequence[TickRecord]) -> list[tuple[float, float]]:
+    """(t, |measured - true|) of the faulted signal from the onset on, from the fault's
+    own definition: a bias is its size, a drift rate x (t - onset), a frozen value the
+    change of the true yaw rate since the onset."""
+    f = case.fault
+    onset = case.onset
+    after = [r for r in records if r.t >= onset - EPS and r.t < onset + f.duration - EPS]
+    if f.kind is FaultKind.BIAS_STEP:
+        return [(r.t, abs(float(f.params["bias"]))) for r in after]
+    if f.kind is FaultKind.DRIFT:
+        return [(r.t, abs(float(f.params["rate"])) * (r.t - onset)) for r in after]
+    if f.kind is FaultKind.STUCK_SIGNAL and f.target == "Imu.YawRate" and after:
+        r0 = after[0].yaw_rate_true
+        return [(r.t, abs(r.yaw_rate_true - r0)) for r in after]
+    return []
+
+
+def check_sg7(case: Case, records: Sequence[TickRecord], baseline: Sequence[TickRecord] | None,
+              band, extra_work: float) -> tuple[GoalCheck, float | None, float | None]:
+    """A value fault (bias, drift, frozen value of the gyro, a_y or steering angle) is
+    detected within 0.3 s of its effect crossing the detection band, and it costs at
+    most 5 bar*s of brake work beyond the fault-free twin. ``band(signal, v)`` is the
+    RCU's detection band (firmware_py.redundancy). Returns the check, the crossing time
+    and the detection time (s after the onset; None: none)."""
+    f = case.fault
+    g = GoalCheck("SG7", f is not None and f.value_fault)
+    if not g.applicable:
+        g.detail = "not a value fault"
+        return g, None, None
+    onset = case.onset
+    ran = _ran(records)
+    v = next((r.speed_true for r in ran if r.t >= onset - EPS), 0.0)
+    b = band(f.target.split(".", 1)[1], max(v, 1.0))
+    cross = next((t for t, e in value_fault_effect(case, records) if e > b), None)
+    first = next((r for r in ran if r.t >= onset - EPS and r.indicated), None)
+    t_det = None if first is None else first.t - onset
+    t_cross = None if cross is None else cross - onset
+    bad = []
+    if t_cross is not None and (t_det is None or t_det > t_cross + SG7_DETECT_WITHIN + EPS):
+        bad.append(f"effect crossed the band ({b:.3g}) at +{t_cross:.2f} s, "
+                   + ("never detected" if t_det is None else f"detected at +{t_det:.2f} s"))
+    if extra_work > SG7_EXTRA_WORK + EPS:
+        bad.append(f"{extra_work:.1f} bar*s of brake work beyond the fault-free twin (at most {SG7_EXTRA_WORK:g})")
+    g.passed = not bad
+    g.detail = "; ".join(bad) if bad else (
+        f"band {b:.3g}: " + ("never crossed" if t_cross is None else f"crossed at +{t_cross:.2f} s")
+        + (f", detected at +{t_det:.2f} s" if t_det is not None else "") + f", {extra_work:.2f} bar*s extra")
+    return g, t_cross, t_det
+
+
 # ------------------------------------------------------------------------ case summary
 
 @dataclass
@@ -381,7 +441,9 @@ def fault_bit_names(bits: int) -> list[str]:
 
 def summarise(case: Case, records: Sequence[TickRecord], twin: Sequence[TickRecord] | None,
               baseline: Sequence[TickRecord] | None, crashed: str, internal_errors: int,
-              ramp_bar_per_s: float, period: float) -> CaseOutcome:
+              ramp_bar_per_s: float, period: float, value_band=None) -> CaseOutcome:
+    """The case's row and its goal checks; ``value_band(signal, v)`` (the RCU's
+    detection band) enables SG7."""
     onset = case.onset
     ran = _ran(records)
     after = [r for r in ran if r.t >= onset - EPS]
@@ -409,6 +471,8 @@ def summarise(case: Case, records: Sequence[TickRecord], twin: Sequence[TickReco
         skipped.append((onset, onset + case.fault.duration))
     goals["SG4"], on_bus = check_sg4(records, crashed, internal_errors, skipped)
     goals["SG5"] = check_sg5(records, until=onset)
+    if value_band is not None:
+        goals["SG7"], _, _ = check_sg7(case, records, baseline, value_band, extra)
     goals = {k: goals[k] for k in sorted(goals)}
     return CaseOutcome(
         detected=first is not None,
