@@ -206,7 +206,8 @@ class Inputs(NamedTuple):
     pressure_right: float
     speed: float
     imu_fresh: bool
-    steer_fresh: bool
+    steer_rate: float = 0.0     # rad/s, the steering sensor's own rate (the predictive law)
+    steer_fresh: bool = False   # a Steering frame was accepted in this cycle
 
 
 @dataclass
@@ -405,7 +406,7 @@ class InputValidator:
                       get(imu, "AccelLong", 0.0), get(wheels, "WheelSpeedFront", 0.0),
                       get(wheels, "WheelSpeedRearLeft", 0.0), get(wheels, "WheelSpeedRearRight", 0.0),
                       get(brakes, "PressureLeft", 0.0), get(brakes, "PressureRight", 0.0),
-                      self.speed(), mons["Imu"].fresh, mons["Steering"].fresh)
+                      self.speed(), mons["Imu"].fresh, get(steer, "SteerRate", 0.0), mons["Steering"].fresh)
 
     def _feed_stuck(self, now: float) -> None:
         vc = self.params

@@ -106,6 +106,20 @@ def frames_rejected(counters: dict[str, dict[str, int]]) -> int:
     return total
 
 
+def _without_faulty(inp: LawInput, vf: ValueFaults) -> LawInput:
+    """``inp`` with the signals that have a value fault (and what is computed from them:
+    eq. (26) from a_y) replaced by nan."""
+    nan = math.nan
+    out = inp
+    if vf.gyro:
+        out = out._replace(yaw_rate=nan)
+    if vf.accel_lat:
+        out = out._replace(ri=nan, accel_lat=nan)
+    if vf.steer:
+        out = out._replace(steer_angle=nan, steer_rate=nan)
+    return out
+
+
 def _resolutions(contract: Contract) -> dict[str, float]:
     """DBC resolution (scale) of the signals the redundancy monitor checks for repeats."""
     out = {}
@@ -485,11 +499,14 @@ class Rcu:
         the estimate is suspect; the rear wheel slips for its slip limiter."""
         inp, e = c.health.inputs, self._estimate
         slip_l, slip_r = rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right)
+        meas = (inp.steer_angle, inp.steer_rate, inp.accel_lat, inp.accel_long, inp.pressure_left,
+                inp.pressure_right)
         if use_measured:
-            vf = c.values   # a signal with a value fault is not there (nan): the law cannot brake on it
-            return LawInput(math.nan if vf.gyro else inp.yaw_rate, math.nan if vf.accel_lat else e.ri_measured,
-                            c.speed, slip_l, slip_r)
-        return LawInput(e.yaw_rate, e.ri_control, c.speed, slip_l, slip_r)
+            vf = c.values   # a signal with a value fault is not there (nan): no law can brake on it
+            if vf.gyro or vf.accel_lat or vf.steer:
+                return _without_faulty(LawInput(inp.yaw_rate, e.ri_measured, c.speed, slip_l, slip_r, *meas), vf)
+            return LawInput(inp.yaw_rate, e.ri_measured, c.speed, slip_l, slip_r, *meas)
+        return LawInput(e.yaw_rate, e.ri_control, c.speed, slip_l, slip_r, *meas)
 
     def _transmit(self, now: float) -> None:
         mode = int(self._sup.mode)
