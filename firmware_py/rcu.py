@@ -421,11 +421,16 @@ class Rcu:
         disagrees with the physics is invalid (DEGRADED, the law does without it); a
         gyro/a_y disagreement nothing can attribute is critical."""
         inp = c.health.inputs
+        # the larger rear slip; 1 when the measured pressure asks more of a tyre than its
+        # friction (the brake moment was tyre-limited): that tyre is past its peak
+        slip = max(rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right))
+        unlimited = self._alloc.yaw_moment_of(inp.pressure_left, inp.pressure_right)
+        if c.brakes_ok and abs(unlimited) > abs(c.brake_moment) + 1.0:
+            slip = 1.0
         vf = c.values = self._redundancy.update(
             c.now, c.dt, c.sensors_ok and c.speed_ok, inp.imu_fresh, inp.steer_fresh, inp.yaw_rate, inp.accel_lat,
             inp.steer_angle, inp.wheel_rear_left, inp.wheel_rear_right, c.speed, pressure_max_bar, c.brake_moment,
-            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), max(rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left,
-                                                                     inp.wheel_rear_right)))
+            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), slip)
         if not (vf.gyro or vf.accel_lat or vf.steer or vf.imu_inconsistent):
             return
         c.faults |= F_YAW

@@ -346,7 +346,7 @@ class AnalyticRedundancy:
                 reasons.append(f"a_y disagrees with v x yaw rate by {-self._w2.value * v:+.2f} m/s^2")
             elif not w1:
                 inconsistent = True     # nothing tells which of the two is wrong
-                reasons.append("yaw rate disagrees with a_y / v")
+                reasons.append("yaw rate disagrees with a_y / v (redundancy W2, no wheel witness)")
         # W3: steering angle against the steady-state steering model (linear, quasi-steady)
         if not (gyro_bad or inconsistent) and abs(ay) <= vc.steer_check_accel_max:
             r_ref = r_w if w1 else r

@@ -13,10 +13,14 @@
   commands, a deadline overrun, lost Sync ticks). The law still runs, with its pressure
   limit scaled by ``degraded_pressure_scale``; if the steering model or the filter is
   the suspect, the law uses the measured yaw rate and eq. (26) instead of the estimate.
+  A value fault found by the analytic redundancy (redundancy.py: a biased, drifting or
+  frozen gyro, a_y or steering angle) is DEGRADED too: the law uses the measurements
+  with the faulty signal removed (nan), so it cannot brake on it.
 - FAILSAFE: a required input is lost (timeout), fails E2E, reports FAULT, is stuck or
-  implausible, or the actuator is faulty, or the loop itself failed. No pressure is
-  computed: the demand ramps to zero at ``failsafe_ramp_bar_per_s``. It is left only
-  after ``recovery_time`` of consecutive fully valid cycles.
+  implausible (gyro and a_y disagree and no witness tells which is wrong), or the
+  actuator is faulty, or the loop itself failed. No pressure is computed: the demand
+  ramps to zero at ``failsafe_ramp_bar_per_s``. It is left only after
+  ``recovery_time`` of consecutive fully valid cycles.
 """
 from __future__ import annotations
 
