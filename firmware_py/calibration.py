@@ -201,6 +201,7 @@ class ValidationParams:
     wheel_yaw_settle_time: float = _p(0, 2, "s", "... for this long (a released wheel spins back up)")
     wheel_yaw_ri_max: float = _p(0, 1, "-", "... and |RI| (from a_y) below this (the inner driven wheel keeps load)")
     wheel_yaw_allowance: float = _p(0, 0.5, "rad/s", "wheel yaw band: systematic part (unequal drive slip, tyre radii)")
+    wheel_yaw_allowance_ri: float = _p(0, 1, "rad/s", "wheel yaw band: part per unit |RI| (the unloaded inner wheel's drive slip)")
     accel_yaw_allowance: float = _p(0, 0.5, "rad/s", "a_y/v yaw band: systematic part (roll, sensor offsets)")
     accel_yaw_allowance_gain: float = _p(0, 10, "-", "a_y/v yaw band: share of the modelled sideslip rate allowed for")
     accel_yaw_brake_margin: float = _p(0, 10, "-", "a_y/v yaw band: factor on the brake yaw moment's sideslip rate")

@@ -320,7 +320,8 @@ class AnalyticRedundancy:
         w1 = self.wheel_yaw_valid(now, pressure_max_bar, ri)
         if w1:
             r_w = (v_rr - v_rl) / self.track
-            gyro_bad = self._w1.update(r - r_w, a, self.bands.wheel_yaw, now, deb)
+            band = self.bands.wheel_yaw + vc.wheel_yaw_allowance_ri * abs(ri)   # drive slip grows with load transfer
+            gyro_bad = self._w1.update(r - r_w, a, band, now, deb)
             self.gyro_bias = self._w1.value
             if gyro_bad:
                 reasons.append(f"yaw rate disagrees with the rear wheels by {self._w1.value:+.3f} rad/s")
@@ -331,7 +332,8 @@ class AnalyticRedundancy:
         # gyro); not near a lift, where the rolling body tilts the accelerometer (g sin phi),
         # nor with a rear tyre braked past its peak (no cornering stiffness: the rear slides)
         w2 = self._w2
-        sliding = self._sliding(now, rear_slip)
+        # a rear tyre past its peak, or all tyres beyond the linear range: the rear slides
+        sliding = self._sliding(now, rear_slip if abs(ay) <= vc.steer_check_accel_max else math.inf)
         if abs(ri) <= vc.accel_yaw_ri_max:
             band = self.accel_yaw_band(v) + (abs(ay) * self.rear_share / v if sliding else 0.0)
             w2_bad = w2.update(r - ay / v, a, band, now, deb)

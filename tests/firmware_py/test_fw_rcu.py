@@ -136,7 +136,7 @@ def test_real_mode_cycle_and_frames_ages_by_cycle_time():
         rcu = Rcu(rcu_bus, load_calibration(), law="threshold", rate_hz=100.0, contract=CONTRACT)
         enc = FrameEncoder(CONTRACT)
         for k in range(10):
-            for name, vals in Bench.frames(_FakeBench(rcu)):
+            for name, vals in Bench.frames(_FakeBench(rcu, k)):
                 # hardware timestamps are nonsense: ages use the cycle's now
                 node.send(enc.encode(name, vals, timestamp=1e9 - k))
             rcu.cycle(100.0 + k * 0.01)
@@ -154,10 +154,11 @@ def test_real_mode_cycle_and_frames_ages_by_cycle_time():
 class _FakeBench:
     """Bench.frames() without a bus, for the real-mode test."""
 
-    def __init__(self, rcu):
+    def __init__(self, rcu, k: int = 0):
         from fw_helpers import Scene
         from firmware_py.bicycle_model import BicycleModel
         self.rcu, self.scene, self.model = rcu, Scene(yaw_rate=0.05), BicycleModel(rcu.cal.vehicle)
+        self.k = k      # the frame count (the scene's one-LSB dither alternates with it)
 
 
 def test_internal_error_fails_safe_and_keeps_sending(monkeypatch):

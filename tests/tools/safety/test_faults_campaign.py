@@ -192,7 +192,7 @@ def test_list_json_is_one_object_with_every_kind(capsys):
     assert run(_args("--list", "--json")) == 0
     data = json.loads(capsys.readouterr().out)
     assert set(data["kinds"]) == {k.value for k in FaultKind}
-    assert set(data["goals"]) == {"SG1", "SG2", "SG3", "SG4", "SG5"}
+    assert set(data["goals"]) == {"SG1", "SG2", "SG3", "SG4", "SG5", "SG7"}
     assert data == listing()
 
 
