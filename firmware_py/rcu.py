@@ -421,9 +421,13 @@ class Rcu:
         disagrees with the physics is invalid (DEGRADED, the law does without it); a
         gyro/a_y disagreement nothing can attribute is critical."""
         inp = c.health.inputs
-        # the larger rear slip; 1 when the measured pressure asks more of a tyre than its
-        # friction (the brake moment was tyre-limited): that tyre is past its peak
-        slip = max(rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right))
+        # the larger rear slip (braked: either wheel behind the front; spinning: the rear
+        # axle's mean ahead of or behind it, where the yaw terms +-r b/2 cancel); 1 when the
+        # measured pressure asks more of a tyre than its friction (the brake moment was
+        # tyre-limited): that tyre is past its peak
+        front = inp.wheel_front
+        spin = abs(0.5 * (inp.wheel_rear_left + inp.wheel_rear_right) - front) / (front if front > 1.0 else 1.0)
+        slip = max(*rear_wheel_slips(front, inp.wheel_rear_left, inp.wheel_rear_right), spin)
         unlimited = self._alloc.yaw_moment_of(inp.pressure_left, inp.pressure_right)
         if c.brakes_ok and abs(unlimited) > abs(c.brake_moment) + 1.0:
             slip = 1.0

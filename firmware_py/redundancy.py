@@ -190,16 +190,18 @@ class AnalyticRedundancy:
         self.gyro_bias = math.nan
 
     # --- witnesses -------------------------------------------------------------------
-    def wheel_yaw_valid(self, now: float, pressure_max_bar: float, ri: float) -> bool:
-        """W1's validity: rear wheels unbraked for the settle time, inner wheel loaded."""
+    def wheel_yaw_valid(self, now: float, pressure_max_bar: float, ri: float, rear_slip: float = 0.0) -> bool:
+        """W1's validity: for the settle time, rear wheels unbraked, the inner wheel loaded
+        (|RI| small: an unloaded or lifted driven wheel spins up and needs time to come
+        back) and neither rear wheel slipping against the front one."""
         vc = self.vc
-        if pressure_max_bar > vc.wheel_yaw_pressure_max_bar:
+        if (pressure_max_bar > vc.wheel_yaw_pressure_max_bar or abs(ri) > vc.wheel_yaw_ri_max
+                or rear_slip > vc.wheel_yaw_slip_max):
             self._unbraked_since = None
             return False
         if self._unbraked_since is None:
             self._unbraked_since = now
-        return (now - self._unbraked_since >= vc.wheel_yaw_settle_time - 1e-9
-                and abs(ri) <= vc.wheel_yaw_ri_max)
+        return now - self._unbraked_since >= vc.wheel_yaw_settle_time - 1e-9
 
     def accel_yaw_band(self, v: float) -> float:
         """W2's band (rad/s) at speed v: the noise of r - a_y/v, plus the sideslip rate
@@ -317,7 +319,7 @@ class AnalyticRedundancy:
         self._sideslip_rate(ay, r, delta, v, dt)
         gyro_bad = ay_bad = steer_bad = inconsistent = False
         # W1: gyro against the rear wheels
-        w1 = self.wheel_yaw_valid(now, pressure_max_bar, ri)
+        w1 = self.wheel_yaw_valid(now, pressure_max_bar, ri, rear_slip)
         if w1:
             r_w = (v_rr - v_rl) / self.track
             band = self.bands.wheel_yaw + vc.wheel_yaw_allowance_ri * abs(ri)   # drive slip grows with load transfer
@@ -334,7 +336,9 @@ class AnalyticRedundancy:
         w2 = self._w2
         # a rear tyre past its peak, or all tyres beyond the linear range: the rear slides
         sliding = self._sliding(now, rear_slip if abs(ay) <= vc.steer_check_accel_max else math.inf)
-        if abs(ri) <= vc.accel_yaw_ri_max:
+        # and only quasi-steady: a counter-steer drives a sideslip rate through a_y = 0
+        if (abs(ri) <= vc.accel_yaw_ri_max and abs(ay) <= vc.accel_yaw_accel_max
+                and abs(self._delta_rate) <= vc.accel_yaw_steer_rate_max):
             band = self.accel_yaw_band(v) + (abs(ay) * self.rear_share / v if sliding else 0.0)
             w2_bad = w2.update(r - ay / v, a, band, now, deb)
         else:

@@ -23,6 +23,15 @@ def _count_status(bus):
     return n
 
 
+
+def _sensor_frames(k: int) -> tuple:
+    """Quiet sensor frames, with one LSB of alternating dither: a real sensor is never
+    noise-free, and a bit-identical stream is rightly read as frozen (redundancy.py)."""
+    lsb = k % 2
+    return (("Steering", {"SteerAngle": lsb * 1e-4}), ("Imu", {"YawRate": lsb * 1e-4, "AccelLat": lsb * 1e-3}),
+            ("WheelSpeeds", {"WheelSpeedFront": 10.0, "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}),
+            ("BrakeStatus", {}))
+
 def test_real_clock_sends_status_every_cycle_without_inputs():
     rcu_bus, node = virtual_pair()
     try:
@@ -47,8 +56,7 @@ def test_sync_clock_runs_one_cycle_per_sync_and_stops_at_sim_duration():
             if stop.is_set():
                 return
             t = 5.0 + k * 0.01
-            for name, vals in (("Steering", {}), ("Imu", {}), ("WheelSpeeds", {"WheelSpeedFront": 10.0,
-                               "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}), ("BrakeStatus", {})):
+            for name, vals in _sensor_frames(k):
                 node.send(enc.encode(name, vals))
             node.send(enc.encode("Sync", {"SyncCounter": k, "SimTime": t}))
             time.sleep(0.001)
@@ -76,8 +84,7 @@ def test_sync_clock_has_no_wall_clock_decision_a_slow_plant_changes_nothing():
 
     def plant():
         for k in range(11):
-            for name, vals in (("Steering", {}), ("Imu", {}), ("WheelSpeeds", {"WheelSpeedFront": 10.0,
-                               "WheelSpeedRearLeft": 10.0, "WheelSpeedRearRight": 10.0}), ("BrakeStatus", {})):
+            for name, vals in _sensor_frames(k):
                 node.send(enc.encode(name, vals))
             node.send(enc.encode("Sync", {"SyncCounter": k, "SimTime": k * 0.01}))
             time.sleep(0.7 if k == 5 else 0.001)
