@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 
 EPILOG = """\
 examples:
@@ -22,16 +24,23 @@ examples:
 manoeuvres: dlc, iso3888-1, fishhook, step-steer, sine-dwell, ramp-steer, constant, csv:FILE
 (amplitude in degrees at the road wheel, + = left). Vehicles: a TOML path or a bundled
 name (paper_table1, loaded_offset_cog). Frames: Steering, Imu, WheelSpeeds, BrakeStatus,
-PlantTruthA/B/C and Sync every 10 ms; consumes BrakeCmd.
+PlantTruthA/B/C and Sync every 10 ms, SecOcSync every 100 ms; consumes BrakeCmd.
+The brake unit authenticates every BrakeCmd with the SecOC key (--key, the vehicle TOML's
+[secoc] key_file, or $TRIKE_SECOC_KEY; trike keygen PATH makes one); without one the plant
+does not start. --trip is its SecOC trip counter (a real unit counts its power-ups).
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from dbc.bus import add_bus_arguments
+    from dbc.secoc import add_key_argument
 
     parser.epilog = EPILOG
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     add_bus_arguments(parser)
+    add_key_argument(parser)
+    parser.add_argument("--trip", type=int, default=1, metavar="N",
+                        help="the brake unit's SecOC trip counter, 0..65535 (default: 1)")
     g = parser.add_argument_group("plant")
     g.add_argument("--vehicle", default=None,
                    help="vehicle TOML file or bundled name (default: paper_table1)")
@@ -54,6 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dbc.bus import open_bus
     from dbc.codec import load_contract
+    from dbc.secoc import node_key
 
     from .maneuvers import make_maneuver
     from .node import run_plant
@@ -65,6 +75,9 @@ def run(args: argparse.Namespace) -> int:
     if not timeout > 0:   # also NaN
         raise ValueError(f"--lockstep-timeout {args.lockstep_timeout}: must be > 0 s")
     vehicle = load_vehicle(args.vehicle)
+    if not 0 <= args.trip <= 0xFFFF:
+        raise ValueError(f"--trip {args.trip}: must be 0..65535")
+    key = node_key(args.key, vehicle.source if vehicle.source.endswith(".toml") else None, "trike plant")
     maneuver = make_maneuver(args.maneuver, amplitude_deg=args.amplitude, speed=args.speed,
                              duration=args.duration)
     contract = load_contract()
@@ -75,14 +88,17 @@ def run(args: argparse.Namespace) -> int:
                    bitrate=getattr(args, "bitrate", None), **kw)
     if not args.json:
         print(f"trike plant: bus {bus.trike_bus.describe()}", file=sys.stderr)
+    stop = threading.Event()   # Ctrl-C / SIGINT ends the run at the next tick, with its summary
+    old = signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
         res = run_plant(bus, vehicle, maneuver, seed=args.seed, clock=args.clock,
-                        duration=maneuver.duration, lockstep_timeout=timeout,
-                        control_period=1.0 / args.rate, on_wait=_brake_cmd_wait_hint())
+                        duration=maneuver.duration, lockstep_timeout=timeout, stop=stop,
+                        control_period=1.0 / args.rate, on_wait=_brake_cmd_wait_hint(), key=key, trip=args.trip)
     except LockstepStalled as exc:
         print(f"trike plant: {exc}", file=sys.stderr)
         return 1
     finally:
+        signal.signal(signal.SIGINT, old)
         bus.shutdown()
     if args.json:
         json.dump(res, sys.stdout, default=str)

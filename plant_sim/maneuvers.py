@@ -18,7 +18,7 @@ fishhook       NHTSA fishhook: ramp to A at 45 deg/s (720 deg/s at a     11.7 de
                16:1 hand wheel), 250 ms dwell, ramp to -A, 3 s hold,
                back to 0; A = 6.5 x delta(0.3 g) for Table I at 13.9 m/s
 step-steer     ramp to A at 40 deg/s from t = 0.5 s, hold. Table I at        2 deg
-               13.9 m/s: 2.7 no lift, 2.9 lift and touchdown, 3.1 rolls over
+               13.9 m/s: outcomes depend on roll compliance (see tests)
 sine-dwell     FMVSS 126: 0.7 Hz sine, 500 ms dwell at its second peak    11.7 deg
                (3/4 period), then the last quarter; A = 6.5 x delta(0.3 g)
 ramp-steer     slowly increasing steer, 1 deg/s from t = 0.5 s up to A,   8 deg
@@ -29,17 +29,13 @@ csv:FILE       (time s, delta) rows, linear interpolation, held after    profile
                A given: the profile is scaled so its peak |delta| = |A|
 =============  ========================================================  ===========
 
-Default dlc amplitude: 3.5 deg, chosen inside the band where, at 13.9 m/s with Table I
-and no controller, a rear wheel lifts but the vehicle does NOT roll over. Measured
-(seed-independent; tests/plant_sim/test_dynamics.py pins the outcome):
-
-- first lift at 3.19 deg, rollover from 3.75 deg (bisection, 6 s runs); for comparison a
-  rigid MuJoCo tricycle lifted at a 3.1 deg sine at 13.9 m/s (facts.md);
-- at 3.5 deg: "lift and touchdown". Left rear wheel up at t = 1.449 s (a_y = 5.08 m/s^2,
-  0.98 of the quasi-static 5.195 - the load-transfer overshoot lifts it early), down at
-  2.124 s; then right 2.457-3.100 s, right 3.451-4.113 s, left 4.470-5.057 s. Peak
-  |RI| = 1 (a wheel up), 2.57 s with a wheel up in all, peak roll 1.9 deg about the
-  tipping axis, peak wheel lift 3.4 cm (NHTSA's tip-up criterion is 5 cm).
+Default dlc amplitude: 3.5 deg, the paper-demo amplitude the issues' bars are written for.
+With the compliant body (roll on the tyres, tyre relaxation; Table I, 13.9 m/s, no
+controller; tests/plant_sim/test_dynamics.py checks 2.6 / 3.2 / 3.6 deg): first lift between
+2.8 and 2.9 deg, lift and touchdown up to 3.4 deg, rollover from ~3.45 deg, so 3.5 deg rolls
+the uncontrolled trike over. The rigid body of the earlier plant lifted at 3.19 deg and
+rolled from 3.75 deg: the ~1.5 deg of body roll at lift costs ~5 % of the lift threshold
+and the lightly damped roll mode overshoots.
 
 delta(0.3 g) = 0.3 g / (G_r v) = 1.80 deg for Table I at 13.9 m/s (G_r = 6.73 1/s).
 """
@@ -54,7 +50,7 @@ from typing import Callable
 DEFAULT_SPEED = 13.9
 _D2R = math.pi / 180.0
 
-DLC_DEFAULT_AMPLITUDE = 3.5   # deg; lifts at >= 3.19, rolls over at >= 3.75 (Table I, 13.9 m/s)
+DLC_DEFAULT_AMPLITUDE = 3.5   # deg; lifts from ~2.85, rolls over from ~3.45 (Table I, 13.9 m/s)
 
 
 @dataclass
@@ -69,6 +65,7 @@ class Maneuver:
     profile: Callable[[float], float] = field(repr=False, default=lambda t: 0.0)
     needs_state: bool = False
     description: str = ""
+    throttle: str | None = None     # driver throttle mode this manoeuvre needs (None: the vehicle file's)
 
     def delta(self, t: float, plant=None) -> float:
         return self.profile(t)
@@ -160,6 +157,9 @@ def _constant(A: float) -> Callable[[float], float]:
     return lambda t: a
 
 
+MAX_ROAD_WHEEL_ANGLE_DEG = 45.0   # |delta| any manoeuvre may ask for (amplitude or CSV profile)
+
+
 def load_csv_profile(path: str | Path) -> tuple[list[float], list[float]]:
     """(times, deltas in rad) from a CSV of (time, delta). A first row that is not numeric
     is a header; a header naming ``delta_rad`` (or ``rad``) means radians, else degrees."""
@@ -169,24 +169,32 @@ def load_csv_profile(path: str | Path) -> tuple[list[float], list[float]]:
     ts: list[float] = []
     ds: list[float] = []
     scale = _D2R
-    with open(p, newline="") as fh:
-        for i, row in enumerate(csv.reader(fh)):
-            if not row or row[0].strip().startswith("#"):
+    try:
+        with open(p, newline="", encoding="utf-8") as fh:
+            rows = list(enumerate(csv.reader(fh)))
+    except UnicodeDecodeError:
+        raise ValueError(f"{p}: not a CSV text file (binary data)") from None
+    for i, row in rows:
+        if not row or row[0].strip().startswith("#"):
+            continue
+        try:
+            t, d = float(row[0]), float(row[1])
+        except (ValueError, IndexError):
+            if i == 0 or not ts:
+                if any("rad" in c.lower() and "deg" not in c.lower() for c in row[1:2]):
+                    scale = 1.0
                 continue
-            try:
-                t, d = float(row[0]), float(row[1])
-            except (ValueError, IndexError):
-                if i == 0 or not ts:
-                    if any("rad" in c.lower() and "deg" not in c.lower() for c in row[1:2]):
-                        scale = 1.0
-                    continue
-                raise ValueError(f"{p}: line {i + 1}: expected 'time, delta', got {row!r}") from None
-            if ts and t <= ts[-1]:
-                raise ValueError(f"{p}: line {i + 1}: time {t} does not increase")
-            if not (math.isfinite(t) and math.isfinite(d)):
-                raise ValueError(f"{p}: line {i + 1}: non-finite value")
-            ts.append(t)
-            ds.append(d)
+            raise ValueError(f"{p}: line {i + 1}: expected 'time, delta', got {row!r}") from None
+        if ts and t <= ts[-1]:
+            raise ValueError(f"{p}: line {i + 1}: time {t} does not increase")
+        if not (math.isfinite(t) and math.isfinite(d)):
+            raise ValueError(f"{p}: line {i + 1}: non-finite value")
+        if abs(d * scale) > MAX_ROAD_WHEEL_ANGLE_DEG * _D2R + 1e-12:
+            unit = "rad" if scale == 1.0 else "deg"
+            raise ValueError(f"{p}: line {i + 1}: delta {d:g} {unit} is beyond the "
+                             f"±{MAX_ROAD_WHEEL_ANGLE_DEG:g} deg road-wheel limit")
+        ts.append(t)
+        ds.append(d)
     if len(ts) < 2:
         raise ValueError(f"{p}: needs at least two (time, delta) rows")
     return ts, [d * scale for d in ds]
@@ -297,6 +305,7 @@ class _Entry:
     default_duration: Callable[[float], float]   # of |A|
     build: Callable[[float], Callable[[float], float]]
     description: str
+    throttle: str | None = None
 
 
 REGISTRY: dict[str, _Entry] = {
@@ -309,7 +318,8 @@ REGISTRY: dict[str, _Entry] = {
     "sine-dwell": _Entry(11.7, lambda A: 4.0, _sine_dwell,
                          "FMVSS 126 sine with dwell: 0.7 Hz, 500 ms dwell at the second peak"),
     "ramp-steer": _Entry(8.0, lambda A: 0.5 + A / 1.0 + 1.0, lambda A: _ramp_hold(A, 0.5, 1.0),
-                         "slowly increasing steer, 1 deg/s up to A, then held"),
+                         "slowly increasing steer, 1 deg/s up to A, then held, at constant speed "
+                         "(speed-holding driver: its lift a_y is the quasi-static threshold)", "speed"),
     "constant": _Entry(1.0, lambda A: 5.0, _constant, "constant steer A"),
 }
 NAMES = tuple(REGISTRY) + ("iso3888-1", "csv:FILE")
@@ -323,8 +333,10 @@ def make_maneuver(name: str, amplitude_deg: float | None = None, speed: float = 
         speed = DEFAULT_SPEED
     if not (math.isfinite(speed) and 0.0 <= speed <= 60.0):
         raise ValueError(f"speed {speed} m/s is out of range (allowed: 0 .. 60 m/s)")
-    if amplitude_deg is not None and not (math.isfinite(amplitude_deg) and abs(amplitude_deg) <= 45.0):
-        raise ValueError(f"amplitude {amplitude_deg} deg is out of range (allowed: -45 .. 45 deg at the road wheel)")
+    lim = MAX_ROAD_WHEEL_ANGLE_DEG
+    if amplitude_deg is not None and not (math.isfinite(amplitude_deg) and abs(amplitude_deg) <= lim):
+        raise ValueError(f"amplitude {amplitude_deg} deg is out of range (allowed: -{lim:g} .. {lim:g} deg "
+                         "at the road wheel)")
     if duration is not None and not (math.isfinite(duration) and 0.0 < duration <= 3600.0):
         raise ValueError(f"duration {duration} s is out of range (allowed: 0 .. 3600 s)")
     if name.startswith("csv:"):
@@ -345,4 +357,4 @@ def make_maneuver(name: str, amplitude_deg: float | None = None, speed: float = 
     e = REGISTRY[name]
     A = e.default_amplitude if amplitude_deg is None else float(amplitude_deg)
     dur = duration if duration is not None else e.default_duration(abs(A))
-    return Maneuver(name, A, speed, dur, e.build(A), description=e.description)
+    return Maneuver(name, A, speed, dur, e.build(A), description=e.description, throttle=e.throttle)

@@ -32,6 +32,10 @@ import pytest
 from tools.bench import vcan_vm
 
 RESULTS_ENV = "TRIKE_VCAN_VM_RESULTS"
+# The only SecOC key in the repository, for tests and the reference log: not a secret.
+# Every node a test starts (in process or as a subprocess) finds it through the environment.
+TEST_KEY = Path(__file__).resolve().parent / "data" / "secoc_TEST_KEY_not_secret.key"
+os.environ["TRIKE_SECOC_KEY"] = str(TEST_KEY)
 IN_VM = os.environ.get("TRIKE_IN_VCAN_VM") == "1"
 
 
@@ -298,8 +302,8 @@ def _skip_at_item(reason: str) -> None:
 @pytest.fixture(scope="session")
 def _vcan_host_setup():
     """Direct mode: make candump/cansend available if we can (root + apt)."""
-    if not IN_VM:
-        vcan_vm.ensure_can_utils(progress=lambda s: None)
+    if not IN_VM:   # never silent: an apt-get install is announced on the terminal
+        vcan_vm.ensure_can_utils(progress=lambda s: print(s, file=sys.__stderr__, flush=True))
 
 
 @pytest.hookimpl(trylast=True)

@@ -24,7 +24,8 @@ Clock (``--clock``):
 - ``log`` (free-running logs): one :meth:`Rcu.cycle` at the log time of each logged
   ``BrakeCmd``, with the input frames logged before it.
 
-Compared: every signal of the three output messages except the E2E ``CRC``/``Counter`` and
+Compared: every signal of the three output messages except the E2E ``CRC``/``Counter``, the
+SecOC ``FreshnessValue``/``Authenticator`` of ``BrakeCmd``, and
 ``RcuStatus.DeadlineMisses`` (wall-clock dependent; ``--compare-all`` includes them).
 ``--tolerance`` is an absolute tolerance in physical units: ``0`` (default) means
 bit-exact; ``--tolerance RiControl=0.002`` or ``--tolerance RcuStatus.RiControl=0.002`` sets
@@ -58,7 +59,9 @@ from tools.logs.logio import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR, FrameArrays,
 
 INPUTS = default_contract().consumed_by(RCU_NODE)
 OUTPUTS = default_contract().sent_by(RCU_NODE)
-IGNORED = ("CRC", "Counter", "RcuStatus.DeadlineMisses")
+# derived, not decided: E2E CRC/Counter, SecOC freshness/MAC (they differ wherever a payload does;
+# identical_payloads still compares every byte) and the wall-clock DeadlineMisses
+IGNORED = ("CRC", "Counter", "FreshnessValue", "Authenticator", "RcuStatus.DeadlineMisses")
 MIN_COMPARED_CYCLES = 10        # a gate that compared fewer cycles has not tested anything
 MAX_UNPARSED_FRACTION = 0.001   # of the log's lines; more means the wrong format or a damaged file
 _channels = __import__("itertools").count()
@@ -117,7 +120,7 @@ class ReplayEngine:
     """The firmware on a :class:`ReplayBus`; :meth:`feed` takes FrameArrays in log order."""
 
     def __init__(self, calibration=None, law: str = "paper", rate_hz: float = 100.0,
-                 clock: str = "sync", contract=None, bus: str = "virtual") -> None:
+                 clock: str = "sync", contract=None, bus: str = "virtual", key=None) -> None:
         from dbc.codec import load_contract
         from firmware_py.calibration import load_calibration
         from firmware_py.rcu import Rcu
@@ -141,7 +144,7 @@ class ReplayEngine:
         else:
             self.feeder = None
             self.bus = ReplayBus()
-        self.rcu = Rcu(self.bus, calibration, law=law, rate_hz=rate_hz, contract=self.contract)
+        self.rcu = Rcu(self.bus, calibration, law=law, rate_hz=rate_hz, contract=self.contract, key=key)
         self.law = law
         self.rate_hz = rate_hz
         self.clock = clock
@@ -177,7 +180,8 @@ class ReplayEngine:
         is delivered (a mid-burst drain stays beyond what the log can tell)."""
         held = self._held
         syncs = [k for k, (_, c) in enumerate(held) if c is not None]
-        match = [k for k in syncs if held[k][1] == echo]
+        mask = (1 << self.contract["BrakeCmd"].cantools_message.get_signal_by_name("SyncEcho").length) - 1
+        match = [k for k in syncs if held[k][1] & mask == echo]   # SyncEcho carries SyncCounter's low bits
         n = match[-1] + 1 if match else (0 if syncs else len(held))
         deliver = self.feeder.send if self.feeder is not None else self.bus.rx.append
         for msg, _ in held[:n]:
@@ -363,8 +367,10 @@ class _Comparator:
 def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None, rate_hz: float | None = None,
                clock: str = "sync", tolerances: dict[str, float] | None = None, default_tolerance: float = 0.0,
                compare_all: bool = False, dbc=None, bus: str = "virtual",
-               min_cycles: int = MIN_COMPARED_CYCLES, max_unparsed: float = MAX_UNPARSED_FRACTION) -> dict:
-    """Replay ``path`` through the firmware and compare; returns the report dict.
+               min_cycles: int = MIN_COMPARED_CYCLES, max_unparsed: float = MAX_UNPARSED_FRACTION,
+               key=None) -> dict:
+    """Replay ``path`` through the firmware and compare; returns the report dict. ``key``
+    is the SecOC key the log was made with (default ``$TRIKE_SECOC_KEY``).
 
     ``passed`` is True only when there was something to compare and nothing differed:
     ``reasons`` lists every cause of a failure (no frames, no inputs, no RCU outputs,
@@ -373,7 +379,10 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
     """
     from dbc.codec import load_contract
 
+    from dbc.secoc import resolve_key
+
     contract = load_contract(dbc)
+    key = key if key is not None else resolve_key(None)   # $TRIKE_SECOC_KEY
     dec = BatchDecoder(contract)
     seen = {"frames": 0, "fd": 0, "unparsed": 0, "lines": 0}
 
@@ -396,7 +405,7 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
     law = law or det_law or "paper"
     rate = rate_hz or det_rate or 100.0
     rate_source = "--rate" if rate_hz else (rate_source or "default (no Sync period in the log)")
-    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract, bus=bus)
+    eng = ReplayEngine(calibration, law=law, rate_hz=rate, clock=clock, contract=contract, bus=bus, key=key)
     cmp = _Comparator(dec, tolerances or {}, default_tolerance, () if compare_all else IGNORED)
     unknown = sorted(k for k in (tolerances or {}) if k not in cmp.sig and not any(
         s.endswith("." + k) for s in cmp.sig))
@@ -597,7 +606,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from firmware_py.rcu import RATE_MAX_HZ, RATE_MIN_HZ
     from tools.cli_args import in_range
     parser.epilog = """examples:
-  trike replay tests/data/ref_dlc_paper.log                 # exact: any change of a decision fails
+  trike replay tests/data/ref_dlc_paper.log --key tests/data/secoc_TEST_KEY_not_secret.key   # exact
   trike replay run.log --law threshold --json                # override the law recorded in RcuStatus
   trike replay run.log --calibration my_cal.toml --tolerance 0.01
   trike replay run.log --tolerance RiControl=0.002 --tolerance PressureDemandLeft=0.5
@@ -632,13 +641,18 @@ are printed. 2 = usage error."""
                         help=f"fail if more than this fraction of lines is unparsed (default {MAX_UNPARSED_FRACTION:g})")
     parser.add_argument("--compare-all", action="store_true", help="also compare CRC, Counter and DeadlineMisses")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    from dbc.secoc import add_key_argument
+    add_key_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    from dbc.secoc import node_key
+
     default, per = _parse_tolerances(args.tolerance)
+    key = node_key(args.key, args.calibration, "trike replay (the key the log was recorded with)")
     rep = replay_log(args.log, calibration=args.calibration, law=args.law, rate_hz=args.rate, clock=args.clock,
                      tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus,
-                     min_cycles=args.min_cycles, max_unparsed=args.max_unparsed)
+                     min_cycles=args.min_cycles, max_unparsed=args.max_unparsed, key=key)
     if rep["rate_source"] == "log timestamps":
         print(f"trike replay: warning: rate {rep['rate_hz']:g} Hz inferred from the log's timestamps (no usable "
               "Sync.SimTime); give --rate if the log's clock was not the control clock", file=sys.stderr)
