@@ -112,9 +112,11 @@ class RxBench:
         last demand, like an ideal actuator."""
         s, t = self.scene, self.t
         left, right = self.rcu.last_demand
+        lsb = self.k % 2     # one LSB of dither: a bit-identical sensor stream is frozen (redundancy.py)
         values = {
-            "Steering": {"SteerAngle": self.delta, "SteerRate": 0.0, "SasStatus": 0},
-            "Imu": {"YawRate": s.yaw_rate, "AccelLat": s.v * s.yaw_rate, "AccelLong": 0.0, "ImuStatus": 0},
+            "Steering": {"SteerAngle": self.delta + lsb * 1e-4, "SteerRate": 0.0, "SasStatus": 0},
+            "Imu": {"YawRate": s.yaw_rate + lsb * 1e-4, "AccelLat": s.v * s.yaw_rate + lsb * 1e-3, "AccelLong": 0.0,
+                    "ImuStatus": 0},
             "WheelSpeeds": {"WheelSpeedFront": s.v, "WheelSpeedRearLeft": s.v, "WheelSpeedRearRight": s.v,
                             "WssStatus": 0},
             "BrakeStatus": {"PressureLeft": left, "PressureRight": right, "BrakeFaults": 0},
