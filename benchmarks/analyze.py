@@ -12,7 +12,8 @@ run: 11 DBC messages per 10 ms tick, E2E protected, a sine-steer manoeuvre;
 
 Ratios are on the child processes' CPU time (``os.wait4``), so other load on the shared
 machine skews them less; wall times in brackets. Children cache their bytecode (as a
-user's Python does; see :func:`child_env`). Also: start-up (``trike analyze`` on a
+user's Python does) and trike's compiled contract (:mod:`dbc.compiled`, as after a user's
+first run), both in a fresh temporary directory warmed by one untimed run (:func:`child_env`). Also: start-up (``trike analyze`` on a
 100-frame log, best of 5; goal <= 0.3 s), the decode-only throughput of the parser and
 the batch decoder, and with ``--rss-frames N`` the peak RSS of ``trike analyze`` on an
 N-frame log (streaming: it must stay bounded, e.g. N = 10 000 000).
@@ -39,6 +40,7 @@ GOAL_RATIO = 20.0
 GOAL_STARTUP_S = 0.3
 TRIKE = [sys.executable, "-m", "tools.cli", "analyze"]
 FLOOR = "import sys; sys.modules['asammdf'] = None; import numpy, cantools"   # as the trike dispatcher defers MF4
+FLOOR_NUMPY = "import numpy"      # what trike analyze of a candump log imports of third-party code
 
 BASELINE = """
 import sys, can, cantools
@@ -57,9 +59,11 @@ print(n)
 
 def child_env(pycache: Path) -> dict[str, str]:
     """A user's Python caches bytecode; this sandbox sets PYTHONDONTWRITEBYTECODE=1, which
-    would make every child compile trike's sources (~0.1 s). Cache it in ``pycache``."""
+    would make every child compile trike's sources (~0.1 s). Cache it in ``pycache``, and the
+    compiled contract next to it (not in the user's cache)."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPYCACHEPREFIX"] = str(pycache)
+    env["XDG_CACHE_HOME"] = str(pycache.with_name("xdg-cache"))
     return env
 
 
@@ -114,10 +118,11 @@ def main(argv=None) -> int:
     print(f"log: {n} frames, {log.stat().st_size / 1e6:.1f} MB; load average {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} CPUs ({platform.machine()}, Python {platform.python_version()})")
 
-    run_child(TRIKE + [str(tiny), "--json", "--quiet"])      # warm the page cache and .pyc files
+    run_child(TRIKE + [str(tiny), "--json", "--quiet"])      # warm the page cache, .pyc files, compiled contract
     starts = [run_child(TRIKE + [str(tiny), "--json", "--quiet"]) for _ in range(5)]
     st_cpu, st_wall = min(s[0] for s in starts), min(s[1] for s in starts)
     floor = min(run_child([sys.executable, "-c", FLOOR])[0] for _ in range(5))
+    floor_np = min(run_child([sys.executable, "-c", FLOOR_NUMPY])[0] for _ in range(5))
     base = run_child([sys.executable, "-c", BASELINE, str(log), str(DBC_PATH)])
     ours = [run_child(TRIKE + [str(log), "--json", "--quiet"]) for _ in range(3)]
     o_cpu, o_wall = min(o[0] for o in ours), min(o[1] for o in ours)
@@ -134,9 +139,8 @@ def main(argv=None) -> int:
           f"{'met' if ratio >= GOAL_RATIO else 'NOT met'}; aim 50x)")
     print(f"start-up: trike analyze on a 100-frame log: {st_cpu:.3f} s CPU [{st_wall:.3f} s wall] (best of 5; "
           f"goal <= {GOAL_STARTUP_S} s: {'met' if st_cpu <= GOAL_STARTUP_S else 'NOT met'} on CPU)")
-    print(f"  of which the imports of numpy + cantools (+ python-can, which cantools imports): {floor:.3f} s CPU "
-          f"(best of 5): the floor of any whole command that decodes with cantools' DBC model")
-    print(f"  whole-command ratio without that floor on both sides: {(base[0] - floor) / (o_cpu - floor):.1f}x")
+    print(f"  imports alone (best of 5): numpy {floor_np:.3f} s CPU (trike analyze of a candump log imports no "
+          f"other third-party package); numpy + cantools + python-can {floor:.3f} s (the baseline's floor)")
     print(f"decode only (numpy parser + batch decode of every signal, in-process): {nd / cd:,.0f} frames/s")
     if args.rss_frames:
         big = tmp / "big.log"

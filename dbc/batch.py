@@ -23,8 +23,9 @@ every frame of their message (select with the multiplexer yourself).
 E2E Profile 2 (:func:`profile2_crc_batch`)
 ------------------------------------------
 One CRC: CRC-8/AUTOSAR of :mod:`dbc.e2e`. The 256-entry table of the batch variant is
-derived from that same CRC (not written out), and checked against the reference
-(``dbc.e2e.profile2_crc_reference``, cantools') when this module is imported.
+derived from that same CRC (not written out), and checked against ``dbc.e2e.profile2_crc``
+when this module is imported (that one is checked against cantools' reference in the tests;
+checking here against cantools would import it on every log analysis).
 """
 from __future__ import annotations
 
@@ -32,9 +33,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .codec import Contract, MessageSpec
+from .contract import Contract, MessageSpec
 from .columns import FLAG_ERR, FLAG_EXT, FLAG_FD, FLAG_RTR
-from .e2e import COUNTER_MODULO, crc8_autosar, profile2_crc_reference
+from .e2e import COUNTER_MODULO, crc8_autosar, profile2_crc
 
 WINDOW = 8         # bytes read per signal (one uint64)
 
@@ -82,8 +83,8 @@ def _self_check() -> None:
     ids = tuple((k * 151 + 7) % 256 for k in range(COUNTER_MODULO))
     got = profile2_crc_batch(rows, ids)
     for row, c in zip(rows, got):
-        if int(c) != profile2_crc_reference(bytes(row), ids):
-            raise AssertionError("dbc.batch: the batch CRC disagrees with the reference Profile 2 CRC")
+        if int(c) != profile2_crc(bytes(row), ids):
+            raise AssertionError("dbc.batch: the batch CRC disagrees with the Profile 2 CRC of dbc.e2e")
 
 
 _self_check()

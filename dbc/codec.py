@@ -16,26 +16,20 @@ on the cantools path (the reference: the same frames, statuses and details).
 from __future__ import annotations
 
 import enum
-import functools
 import struct
 import weakref
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Iterable, Mapping
 
 import can
-import cantools
-from cantools.database.can import Database, Message
+from cantools.database.can import Message
 from cantools.database.conversion import (BaseConversion, IdentityConversion, LinearConversion, LinearIntegerConversion,
                                           NamedSignalConversion)
 
-from . import CAN_ERR_FLAG, DBC_PATH
+from . import CAN_ERR_FLAG
+from .contract import (BENCH_NODE, E2E_SIGNALS, PLANT_NODES, RCU_NODE, Contract, MessageSpec,  # noqa: F401 (re-exported)
+                       compiled_contract, default_contract, load_contract, load_foreign_contract)
 from .e2e import COUNTER_MODULO, Profile2, counter_delta, crc_ok, frames_lost, protect
-
-E2E_SIGNALS = ("CRC", "Counter")
-RCU_NODE = "RCU"
-BENCH_NODE = "PLANT"     # the simulation bench: its Sync tick and the plant's truth, never a sensor
-PLANT_NODES = (BENCH_NODE, "SAS", "IMU", "WSS", "BRAKE")   # the nodes a plant process hosts
 
 
 class DecodeStatus(enum.Enum):
@@ -50,122 +44,6 @@ class DecodeStatus(enum.Enum):
     COUNTER_REPEATED = "counter_repeated"
     COUNTER_JUMP = "counter_jump"      # more frames lost than tolerated
     OUT_OF_RANGE = "out_of_range"      # a physical value outside the DBC [min, max]
-
-
-@dataclass(frozen=True)
-class MessageSpec:
-    """What a node needs to know about one DBC message."""
-
-    name: str
-    frame_id: int
-    length: int
-    cycle_time: float | None              # s, from GenMsgCycleTime (None only in a foreign DBC)
-    senders: tuple[str, ...]
-    receivers: tuple[str, ...]            # the nodes that receive any of its signals
-    data_ids: tuple[int, ...] | None       # E2E Profile 2 Data ID list, None if unprotected
-    ranges: tuple[tuple[str, float, float], ...]  # (signal, min, max) checked on decode
-    cantools_message: Message = field(repr=False, compare=False)
-
-    @property
-    def protected(self) -> bool:
-        return self.data_ids is not None
-
-
-class Contract:
-    """The loaded DBC with the per-message facts every node and tool needs: the only
-    reader of the DBC (names, IDs, lengths, cycle times, E2E Data IDs, ranges, who sends
-    and who receives each message).
-
-    ``require_cycle_times`` (trike's convention) makes a message without a positive
-    ``GenMsgCycleTime`` an error; a foreign DBC read for analysis passes False and gets
-    ``cycle_time = None`` there. A malformed ``E2EDataIDList`` is an error either way.
-    """
-
-    def __init__(self, db: Database, path: Path | None = None, *, require_cycle_times: bool = True) -> None:
-        self.db = db
-        self.path = path
-        self.by_name: dict[str, MessageSpec] = {}
-        self.by_id: dict[int, MessageSpec] = {}
-        for m in db.messages:
-            spec = _spec_from_message(m, require_cycle_times)
-            self.by_name[m.name] = spec
-            self.by_id[m.frame_id] = spec
-
-    def consumed_by(self, *nodes: str) -> tuple[str, ...]:
-        """Messages (in DBC order) that any of ``nodes`` receives and none of them sends:
-        what a process hosting those nodes takes from the bus."""
-        want = set(nodes)
-        return tuple(s.name for s in self.by_name.values()
-                     if want & set(s.receivers) and not want & set(s.senders))
-
-    def sent_by(self, *nodes: str) -> tuple[str, ...]:
-        """Messages (in DBC order) sent by any of ``nodes``."""
-        want = set(nodes)
-        return tuple(s.name for s in self.by_name.values() if want & set(s.senders))
-
-    def __getitem__(self, name: str) -> MessageSpec:
-        try:
-            return self.by_name[name]
-        except KeyError:
-            raise KeyError(f"message {name!r} is not in {self.path or 'the DBC'}; "
-                           f"known: {sorted(self.by_name)}") from None
-
-    def ids(self, names: Iterable[str]) -> list[int]:
-        return [self[n].frame_id for n in names]
-
-
-def _spec_from_message(m: Message, require_cycle_time: bool = True) -> MessageSpec:
-    attrs = m.dbc.attributes if m.dbc is not None else {}
-    data_ids = None
-    if "E2EDataIDList" in attrs and attrs["E2EDataIDList"].value:
-        raw = str(attrs["E2EDataIDList"].value)
-        try:
-            data_ids = tuple(int(x, 0) for x in raw.split(","))
-        except ValueError:
-            raise ValueError(f"message {m.name}: E2EDataIDList {raw!r} is not a comma list of integers") from None
-        if len(data_ids) != COUNTER_MODULO or not all(0 <= d <= 255 for d in data_ids):
-            raise ValueError(f"message {m.name}: E2EDataIDList needs 16 values in 0..255, got {raw!r}")
-    if m.cycle_time is None or m.cycle_time <= 0:
-        if require_cycle_time:
-            raise ValueError(f"message {m.name}: GenMsgCycleTime missing or not positive")
-        cycle = None
-    else:
-        cycle = m.cycle_time / 1000.0
-    inf = float("inf")
-    ranges = tuple((s.name, -inf if s.minimum is None else float(s.minimum),
-                    inf if s.maximum is None else float(s.maximum))
-                   for s in m.signals if s.name not in E2E_SIGNALS)
-    receivers = tuple(dict.fromkeys(r for s in m.signals for r in s.receivers))
-    return MessageSpec(m.name, m.frame_id, m.length, cycle, tuple(m.senders), receivers, data_ids, ranges, m)
-
-
-def load_contract(path: str | Path | None = None) -> Contract:
-    """Load ``trike.dbc`` (or another DBC with the same conventions)."""
-    p = Path(path) if path is not None else DBC_PATH
-    return Contract(cantools.database.load_file(str(p)), p)
-
-
-@functools.cache
-def default_contract() -> Contract:
-    """``trike.dbc``, loaded once per process (for module-level message lists)."""
-    return load_contract()
-
-
-def load_foreign_contract(path: str | Path) -> Contract:
-    """Any DBC, for analysis: cantools' strict load, else its ``strict=False`` load (a
-    DBC with overlapping signals still decodes), cycle times optional. ValueError with
-    cantools' reason when neither loads."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"no such DBC: {p}")
-    try:
-        db = cantools.database.load_file(str(p))
-    except Exception:   # noqa: BLE001 -- cantools raises many kinds; retry leniently
-        try:
-            db = cantools.database.load_file(str(p), strict=False)
-        except Exception as exc:  # noqa: BLE001
-            raise ValueError(f"{p}: cantools cannot load this database: {type(exc).__name__}: {exc}") from None
-    return Contract(db, p, require_cycle_times=False)
 
 
 @dataclass

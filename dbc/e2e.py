@@ -22,7 +22,6 @@ import enum
 from dataclasses import dataclass, field
 
 import anycrc
-from cantools.autosar.end_to_end import compute_profile2_crc
 
 _CRC8_AUTOSAR = anycrc.Model("CRC8-AUTOSAR")
 _crc8 = _CRC8_AUTOSAR.calc
@@ -41,6 +40,7 @@ def profile2_crc(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> int:
 
 def profile2_crc_reference(payload: bytes | bytearray, data_ids: tuple[int, ...]) -> int:
     """The same CRC through cantools' reference implementation (slow; for tests)."""
+    from cantools.autosar.end_to_end import compute_profile2_crc
     crc = compute_profile2_crc(bytes(payload), data_ids[payload[1] & 0x0F])
     assert crc is not None  # payloads of >= 2 bytes always give a CRC
     return crc

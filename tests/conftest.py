@@ -42,6 +42,8 @@ def _require_vcan() -> bool:
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "vcan: needs a SocketCAN vcan0 (runs directly or inside the trike vcan-vm)")
+    # the compiled contracts of the suite's DBCs (dbc.compiled) in a temporary directory, not the user's cache
+    os.environ.setdefault("TRIKE_CACHE_DIR", tempfile.mkdtemp(prefix="trike-test-contracts-"))
     if IN_VM and not os.environ.get("HYPOTHESIS_PROFILE"):
         # Emulated CPU, 20-40x slower: Hypothesis' 200 ms deadline would be noise.
         try:

@@ -182,8 +182,8 @@ class _Channel(list):
 
 def load_db(dbc: str | os.PathLike | None):
     """The contract to analyse with: trike.dbc, or any DBC given (loaded leniently)."""
-    from dbc.codec import default_contract, load_foreign_contract
-    return default_contract() if dbc is None else load_foreign_contract(dbc)
+    from dbc.contract import compiled_contract
+    return compiled_contract(dbc)
 
 
 def _progress(path: Path, quiet: bool):

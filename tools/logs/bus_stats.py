@@ -12,7 +12,7 @@ from dbc.batch import counters_batch
 from dbc.e2e import counter_delta, frames_lost
 from tools.logs.accumulator import MAX_EVENTS, Accumulator, FrameBatch, Timebase, rounded
 from tools.logs.frames import FLAG_EXT, FLAG_FD, FLAG_RTR
-from tools.logs.streaming import SAMPLE_CAP, Sample
+from tools.logs.streaming import SAMPLE_CAP, Sample, percentile
 
 DEFAULT_BITRATE = 500_000
 MAX_UNPARSED = 100
@@ -233,8 +233,8 @@ class MessageTiming:
         return {"count": self.count, "cycle_ms": rounded(self.cycle * ms if self.cycle else None, 3),
                 "mean_period_ms": rounded(mean * ms if mean is not None else None, 4),
                 "period_std_ms": rounded(math.sqrt(max(var, 0.0)) * ms if var is not None else None, 4),
-                "period_p99_ms": rounded(np.percentile(p, 99) * ms if p.size else None, 4),
-                "jitter_p99_ms": rounded(np.percentile(np.abs(p - p.mean()), 99) * ms if p.size else None, 4),
+                "period_p99_ms": rounded(percentile(p, 99) * ms if p.size else None, 4),
+                "jitter_p99_ms": rounded(percentile(np.abs(p - p.mean()), 99) * ms if p.size else None, 4),
                 "min_period_ms": rounded(self.min_period * ms if n else None, 4),
                 "max_gap_ms": rounded(self.max_gap * ms if n else None, 4),
                 "max_gap_at_s": time.rel(self.max_gap_at), "missing": self.missing}

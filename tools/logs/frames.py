@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
-import can
 import numpy as np
+
+if TYPE_CHECKING:
+    import can
 
 from dbc import CAN_ERR_FLAG
 from dbc.columns import (DATA_WIDTH, FD_DATA_WIDTH, FLAG_BRS, FLAG_ERR, FLAG_ESI, FLAG_EXT, FLAG_FD, FLAG_RTR,
@@ -93,6 +95,7 @@ class FrameArrays:
             yield self.message(i)
 
     def message(self, i: int) -> can.Message:
+        import can
         f = int(self.flags[i])
         n = int(self.dlc[i])
         ch = self.channels[int(self.channel[i])] if self.channels else None

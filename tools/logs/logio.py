@@ -21,9 +21,7 @@ import os
 from pathlib import Path
 from typing import Iterator
 
-import can
-
-from tools.logs.candump import (CANDUMP_SUFFIXES, CandumpWriter, format_candump_line, is_candump_path,  # noqa: F401
+from tools.logs.candump import (CANDUMP_SUFFIXES, format_candump_line, is_candump_path,  # noqa: F401
                                 iter_candump_chunks, parse_candump_line, write_candump)
 from tools.logs.frames import (CAN_ERR_FLAG, FLAG_BRS, FLAG_ERR, FLAG_ESI, FLAG_EXT, FLAG_FD, FLAG_RTR,  # noqa: F401
                                FLAG_TX, FrameArrays, FrameBuilder, LogChunk, ParseIssue)
@@ -68,6 +66,7 @@ def read_log(path: str | os.PathLike, **kwargs) -> tuple[FrameArrays, LogChunk]:
 
 
 def _iter_logreader_chunks(path: Path, chunk_frames: int, fmt: str | None) -> Iterator[LogChunk]:
+    import can
     if (fmt or "".join(path.suffixes[-2:] if path.suffix == ".gz" else path.suffixes[-1:])).lower().startswith(".mf4"):
         from dbc.mf4_support import mf4_module
         mf4_module()     # asammdf, loaded now (see dbc.mf4_support)
@@ -107,3 +106,10 @@ def _iter_logreader_chunks(path: Path, chunk_frames: int, fmt: str | None) -> It
     yield builder.flush()
 
 
+def __getattr__(name: str):
+    """``CandumpWriter`` from :mod:`tools.logs.candump_writer`, imported on first use (it
+    brings python-can, which reading a log does not need)."""
+    if name == "CandumpWriter":
+        from tools.logs.candump_writer import CandumpWriter
+        return CandumpWriter
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

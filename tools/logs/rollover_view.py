@@ -9,9 +9,9 @@ import re
 
 import numpy as np
 
-from dbc.codec import BENCH_NODE, RCU_NODE
+from dbc.contract import BENCH_NODE, RCU_NODE
 from tools.logs.accumulator import Accumulator, FrameBatch, Timebase, rounded
-from tools.logs.streaming import MAX_INTERVALS, SAMPLE_CAP, IntervalTracker, Sample, Series
+from tools.logs.streaming import MAX_INTERVALS, SAMPLE_CAP, IntervalTracker, Sample, Series, percentile
 
 RI_THRESHOLDS = (0.6, 0.8, 1.0)
 BRAKE_ACTIVE_BAR = 0.05
@@ -314,7 +314,7 @@ class CommandLatency(Accumulator):
             v = smp.values()
             if v.size:
                 lat[src] = {"count": int(v.size), "mean_ms": rounded(v.mean(), 4),
-                            "p50_ms": rounded(np.percentile(v, 50), 4), "p99_ms": rounded(np.percentile(v, 99), 4),
+                            "p50_ms": rounded(percentile(v, 50), 4), "p99_ms": rounded(percentile(v, 99), 4),
                             "max_ms": rounded(v.max(), 4)}
         if "Sync" in lat or self.sync_unmatched:
             lat.setdefault("Sync", {"count": 0})["unmatched"] = self.sync_unmatched

@@ -9,6 +9,22 @@ import numpy as np
 SAMPLE_CAP = 200_000          # points kept per series for percentiles and figures
 MAX_INTERVALS = 10_000        # intervals kept per tracker (all are counted)
 
+
+def percentile(x, q: float) -> float:
+    """``np.percentile(x, q)`` (method 'linear') of a non-empty series, the same float:
+    numpy's own virtual index ``(n - 1) q / 100`` and its interpolation (``_lerp``), without
+    the masked-array probe of its ``np.unique`` (which imports numpy.ma, ~15 ms of start-up)."""
+    x = np.asarray(x, np.float64).ravel()
+    if np.isnan(x).any():
+        return math.nan
+    h = (x.size - 1) * np.float64(q / 100.0)
+    lo = int(math.floor(h))
+    hi = min(lo + 1, x.size - 1)
+    part = np.partition(x, (lo, hi))
+    a, b, t = part[lo], part[hi], h - lo
+    d = b - a
+    return float(b - d * (1 - t) if t >= 0.5 else a + d * t)
+
 class Sample:
     """A bounded, evenly decimated sample of a series (keeps every ``stride``-th point;
     points may be rows of a 2-D array)."""
