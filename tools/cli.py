@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),
     "sweep": ("tools.sweep.cli", "many closed-loop runs on Dask: grids, lift/rollover envelope, resumable"),
+    "keygen": ("tools.keygen", "write a new random SecOC key (AES-128, mode 0600) for the RCU and the brake unit"),
     "stability": ("tools.bench.stability", "closed-loop stability of the paper's law (Routh-Hurwitz, eq. 32)"),
     "vcan-vm": ("tools.bench.vcan_vm", "run a command inside a QEMU VM that has SocketCAN vcan0"),
 }

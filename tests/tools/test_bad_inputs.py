@@ -11,7 +11,7 @@ path), {empty} (an empty file), {binary} (random bytes), {dir} (a directory), {s
 UNIX socket: unreadable as a file even for root), {under} (a path below a regular file),
 {file} (an existing regular file), {ref} (the reference lock-step log), {out} (a fresh
 path in the output area), {k80} (a calibration with the unstable gain k = +80), {gz} (a
-truncated .gz log), {blf} (a corrupt BLF).
+truncated .gz log), {blf} (a corrupt BLF), {csv60} (a steering profile beyond ±45 deg).
 """
 from __future__ import annotations
 
@@ -51,6 +51,7 @@ ROWS: list[tuple[str, int, str]] = [
     ("sim --maneuver csv:{missing}", 2, "missing"),
     ("sim --maneuver csv:{binary}", 2, "binary"),
     ("sim --maneuver csv:{empty}", 2, "empty"),
+    ("sim --maneuver csv:{csv60}", 2, "45 deg"),
     ("sim --vehicle {missing}", 2, "missing"),
     ("sim --vehicle {binary}", 2, "binary"),
     ("sim --vehicle {empty}", 2, "empty"),
@@ -149,6 +150,23 @@ ROWS: list[tuple[str, int, str]] = [
     # --- vcan-vm (never boots a VM on these)
     ("vcan-vm", 2, "command"),
     ("vcan-vm --timeout -1 -- true", 2, "--timeout"),
+    # --- SecOC keys: keygen never overwrites; --key on every command that runs the RCU or the brake unit
+    ("keygen {file}", 2, "already exists"),
+    ("keygen {dir}", 2, "already exists"),
+    ("keygen {under}/k.key", 2, "does not exist"),
+    ("sim --duration 0.05 --key {missing}", 2, "not found"),
+    ("sim --duration 0.05 --key {binary}", 2, "128-bit"),
+    ("sim --duration 0.05 --key {dir}", 2, "directory"),
+    ("sim --duration 0.05 --key {sock}", 2, "sock"),
+    ("demo --key {empty} --out {out}", 2, "128-bit"),
+    ("controller --key {missing} --duration 0.05", 2, "not found"),
+    ("plant --key {binary} --duration 0.05", 2, "128-bit"),
+    ("plant --trip 70000 --duration 0.05", 2, "--trip"),
+    ("hil --key {missing} --duration 0.05", 2, "not found"),
+    ("timing --key {empty} --duration 0.2", 2, "128-bit"),
+    ("faults --key {dir} --quick", 2, "directory"),
+    ("replay {ref} --key {binary}", 2, "128-bit"),
+    ("analyze {ref} --key {missing}", 2, "not found"),
 ]
 
 
@@ -159,6 +177,7 @@ def area(tmp_path_factory) -> dict[str, str]:
     (d / "binary.bin").write_bytes(bytes(range(256)) * 40 + os.urandom(4096))
     (d / "adir").mkdir()
     (d / "afile").write_text("x\n")
+    (d / "steer60.csv").write_text("t,delta_deg\n0,0\n1,60\n2,0\n")
     (d / "trunc.log.gz").write_bytes(gzip.compress(REF.read_bytes())[:20000])
     (d / "bad.blf").write_bytes(bytes(range(256)) * 8)       # no LOGG signature
     (d / "k80.toml").write_text('base = "paper_table1.toml"\n[control.paper]\nk = 80.0\n')
@@ -167,7 +186,7 @@ def area(tmp_path_factory) -> dict[str, str]:
     yield {"missing": str(d / "missing.toml"), "empty": str(d / "empty.txt"), "binary": str(d / "binary.bin"),
            "dir": str(d / "adir"), "sock": str(d / "sock"), "under": str(d / "afile"), "file": str(d / "afile"),
            "ref": str(REF), "out": str(d / "fresh-out"), "k80": str(d / "k80.toml"),
-           "gz": str(d / "trunc.log.gz"), "blf": str(d / "bad.blf"), "root": str(d)}
+           "gz": str(d / "trunc.log.gz"), "csv60": str(d / "steer60.csv"), "blf": str(d / "bad.blf"), "root": str(d)}
     sock.close()
 
 
@@ -200,8 +219,24 @@ def test_every_subcommand_has_rows():
 
 
 def test_closed_pipe_exits_quietly():
-    """`trike ... | head -1`: no BrokenPipeError traceback, no message."""
-    cmd = f"{sys.executable} -m tools.cli stability --speed 3 5 8 13.9 20 25 | head -1"
-    r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=120,
+    """`trike ... | head -1`: no BrokenPipeError traceback, no message, exit 141 (128 +
+    SIGPIPE). ~1100 table rows (> 150 kB) so the writer really meets the closed pipe."""
+    speeds = " ".join(f"{3 + 0.02 * i:.2f}" for i in range(1100))
+    cmd = f"{sys.executable} -m tools.cli stability --speed {speeds} | head -1"
+    r = subprocess.run(["bash", "-c", f"set -o pipefail; {cmd}"], capture_output=True, text=True, timeout=600,
                        cwd=Path(__file__).resolve().parents[2])
-    assert r.stdout.count("\n") == 1 and r.stderr == "", r.stderr
+    assert r.stdout.count("\n") == 1 and r.stderr == "" and r.returncode == 141, (r.returncode, r.stderr)
+
+
+def test_atomic_output_leaves_nothing_on_failure_and_the_whole_file_on_success(tmp_path):
+    from tools.cli_args import atomic_output
+    target = tmp_path / "sub" / "run.log"
+    with pytest.raises(RuntimeError):
+        with atomic_output(target) as tmp:
+            tmp.write_text("half a log")
+            raise RuntimeError("the run died")
+    assert not target.exists() and list(target.parent.iterdir()) == []
+    with atomic_output(target) as tmp:
+        assert tmp.name.endswith(".log") and tmp.parent == target.parent   # same suffix: same writer
+        tmp.write_text("a whole log\n")
+    assert target.read_text() == "a whole log\n" and [p.name for p in target.parent.iterdir()] == ["run.log"]

@@ -35,6 +35,8 @@ with the per-run keys of `trike sim --json`."""
     parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print summary.json's object on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    from dbc.secoc import add_key_argument
+    add_key_argument(parser)
 
 
 def _progress(bar, law: str):
@@ -47,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from plant_sim.maneuvers import make_maneuver
     from tools.cli_args import output_dir
 
-    base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed)
+    from tools.bench.sim import sim_key
+    base = SimConfig(maneuver="dlc", speed=args.speed, amplitude_deg=args.amplitude, seed=args.seed,
+                     key=sim_key(args, "trike demo"))
     man = make_maneuver(base.maneuver, amplitude_deg=base.amplitude_deg, speed=base.speed)  # bad values: exit 2 now
     out: Path = output_dir(args.out, "--out")
     out.mkdir(parents=True, exist_ok=True)

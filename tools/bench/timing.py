@@ -69,11 +69,12 @@ class LoopTiming:
     error: str = ""
 
 
-def make_rcu(bus: can.BusABC, rate_hz: float, law: str = "paper", calibration: Path | None = None):
+def make_rcu(bus: can.BusABC, rate_hz: float, law: str = "paper", calibration: Path | None = None, key=None):
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
 
-    return Rcu(bus, load_calibration(calibration) if calibration else load_calibration(), law=law, rate_hz=rate_hz)
+    return Rcu(bus, load_calibration(calibration) if calibration else load_calibration(), law=law, rate_hz=rate_hz,
+               key=key)
 
 
 def controller_loop(rcu, rate_hz: float, duration: float, stop: threading.Event,
@@ -151,14 +152,13 @@ class BusTiming:
         if spec.name in SENSORS:
             self._sensor_at[spec.name] = ts
         elif spec.name == "Sync" and r.signals:
-            tick = int(r.signals["SyncCounter"])
+            tick = int(r.signals["SyncCounter"]) & 0xFF   # BrakeCmd echoes SyncCounter mod 256 (256 entries at most)
             self._tick_sensors[tick] = dict(self._sensor_at)
-            self._tick_sensors.pop(tick - 64, None)      # ticks long answered: bounded memory
+            self._used.discard(tick)
         elif spec.name == "BrakeCmd" and r.signals:
             echo = int(r.signals["SyncEcho"])
             if echo not in self._used and echo in self._tick_sensors:
                 self._used.add(echo)
-                self._used.discard(echo - 64)
                 self._cmd.append((ts, self._tick_sensors[echo]))
 
     def result(self, starts=None) -> dict[str, Any]:
@@ -246,6 +246,8 @@ class RunSpec:
     law: str = "paper"
     processes: bool = False      # RCU and plant in their own OS processes
     phase_us: float = 500.0      # processes: RCU cycle k starts this long after the plant's Sync k
+    key: Any = None              # dbc.secoc.Key of both nodes
+    key_path: str | None = None  # its file, for a plant process
 
 
 def measure(spec: RunSpec) -> dict[str, Any]:
@@ -258,7 +260,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
         plant_report: dict[str, Any] = {}
         rec_bus = open_bus(spec.interface, spec.channel)
         rcu_bus = open_bus(spec.interface, spec.channel)
-        rcu = make_rcu(rcu_bus, spec.rate_hz, spec.law)   # imports and set-up before the plant starts
+        rcu = make_rcu(rcu_bus, spec.rate_hz, spec.law, key=spec.key)   # imports and set-up before the plant starts
         recorder = Recorder(rec_bus).start()
         plant_thread = None
         group = None
@@ -275,7 +277,8 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                 group.start("plant", python_module_argv(
                     "tools.cli", "plant", "--interface", spec.interface, "--channel", spec.channel,
                     "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz), "--duration", str(spec.duration + PLANT_MARGIN),
-                    "--clock", "real", "--json"), env=child_env())
+                    "--clock", "real", "--json", *(["--key", spec.key_path] if spec.key_path else [])),
+                    env=child_env())
             # measure only while the plant is live: wait for its first Sync (a process may take a
             # while to import, 20-40x longer inside the emulated VM)
             def plant_gone() -> bool:
@@ -354,7 +357,8 @@ def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -
         rt += ["--timer-slack", str(o.timer_slack_ns)]
     if not o.gc_control:
         rt += ["--no-gc-control"]
-    return python_module_argv("tools.bench.timing_node", *bus_args, "--rate", str(spec.rate_hz),
+    key = ["--key", spec.key_path] if spec.key_path else []
+    return python_module_argv("tools.bench.timing_node", *bus_args, *key, "--rate", str(spec.rate_hz),
                               "--duration", str(spec.duration), "--law", spec.law, "--phase-us", str(spec.phase_us),
                               "--samples", str(samples), "--ready-file", str(ready), *rt)
 
@@ -425,7 +429,8 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
             _wait_ready(rcu, ready, timeout=120.0)
             plant = group.start("plant", python_module_argv(
                 "tools.cli", "plant", *bus_args, "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz),
-                "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json"), env=env)
+                "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json",
+                *(["--key", spec.key_path] if spec.key_path else [])), env=env)
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
             end = time.monotonic() + spec.duration + 150.0
             plant_end = None
@@ -492,7 +497,8 @@ def _plant_thread(bus: can.BusABC, spec: RunSpec, stop: threading.Event, out: di
     try:
         man = make_maneuver(spec.maneuver, duration=spec.duration + PLANT_MARGIN)
         rep = run_plant(bus, maneuver=man, clock="real", duration=spec.duration + PLANT_MARGIN,
-                        control_period=1.0 / spec.rate_hz, physics_dt=min(0.001, 1.0 / spec.rate_hz), stop=stop)
+                        control_period=1.0 / spec.rate_hz, physics_dt=min(0.001, 1.0 / spec.rate_hz), stop=stop,
+                        key=spec.key)
         out.update({k: rep.get(k) for k in ("outcome", "ticks", "overruns", "real_time_factor", "sim_time")
                     if k in rep})
     except Exception as exc:
@@ -539,8 +545,11 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         for n in ("Imu", "Sync", "BrakeCmd", "RcuStatus"):
             j = run["jitter"].get(n, {})
             print(_row(f"{n} period |deviation|", j.get("abs_deviation_us", {})), file=out)
-        print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {c['ticks']} "
-              f"(budget {c['budget_us']:.0f} us per cycle); plant: {run['plant']}", file=out)
+        # the scheduler ran `ticks` cycles and skipped `skipped_cycles` deadlines: both are deadlines
+        deadlines = c["ticks"] + c["skipped_cycles"]
+        print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {deadlines} "
+              f"deadlines (budget {c['budget_us']:.0f} us per cycle)", file=out)
+        print(f"  plant: {_plant_text(run['plant'])}", file=out)
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
               f"load average after {run.get('loadavg_after')}", file=out)
@@ -551,6 +560,20 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         if c["error"]:
             print(f"  controller error: {c['error']}", file=out)
     print("\n  options: " + "; ".join(f"{k} {v}" for k, v in rep["runs"][0]["controller"]["options"].items()), file=out)
+
+
+def _plant_text(p: dict) -> str:
+    """The plant's figures as a sentence (no raw dict in human output)."""
+    parts = [str(p.get("outcome", "?"))]
+    if "ticks" in p:
+        parts.append(f"{p['ticks']} ticks")
+    if "overruns" in p:
+        parts.append(f"{p['overruns']} overruns")
+    if isinstance(p.get("real_time_factor"), (int, float)):
+        parts.append(f"real-time factor {p['real_time_factor']:.3f}")
+    if p.get("error"):
+        parts.append(f"error: {p['error']}")
+    return ", ".join(parts)
 
 
 def plot(rep: dict, path: Path) -> None:
@@ -636,6 +659,8 @@ pass/fail: the machine decides the numbers."""
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     out.add_argument("--plot", type=Path, default=None, help="histogram PNG (and RSS over time with --processes)")
+    from dbc.secoc import add_key_argument
+    add_key_argument(r)
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -666,6 +691,12 @@ def run(args: argparse.Namespace) -> int:
         interface = "udp_multicast"      # python-can's virtual bus cannot cross processes
         choice = resolve_bus_config(interface, args.channel)
     channel = choice.channel if (args.channel or interface != "virtual") else f"trike-timing-{os.getpid()}"
+    from dbc.secoc import KEY_ENV, node_key
+    if interface == "virtual" and not args.processes:   # plant and RCU in this process: a random key will do
+        from tools.bench.sim import sim_key
+        key, key_path = sim_key(args, "trike timing"), None
+    else:                                               # a plant process: both read one key file
+        key, key_path = node_key(args.key, None, "trike timing"), args.key or os.environ.get(KEY_ENV)
     rep: dict[str, Any] = {"interface": interface, "channel": channel, "rate_hz": args.rate,
                            "duration_s": args.duration, "processes": args.processes, "machine": machine(), "runs": []}
     for load in sorted({0, args.load}):
@@ -673,7 +704,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)"
                   f"{' (RCU and plant as processes)' if args.processes else ''}...", file=sys.stderr)
         spec = RunSpec(interface, channel, args.rate, args.duration, load, opts, maneuver=args.maneuver,
-                       law=args.law, processes=args.processes, phase_us=args.phase_us)
+                       law=args.law, processes=args.processes, phase_us=args.phase_us, key=key, key_path=key_path)
         rep["runs"].append(measure_processes(spec) if args.processes else measure(spec))
     if args.plot:
         plot(rep, args.plot)

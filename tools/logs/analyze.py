@@ -76,12 +76,13 @@ from tools.logs.accumulator import Accumulator, FrameBatch, Timebase
 from tools.logs.bus_stats import BusLoad, ErrorFrames, LogTotals, MessageStats, UnknownIds
 from tools.logs.frames import LogChunk
 from tools.logs.logio import is_candump_path, iter_log_chunks
+from tools.logs.secoc_check import NOT_CHECKED, AuthCheck
 from tools.logs.rollover_view import (BrakeInterventions, CommandLatency, ModesAndFaults, OfflineRi, RolloverIndex,
                                       WheelLift)
 
 #: the whole-log accumulators, in feed order; each ``build(contract, options)`` may decline
 ACCUMULATORS: tuple[type[Accumulator], ...] = (ErrorFrames, UnknownIds, RolloverIndex, BrakeInterventions,
-                                               WheelLift, ModesAndFaults, CommandLatency)
+                                               WheelLift, ModesAndFaults, CommandLatency, AuthCheck)
 #: the accumulators kept per channel (a counter or a bus load is a property of one bus)
 PER_CHANNEL: tuple[type[Accumulator], ...] = (MessageStats, BusLoad)
 PROGRESS_FRAMES = 1_000_000     # logs above this many frames show progress
@@ -245,6 +246,7 @@ def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, b
         if bar is not None:
             bar.close()
     rep = an.report()
+    rep.setdefault("auth_errors", dict(NOT_CHECKED))    # a DBC without BrakeCmd/SecOcSync
     head = {"log": str(path),
             "format": "candump" if (fmt == "candump" or (fmt is None and is_candump_path(path)))
             else (fmt or Path(str(path).removesuffix(".gz")).suffix.lower()),
@@ -345,9 +347,20 @@ def format_report(rep: dict) -> str:
         if d.get("count"):
             L.append(f"  latency {src:<11} -> BrakeCmd: p50 {d['p50_ms']:.3f} ms, p99 {d['p99_ms']:.3f} ms, max {d['max_ms']:.3f} ms"
                      + (f" ({d['unmatched']} unmatched)" if d.get("unmatched") else ""))
+    a = rep.get("auth_errors") or NOT_CHECKED_TEXT
+    if a.get("checked"):
+        L.append(f"SecOC: {a['verified']} BrakeCmd verified, {a['mac']} MAC failures, {a['freshness']} freshness "
+                 f"failures, {a['no_sync']} before any SecOcSync; syncs {a['syncs']}")
+        for ev in a["first"][:5]:
+            L.append(f"  line {ev['line']}: t={ev['t_s']:.6f} s BrakeCmd {ev['reason']}")
+    else:
+        L.append(f"SecOC: {a.get('reason', 'not verified')}")
     for p in rep.get("figures", []):
         L.append(f"figure: {p}")
     return "\n".join(L)
+
+
+NOT_CHECKED_TEXT = {"checked": False, "reason": "MACs were not verified"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -361,6 +374,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike analyze run.log --plot 'Imu.*,BrakeCmd.PressureDemand*'   # signals.png, one axis per unit
   trike analyze run.log --export decoded.parquet # every decoded signal with its time (.csv .parquet .mf4)
   trike analyze other.blf --dbc other.dbc        # any DBC: every message decoded and timed
+  trike analyze run.log --key secoc.key          # also verify every BrakeCmd (SecOC freshness and MAC)
 
 Input: candump -L text (can-utils or python-can, 6/9-digit fractions, R/T suffixes, remote,
 CAN FD and error frames; .gz too). Unparseable lines are counted and listed, never fatal."""
@@ -378,6 +392,9 @@ CAN FD and error frames; .gz too). Unparseable lines are counted and listed, nev
                         help="write every decoded signal with its time: .csv, .parquet (pyarrow) or .mf4 (asammdf)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.add_argument("--key", default=None, metavar="PATH",
+                        help="SecOC key file: verify every BrakeCmd's freshness and MAC (auth_errors); "
+                             "without it the MACs are not verified")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -387,6 +404,9 @@ def run(args: argparse.Namespace) -> int:
     fmt = args.fmt
     if fmt and fmt != "candump" and not fmt.startswith("."):
         fmt = "." + fmt
+    if args.key:
+        from dbc.secoc import Key
+        Key.load(args.key)   # a bad key file: one line, exit 2, before any work (AuthCheck.build reads it)
     rep = analyze_log(args.log, dbc=args.dbc, bitrate=args.bitrate, out_dir=args.out,
                       reestimate=args.reestimate, calibration=args.calibration, fmt=fmt, plot=args.plot,
                       plot_file=args.plot_file, export=args.export, quiet=args.quiet, options=vars(args))

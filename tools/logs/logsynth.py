@@ -5,7 +5,8 @@ Every 10 ms tick carries, in this order: ``Sync``; the sensor frames ``Steering`
 ``RcuEstimate``, ``BrakeCmd`` (≈ 1.5 ms after the Sync); and the plant truth
 ``PlantTruthA/B/C``. The signals follow a sine-steer manoeuvre whose rollover index peaks
 above 1, so the log has brake interventions, threshold crossings and a wheel lift.
-All frames are encoded by :class:`dbc.codec.FrameEncoder` (valid CRC and alive counters).
+All frames are encoded by :class:`dbc.codec.FrameEncoder` (valid CRC and alive counters;
+``BrakeCmd`` without its SecOC freshness and MAC, which need a key).
 
 :func:`synth_messages` builds a list of ``can.Message``; :func:`write_synth_candump` writes a
 big log fast by repeating a 16 s tile (1600 ticks: counters, a multiple of 16, continue
@@ -60,8 +61,8 @@ def synth_ticks(n_ticks: int, seed: int = 0, period_s: float = 4.0, ri_amp: floa
             "BrakeStatus": {"PressureLeft": pl * 0.9, "PressureRight": pr * 0.9},
             "RcuStatus": {"RcuMode": mode, "RiControl": ri, "RcuFaults": 0, "ControlLaw": 2},
             "RcuEstimate": {"BetaEst": 0.01 * ri, "YawRateEst": yaw, "RiModel": ri, "RiMeasured": ri},
-            "BrakeCmd": {"RcuMode": mode, "PressureDemandLeft": pl, "PressureDemandRight": pr,
-                         "SyncEcho": k & 0xFFFF},
+            "BrakeCmd": {"PressureDemandLeft": pl, "PressureDemandRight": pr,
+                         "SyncEcho": k & 0xFF},      # (not SecOC-signed: these logs carry no MAC)
             "PlantTruthA": {"RiTrue": ri, "BetaTrue": 0.01 * ri, "FzRearLeftNorm": fzl, "FzRearRightNorm": fzr},
             "PlantTruthB": {"WheelLiftLeft": int(lift_l), "WheelLiftRight": int(lift_r), "RolledOver": 0,
                             "RollAngle": 0.02 * ri, "SpeedTrue": v, "YawRateTrue": yaw, "FzFrontNorm": 0.3},
@@ -117,11 +118,14 @@ SENSOR_ORDER = ("Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", 
 
 
 def record_open_loop(duration_s: float = 6.0, law: str = "paper", calibration=None, seed: int = 0,
-                     rate_hz: float = 100.0) -> list[can.Message]:
+                     rate_hz: float = 100.0, key=None) -> list[can.Message]:
     """An open-loop lock-step recording: the synthetic sensor frames of each tick, then
     ``Sync(k)``, then what the real firmware (:class:`firmware_py.rcu.Rcu`) sends in
     answer, in the closed-loop runner's order (for replay tests until a plant is at hand:
-    the brake pressures do not react to the commands). Log time = SimTime."""
+    the brake pressures do not react to the commands). Log time = SimTime. The brake unit's
+    ``SecOcSync`` comes every 100 ms under ``key`` (default ``$TRIKE_SECOC_KEY``, else a
+    random one), so the RCU signs its commands."""
+    from dbc.secoc import SYNC, CommandVerifier, run_key
     from firmware_py.calibration import load_calibration
     from firmware_py.rcu import Rcu
     from tools.logs.replay import ReplayBus
@@ -131,11 +135,19 @@ def record_open_loop(duration_s: float = 6.0, law: str = "paper", calibration=No
     cal = calibration if calibration is not None and not isinstance(calibration, (str, os.PathLike)) \
         else load_calibration(calibration)
     bus = ReplayBus()
-    rcu = Rcu(bus, cal, law=law, rate_hz=rate_hz, contract=contract)
+    key = key if key is not None else run_key(None)[0]
+    unit = CommandVerifier(key, contract)
+    every = max(1, round(contract[SYNC].cycle_time / TICK))
+    rcu = Rcu(bus, cal, law=law, rate_hz=rate_hz, contract=contract, key=key)
     n = int(round(duration_s / TICK))
     out: list[can.Message] = []
     for k, vals in enumerate(synth_ticks(n, seed)):
         t = round(k * TICK, 6)
+        if k % every == 0:
+            m = can.Message(arbitration_id=contract[SYNC].frame_id, data=unit.new_epoch(), is_extended_id=False,
+                            timestamp=t)
+            out.append(m)
+            bus.rx.append(m)
         for name in SENSOR_ORDER:
             m = enc.encode(name, vals[name], timestamp=t)
             out.append(m)
