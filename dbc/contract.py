@@ -58,6 +58,7 @@ class Contract:
     def __init__(self, db: "Database", path: Path | None = None, *, require_cycle_times: bool = True) -> None:
         self.db = db
         self.path = path
+        self.require_cycle_times = require_cycle_times
         self.by_name: dict[str, MessageSpec] = {}
         self.by_id: dict[int, MessageSpec] = {}
         for m in db.messages:
@@ -76,6 +77,14 @@ class Contract:
         """Messages (in DBC order) sent by any of ``nodes``."""
         want = set(nodes)
         return tuple(s.name for s in self.by_name.values() if want & set(s.senders))
+
+    def with_cantools(self) -> "Contract":
+        """This contract over cantools' own database (itself when it already is one): for
+        code that hands the messages to cantools (SecOC's authenticator)."""
+        real = getattr(self.db, "cantools", None)     # a compiled database (dbc.compiled)
+        if real is None:
+            return self
+        return Contract(real(), self.path, require_cycle_times=self.require_cycle_times)
 
     def __getitem__(self, name: str) -> MessageSpec:
         try:

@@ -246,7 +246,7 @@ def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, b
         if bar is not None:
             bar.close()
     rep = an.report()
-    rep.setdefault("auth_errors", dict(NOT_CHECKED))    # a DBC without BrakeCmd/SecOcSync
+    rep.setdefault("auth_errors", dict(NOT_CHECKED))    # no --key, or a DBC without BrakeCmd/SecOcSync
     head = {"log": str(path),
             "format": "candump" if (fmt == "candump" or (fmt is None and is_candump_path(path)))
             else (fmt or Path(str(path).removesuffix(".gz")).suffix.lower()),

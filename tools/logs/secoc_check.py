@@ -12,11 +12,14 @@ reported.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from dbc.secoc import SECURED, SYNC, CommandVerifier, Key, Verdict
-
 from tools.logs.accumulator import Accumulator
+
+if TYPE_CHECKING:
+    from dbc.secoc import Key
 
 FIRST = 10              # failures listed with their line numbers (all are counted)
 FLAG_EXT_ERR_RTR = 0x7  # logio flags: extended, error and remote frames are not these messages
@@ -28,6 +31,8 @@ class AuthCheck(Accumulator):
     """Follows the log's SecOcSync epochs and verifies every BrakeCmd (without a key: says so)."""
 
     def __init__(self, contract, key: Key | None, window: int) -> None:
+        from dbc.secoc import SECURED, SYNC, CommandVerifier, Verdict
+        self.verdict_ok = Verdict.OK
         self.verifier = CommandVerifier(key, contract, trip=0, window=window) if key is not None else None
         self.cmd_id = contract[SECURED].frame_id
         self.sync_id = contract[SYNC].frame_id
@@ -38,14 +43,19 @@ class AuthCheck(Accumulator):
 
     @classmethod
     def build(cls, contract, options: dict) -> "AuthCheck | None":
-        """``options["key"]``: a :class:`Key` or a key file path (``--key``), or None."""
+        """``options["key"]``: a :class:`Key` or a key file path (``--key``), or None. Without
+        a key there is nothing to verify: None, and the analyser reports ``NOT_CHECKED``
+        (so a log analysis without ``--key`` imports neither SecOC nor cantools)."""
+        key = options.get("key")
+        if key is None:
+            return None
+        from dbc.secoc import SECURED, SYNC, Key
         if SECURED not in contract.by_name or SYNC not in contract.by_name:
             return None
-        key = options.get("key")
-        if key is not None and not isinstance(key, Key):
+        if not isinstance(key, Key):
             key = Key.load(key)
         from plant_sim.params import BrakeParams   # the brake unit's acceptance window
-        return cls(contract, key, int(options.get("freshness_window") or BrakeParams().freshness_window))
+        return cls(contract.with_cantools(), key, int(options.get("freshness_window") or BrakeParams().freshness_window))
 
     def feed(self, batch) -> None:
         self.feed_frames(getattr(batch, "frames", batch))
@@ -67,7 +77,7 @@ class AuthCheck(Accumulator):
                 reason = "no_sync"
             else:
                 v = self.verifier.verify(data)
-                reason = "verified" if v is Verdict.OK else v.value
+                reason = "verified" if v is self.verdict_ok else v.value
             self.counts[reason] += 1
             if reason != "verified" and len(self.first) < FIRST:
                 self.first.append((int(fa.line[r]), int(fa.ts_ns[r]), reason))
