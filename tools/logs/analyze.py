@@ -183,8 +183,8 @@ class _Channel(list):
 
 def load_db(dbc: str | os.PathLike | None):
     """The contract to analyse with: trike.dbc, or any DBC given (loaded leniently)."""
-    from dbc.codec import default_contract, load_foreign_contract
-    return default_contract() if dbc is None else load_foreign_contract(dbc)
+    from dbc.contract import compiled_contract
+    return compiled_contract(dbc)
 
 
 def _progress(path: Path, quiet: bool):
@@ -246,7 +246,7 @@ def analyze_log(path: str | os.PathLike, dbc: str | os.PathLike | None = None, b
         if bar is not None:
             bar.close()
     rep = an.report()
-    rep.setdefault("auth_errors", dict(NOT_CHECKED))    # a DBC without BrakeCmd/SecOcSync
+    rep.setdefault("auth_errors", dict(NOT_CHECKED))    # no --key, or a DBC without BrakeCmd/SecOcSync
     head = {"log": str(path),
             "format": "candump" if (fmt == "candump" or (fmt is None and is_candump_path(path)))
             else (fmt or Path(str(path).removesuffix(".gz")).suffix.lower()),
