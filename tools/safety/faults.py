@@ -38,6 +38,8 @@ GOALS = {
     "SG4": "the controller never crashes and never stops sending status",
     "SG5": "with no fault, no false detection over the whole campaign",
     "SG6": "no brake pressure is applied from a command that fails authentication (SecOC)",
+    "SG7": "a value fault (gyro, a_y, steering) detected within 0.3 s of crossing its band, "
+           "at most 5 bar*s of brake work beyond the fault-free run",
 }
 QUICK_DURATION = 2.0   # s: the CI subset (every scenario on dlc, baselines on every manoeuvre)
 
@@ -149,6 +151,7 @@ def run_campaign(cases: list[fs.Case], bench: Bench = Bench(),
     cal = load_calibration(bench.calibration) if bench.calibration else load_calibration()
     ramp = cal.actuator.failsafe_ramp_bar_per_s
     period = 1.0 / bench.rate_hz
+    value_band = _value_band(cal, period)
     t0 = time.perf_counter()
     baselines: dict[str, list[TickRecord]] = {}
     reports: list[CaseReport] = []
@@ -167,7 +170,7 @@ def run_campaign(cases: list[fs.Case], bench: Bench = Bench(),
         if case.fault is not None and case.fault.twin and not ev.crashed:
             twin = run_one(case, bench, mask=True).records
         out = summarise(case, ev.records, twin, base if case.fault else None, ev.crashed, ev.internal_errors,
-                        ramp, period)
+                        ramp, period, value_band)
         rep = CaseReport(case, out, ev.metrics, twin is not None, time.perf_counter() - c0)
         reports.append(rep)
         if progress is not None:
@@ -175,6 +178,12 @@ def run_campaign(cases: list[fs.Case], bench: Bench = Bench(),
             progress(f"[{i}/{len(ordered)}] {case.name:<36} {rep.wall_s:5.1f} s"
                      + (f"  VIOLATES {' '.join(bad)}" if bad else ""))
     return CampaignReport(reports, bench.law, time.perf_counter() - t0)
+
+
+def _value_band(cal, period: float):
+    """SG7's band: the RCU's own detection band of each value-checked signal."""
+    from firmware_py.rcu import value_fault_monitor
+    return value_fault_monitor(cal, period).detection_band
 
 
 # ------------------------------------------------------------------------ CLI
@@ -202,6 +211,7 @@ Safety goals (docs/safety.md), each checked in every case where it applies:
   SG4 the controller never crashes and never stops sending status
   SG5 with no fault, no false detection over the whole campaign
   SG6 no brake pressure is applied from a command that fails authentication (SecOC)
+  SG7 a value fault detected within 0.3 s of crossing its band, <= 5 bar*s extra brake work
 Exit status: 0 when every goal holds, 1 when one is violated, 2 on a usage error."""
     parser.add_argument("--list", action="store_true", help="list fault kinds, scenarios and manoeuvres, then exit")
     parser.add_argument("--fault", "-f", action="append", default=None, metavar="NAME",
