@@ -152,6 +152,7 @@ def open_bus(interface: str | None = None, channel: str | None = None,
             cfg.setdefault("receive_own_messages", False)
             cfg.setdefault("ignore_rx_error_frames", False)  # python-can then sets CAN_RAW_ERR_FILTER
             bus = can.Bus(**cfg)
+            _enlarge_receive_buffer(bus.socket)
             if filters is not None:
                 bus.set_filters(filters)  # kernel filters: CAN_RAW_FILTER
         elif cfg["interface"] == "udp_multicast":
@@ -172,6 +173,22 @@ def open_bus(interface: str | None = None, channel: str | None = None,
                              + _cause(exc)) from None
     bus.trike_bus = choice
     return bus
+
+
+# A node that records every frame (the HIL recorder) is not part of the lock-step handshake:
+# when it is starved (an emulated VM, a loaded machine) the kernel drops what overflows its
+# socket's receive queue, silently. The default (rmem_default, ~208 KiB) holds only a few
+# hundred CAN frames (each costs a whole skb); 8 MiB holds tens of thousands.
+SOCKETCAN_RECEIVE_BUFFER = 8 << 20
+
+
+def _enlarge_receive_buffer(sock: socket.socket, size: int = SOCKETCAN_RECEIVE_BUFFER) -> None:
+    """SO_RCVBUFFORCE where permitted (root: beyond rmem_max), else SO_RCVBUF up to rmem_max."""
+    force = getattr(socket, "SO_RCVBUFFORCE", 33)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, force, size)
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
 
 
 def _cause(exc: BaseException) -> str:

@@ -19,9 +19,10 @@ import pytest
 
 from tools.bench.closed_loop import SimConfig, run_closed_loop
 
-COMPARE = ("peak_abs_ri_true", "peak_abs_ri_est", "ri_rmse", "beta_rmse_rad", "wheel_lift_s", "lift_ay_mps2",
+# frames first: a frame lost by the recorder shows as itself, not as a drifted statistic
+COMPARE = ("frames", "peak_abs_ri_true", "peak_abs_ri_est", "ri_rmse", "beta_rmse_rad", "wheel_lift_s", "lift_ay_mps2",
            "rolled_over", "min_speed_mps", "max_brake_bar", "max_brake_demand_bar", "brake_work_bar_s",
-           "max_lateral_deviation_m", "frames")
+           "max_lateral_deviation_m")
 TRIKE = [sys.executable, "-m", "tools.cli"]
 
 
