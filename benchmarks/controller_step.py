@@ -131,8 +131,9 @@ class Bench:
             frames = [
                 enc.encode("Steering", {"SteerAngle": r / self.gain, "SteerRate": 0.0}, timestamp=t),
                 enc.encode("Imu", {"YawRate": r, "AccelLat": v * r}, timestamp=t),
-                enc.encode("WheelSpeeds", {"WheelSpeedFront": v, "WheelSpeedRearLeft": v,
-                                           "WheelSpeedRearRight": v}, timestamp=t),
+                # rear wheels consistent with the yaw rate (the RCU cross-checks the gyro against them)
+                enc.encode("WheelSpeeds", {"WheelSpeedFront": v, "WheelSpeedRearLeft": v - r * self.cal.vehicle.b_l,
+                                           "WheelSpeedRearRight": v + r * self.cal.vehicle.b_r}, timestamp=t),
                 enc.encode("BrakeStatus", {"PressureLeft": left, "PressureRight": right}, timestamp=t),
                 enc.encode("Sync", {"SyncCounter": k % 65536, "SimTime": t}, timestamp=t),
             ]
