@@ -230,46 +230,13 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
             return bool(stop.is_set())
         return bool(stop())
 
-    period = control_period
-    overruns = 0
     waits: list[float] = []
     wall0 = time.monotonic()
     if clock == "real":
-        from dbc.clock import WallClock
-
-        wc = WallClock()
-        base = wc.now()
-        k = 0                                    # wall-clock grid slot of this tick: base + k * period
-        while not node.done and not stopped():
-            node.publish()
-            # let the RCU answer this Sync, then integrate, then start the next tick
-            wc.sleep_until(base + (k + 0.8) * period)
-            node.receive()
-            node.advance()
-            k += 1
-            now = wc.now()
-            if now > base + k * period:
-                overruns += 1
-                # no catch-up burst: the next tick takes the next slot still ahead, so the
-                # phase of the grid (which a free-running RCU is aligned to) stays put
-                k = int((now - base) // period) + 1
-            wc.sleep_until(base + k * period)
+        overruns = _run_real_clock(node, control_period, stopped)
     else:
-        while not node.done and not stopped():
-            node.publish()
-            t_wait = time.monotonic()
-            got = node.receive()
-            while not got:
-                waited = time.monotonic() - t_wait
-                if waited > lockstep_timeout:
-                    raise LockstepStalled(
-                        f"lock-step: no BrakeCmd answering Sync {node.sync_counter} (t = {node.t:.3f} s) "
-                        f"within {lockstep_timeout:g} s: is a controller with --clock sync on this bus?")
-                if on_wait is not None:
-                    on_wait(waited)
-                got = node.receive(timeout=min(0.005, lockstep_timeout - waited))
-            waits.append(time.monotonic() - t_wait)
-            node.advance()
+        overruns = 0
+        _run_lockstep(node, lockstep_timeout, stopped, on_wait, waits)
     node.publish()  # final state, so a log ends with the truth at the end time
     wall = time.monotonic() - wall0
     out = node.summary()
@@ -283,3 +250,48 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
         "stopped_early": not node.done,
     })
     return out
+
+
+def _run_real_clock(node: PlantNode, period: float, stopped: Callable[[], bool]) -> int:
+    """Ticks on the wall-clock grid ``base + k * period``; returns the overrun count."""
+    from dbc.clock import WallClock
+
+    wc = WallClock()
+    base = wc.now()
+    k = 0                                    # wall-clock grid slot of this tick: base + k * period
+    overruns = 0
+    while not node.done and not stopped():
+        node.publish()
+        # let the RCU answer this Sync, then integrate, then start the next tick
+        wc.sleep_until(base + (k + 0.8) * period)
+        node.receive()
+        node.advance()
+        k += 1
+        now = wc.now()
+        if now > base + k * period:
+            overruns += 1
+            # no catch-up burst: the next tick takes the next slot still ahead, so the
+            # phase of the grid (which a free-running RCU is aligned to) stays put
+            k = int((now - base) // period) + 1
+        wc.sleep_until(base + k * period)
+    return overruns
+
+
+def _run_lockstep(node: PlantNode, lockstep_timeout: float, stopped: Callable[[], bool],
+                  on_wait: Callable[[float], None] | None, waits: list[float]) -> None:
+    """One period per answered Sync; the wall seconds each answer took go to ``waits``."""
+    while not node.done and not stopped():
+        node.publish()
+        t_wait = time.monotonic()
+        got = node.receive()
+        while not got:
+            waited = time.monotonic() - t_wait
+            if waited > lockstep_timeout:
+                raise LockstepStalled(
+                    f"lock-step: no BrakeCmd answering Sync {node.sync_counter} (t = {node.t:.3f} s) "
+                    f"within {lockstep_timeout:g} s: is a controller with --clock sync on this bus?")
+            if on_wait is not None:
+                on_wait(waited)
+            got = node.receive(timeout=min(0.005, lockstep_timeout - waited))
+        waits.append(time.monotonic() - t_wait)
+        node.advance()

@@ -105,3 +105,19 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
                    "def f():\n    from ..plant_sim import dynamics\n    import tools.cli\n")
     imports = _project_imports(src, "firmware_py.x")
     assert _violations("firmware_py.x", imports) == ["plant_sim", "plant_sim.dynamics", "tools.cli"]
+
+
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_function_is_longer_than_a_screen():
+    """Functions that fit on a screen: none over 80 lines in the product or the benchmarks."""
+    long = []
+    for pkg in (*PACKAGES, "benchmarks"):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    n = node.end_lineno - node.lineno + 1
+                    if n > MAX_FUNCTION_LINES:
+                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, "functions over 80 lines: " + "; ".join(long)

@@ -432,22 +432,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
                 "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json",
                 *(["--key", spec.key_path] if spec.key_path else [])), env=env)
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
-            end = time.monotonic() + spec.duration + 150.0
-            plant_end = None
-            while rcu.returncode() is None or plant.returncode() is None:
-                bad = group.unexpected_exit()
-                if bad is not None and bad.returncode() != 0:
-                    raise RuntimeError(bad.describe_exit())
-                if time.monotonic() > end:
-                    raise RuntimeError(f"the run did not end within {spec.duration + 150:.0f} s")
-                if rcu.returncode() is not None and plant.returncode() is None:
-                    # the measurement is over; a plant behind real time is asked to stop (SIGINT:
-                    # it ends at its next tick and reports, stopped_early)
-                    plant_end = plant_end or time.monotonic() + PLANT_MARGIN + 2.0
-                    if time.monotonic() > plant_end:
-                        group.stop("plant", grace=10.0)
-                rss.sample({n: p for n, p in pids.items() if n == "recorder" or group.children[n].returncode() is None})
-                time.sleep(RSS_EVERY)
+            _supervise(group, pids, rss, spec.duration + 150.0)
         except RuntimeError as exc:
             error = str(exc).splitlines()[0] if str(exc) else "failed"
         finally:
@@ -479,6 +464,28 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     out["_samples"]["rss"] = series
     return out
 
+
+
+def _supervise(group, pids: dict[str, int], rss: "RssSampler", limit_s: float) -> None:
+    """Wait for the RCU and the plant process to end, sampling every process's RSS; a child
+    that fails, or a run longer than ``limit_s`` (a liveness bound), is a RuntimeError."""
+    rcu, plant = group.children["rcu"], group.children["plant"]
+    end = time.monotonic() + limit_s
+    plant_end = None
+    while rcu.returncode() is None or plant.returncode() is None:
+        bad = group.unexpected_exit()
+        if bad is not None and bad.returncode() != 0:
+            raise RuntimeError(bad.describe_exit())
+        if time.monotonic() > end:
+            raise RuntimeError(f"the run did not end within {limit_s:.0f} s")
+        if rcu.returncode() is not None and plant.returncode() is None:
+            # the measurement is over; a plant behind real time is asked to stop (SIGINT:
+            # it ends at its next tick and reports, stopped_early)
+            plant_end = plant_end or time.monotonic() + PLANT_MARGIN + 2.0
+            if time.monotonic() > plant_end:
+                group.stop("plant", grace=10.0)
+        rss.sample({n: p for n, p in pids.items() if n == "recorder" or group.children[n].returncode() is None})
+        time.sleep(RSS_EVERY)
 
 def _wait_ready(child, ready: Path, timeout: float) -> None:
     end = time.monotonic() + timeout

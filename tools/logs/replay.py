@@ -425,27 +425,10 @@ def replay_log(path: str | os.PathLike, calibration=None, law: str | None = None
                 step(classic(ch))
     finally:
         eng.close()
-    frames = {n: {"log": cmp.n_log[n], "replay": cmp.n_rep[n], "compared": cmp.n_cmp[n]} for n in OUTPUTS}
-    firsts = [dict(v["first_diff"], signal=k) for k, v in cmp.sig.items() if v["first_diff"] is not None]
-    firsts.sort(key=lambda d: (d["line"], d["signal"]))
-    for v in cmp.sig.values():
-        if not math.isfinite(v["max_abs_dev"]):
-            v["max_abs_dev"] = None if math.isnan(v["max_abs_dev"]) else 1e300
-    reasons = _verdict_reasons(seen, eng, frames, cmp.sig, min_cycles, max_unparsed)
-    counts_ok = all(v["log"] == v["replay"] for v in frames.values())
-    return {
-        "log": str(path), "law": law, "calibration": str(getattr(eng.calibration, "source", "") or calibration),
-        "rate_hz": rate, "rate_source": rate_source, "clock": clock, "bus": bus, "inputs_fed": eng.inputs_fed,
-        "cycles": eng.cycles, "log_frames": seen["frames"], "fd_frames_ignored": seen["fd"],
-        "unparsed_lines": seen["unparsed"],
-        "frames": frames,
-        "signals": {k: {"max_abs_dev": v["max_abs_dev"], "n_diff": v["n_diff"], "tolerance": v["tolerance"],
-                        "first_diff": v["first_diff"]} for k, v in cmp.sig.items()},
-        "first_difference": firsts[0] if firsts else None,
-        "identical_payloads": bool(cmp.identical and counts_ok and not reasons),
-        "passed": not reasons,
-        "reasons": reasons,
-    }
+    run = {"log": str(path), "law": law,
+           "calibration": str(getattr(eng.calibration, "source", "") or calibration),
+           "rate_hz": rate, "rate_source": rate_source, "clock": clock, "bus": bus}
+    return _report(run, eng, seen, cmp, min_cycles, max_unparsed)
 
 
 def _verdict_reasons(seen: dict, eng: "ReplayEngine", frames: dict, sig: dict, min_cycles: int,
@@ -662,3 +645,27 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(format_report(rep))
     return 0 if rep["passed"] else 1
+
+
+def _report(run: dict, eng, seen: dict, cmp, min_cycles: int, max_unparsed: float) -> dict:
+    """The replay's report: ``run`` (what was replayed, how) plus what the comparison found."""
+    frames = {n: {"log": cmp.n_log[n], "replay": cmp.n_rep[n], "compared": cmp.n_cmp[n]} for n in OUTPUTS}
+    firsts = [dict(v["first_diff"], signal=k) for k, v in cmp.sig.items() if v["first_diff"] is not None]
+    firsts.sort(key=lambda d: (d["line"], d["signal"]))
+    for v in cmp.sig.values():
+        if not math.isfinite(v["max_abs_dev"]):
+            v["max_abs_dev"] = None if math.isnan(v["max_abs_dev"]) else 1e300
+    reasons = _verdict_reasons(seen, eng, frames, cmp.sig, min_cycles, max_unparsed)
+    counts_ok = all(v["log"] == v["replay"] for v in frames.values())
+    return {
+        **run, "inputs_fed": eng.inputs_fed,
+        "cycles": eng.cycles, "log_frames": seen["frames"], "fd_frames_ignored": seen["fd"],
+        "unparsed_lines": seen["unparsed"],
+        "frames": frames,
+        "signals": {k: {"max_abs_dev": v["max_abs_dev"], "n_diff": v["n_diff"], "tolerance": v["tolerance"],
+                        "first_diff": v["first_diff"]} for k, v in cmp.sig.items()},
+        "first_difference": firsts[0] if firsts else None,
+        "identical_payloads": bool(cmp.identical and counts_ok and not reasons),
+        "passed": not reasons,
+        "reasons": reasons,
+    }
