@@ -15,7 +15,7 @@ from tools.cli_args import exit_code_for
 
 # name -> (module, summary). Order = order in `trike --help`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("tools.bench.demo", "the paper's experiment (Section V): off / paper / threshold on the virtual bus"),
+    "demo": ("tools.bench.demo", "the paper's experiment (Section V): every control law on the same run, with Figs. 5-7"),
     "sim": ("tools.bench.sim", "one closed-loop run in simulated time, every knob exposed"),
     "plant": ("plant_sim.cli", "run the plant (vehicle, sensors, brake unit) as a CAN node"),
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
