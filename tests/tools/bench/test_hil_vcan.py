@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -68,19 +69,28 @@ def test_hil_real_clock_runs_and_reports_timing_honestly():
     h = hil["hil"]
     assert h["clock"] == "real" and h["nodes"] == "processes"
     assert hil["frames"] > 100                      # frames flowed
-    assert hil["max_brake_bar"] > 0                 # the controller intervened (paper law: always on)
     assert h["emulated"] == (os.environ.get("TRIKE_IN_VCAN_VM") == "1")
-    plant = h["plant"]
+    plant, ctrl = h["plant"], h["controller"]
     # the plant either kept real time or says by how much it did not
     assert "overruns" in plant and "real_time_factor" in plant and plant["real_time_factor"] > 0
-    assert h["latency_sensor_to_cmd"]["samples"] > 0
+    if plant["real_time_factor"] >= 0.9:
+        # a bench in real time: the always-on paper law intervened, and commands were matched
+        assert hil["max_brake_bar"] > 0
+        assert h["latency_sensor_to_cmd"]["samples"] > 0
+    else:
+        # a bench that is not (the emulated VM runs the plant at a fraction of real time): the
+        # RCU's 3-cycle input timeouts and SecOC freshness age are wall-clock facts there, and it
+        # must say why it did not control instead of braking on stale inputs
+        why = " ".join(str(t[3]) for t in ctrl["transitions"]) + " " + " ".join(ctrl["faults"])
+        assert re.search(r"timeout|not valid|SecOC", why, re.IGNORECASE), ctrl
 
 
-def _crc_bad_brake_cmd() -> str:
+def _forged_brake_cmd() -> str:
+    """A third node's BrakeCmd in the right layout with a MAC it cannot compute (random bytes)."""
     from dbc.codec import FrameEncoder, load_contract
-    msg = FrameEncoder(load_contract()).encode("BrakeCmd", {"PressureDemandLeft": 150.0, "RcuMode": 2})
+    msg = FrameEncoder(load_contract()).encode("BrakeCmd", {"PressureDemandLeft": 150.0})
     data = bytearray(msg.data)
-    data[0] ^= 0x5A                                  # break the CRC
+    data[-3:] = os.urandom(3)                        # the 24-bit truncated MAC (SecOC profile 1)
     return f"0A0#{data.hex().upper()}"
 
 
@@ -111,7 +121,7 @@ def test_can_utils_witness(tmp_path):
             assert hil.poll() is None, hil.communicate()[1][-3000:]
             time.sleep(0.2)
         for _ in range(3):
-            subprocess.run(["cansend", "vcan0", _crc_bad_brake_cmd()], check=True)
+            subprocess.run(["cansend", "vcan0", _forged_brake_cmd()], check=True)
             subprocess.run(["cansend", "vcan0", _spoofed_steering()], check=True)
             time.sleep(0.05)
         out, err = hil.communicate(timeout=RUN_LIMIT_S)
@@ -122,16 +132,18 @@ def test_can_utils_witness(tmp_path):
         candump.wait(timeout=10)
     rep = json.loads(out)
     brake = rep["hil"]["plant"]["brake_unit"]
-    assert brake["rejected"] >= 3, brake               # the brake unit rejected every bad-CRC BrakeCmd
+    assert brake["auth_rejected"] >= 3, brake          # the brake unit rejected every forged BrakeCmd
     steer = rep["hil"]["controller"]["counters"]["Steering"]
     rejected = sum(v for k, v in steer.items() if k not in ("received", "accepted", "superseded"))
     assert rejected >= 1, steer                        # the spoofed frames broke the counter sequence
 
     # our analyzer reads can-utils' own file
     from tools.logs.analyze import analyze_log
-    a = analyze_log(dump)
+    a = analyze_log(dump, options={"key": os.environ["TRIKE_SECOC_KEY"]})
     assert a["messages"]["Sync"]["count"] > 10 and a["messages"]["BrakeCmd"]["count"] > 10
-    assert a["e2e_errors"]["by_message"]["BrakeCmd"]["crc_errors"] == 3   # exactly our injected frames
+    auth = a["auth_errors"]
+    assert auth["checked"] and auth["verified"] > 10, auth
+    assert auth["mac"] + auth["freshness"] == 3, auth        # exactly our forged frames
     assert a["unparsed_lines"]["count"] == 0
 
     # canplayer replays the recorded log onto vcan0 at its recorded timing (with -t it
