@@ -261,7 +261,6 @@ class InputValidator:
         self.stuck_signals: set[str] = set()
         self._l = cal.vehicle.l
         self._stuck_t = vc.stuck_time - 1e-9
-        self.yaw_vs_accel = _Debounced()
         self.yaw_vs_steer = _Debounced()
         self._ref: tuple[float, float] | None = None     # open-loop steering model state
         self.sync_counter: int | None = None
@@ -474,29 +473,28 @@ class InputValidator:
         return a if a >= median else median
 
     def plausibility(self, now: float, dt: float, speed_ok: bool, dm, brake_moment: float,
-                     pressure_max_bar: float) -> tuple[bool, bool]:
-        """Yaw-rate plausibility (step 5). ``dm`` is this cycle's discrete model (or
-        None below the minimum speed). Returns (imu_inconsistent, steer_suspect)."""
+                     pressure_max_bar: float) -> bool:
+        """Yaw-rate plausibility against the open-loop steering model (step 5): True =
+        the steering model disagrees (the estimate is suspect). ``dm`` is this cycle's
+        discrete model (or None below the minimum speed). The gyro against a_y / v is
+        the analytic redundancy's W2 (redundancy.py), with a calibrated band."""
         vc = self.params
         imu, steer = self.monitors["Imu"], self.monitors["Steering"]
         if not (speed_ok and dm is not None and imu.values and steer.values):
-            self.yaw_vs_accel.reset()
             self.yaw_vs_steer.reset()
             self._ref = None
-            return False, False
+            return False
         v = self.speed()
         r, ay = imu.values["YawRate"], imu.values["AccelLat"]
         delta = steer.values["SteerAngle"]
         tau, deb = vc.plausibility_filter_time, vc.plausibility_debounce_time
-        band_a = vc.yaw_vs_accel_band + vc.yaw_vs_accel_band_rel * abs(r)
-        bad_a = self.yaw_vs_accel.update(r - ay / v, band_a, dt, tau, deb, now)
         # steering model: open-loop bicycle model, trusted in the linear range only
         linear = abs(ay) <= vc.steer_check_accel_max and pressure_max_bar <= vc.steer_check_pressure_max_bar
         if not linear or self._ref is None:
             hb, hr, d = _output_row(self.cal, v)
             self._ref = ((ay - d * delta - hr * r) / hb, r)   # re-anchor on the measurement
             self.yaw_vs_steer.reset()
-            return bad_a, False
+            return False
         b0, r0 = self._ref
         p11, p12, p21, p22, g11, g12, g21, g22 = dm.raw[:8]
         self._ref = (p11 * b0 + p12 * r0 + g11 * delta + g12 * brake_moment,
@@ -504,7 +502,7 @@ class InputValidator:
         r_ref = self._ref[1]
         band_s = vc.yaw_vs_steer_band + vc.yaw_vs_steer_band_rel * abs(r_ref)
         bad_s = self.yaw_vs_steer.update(r - r_ref, band_s, dt, tau, deb, now)
-        return bad_a, bad_s
+        return bad_s
 
 
 def _output_row(cal: Calibration, v: float) -> tuple[float, float, float]:

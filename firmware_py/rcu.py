@@ -438,17 +438,12 @@ class Rcu:
         self._pending.clear()
 
     def _check_plausibility(self, c: _Cycle, pressure_max_bar: float) -> None:
-        """Yaw rate against a_y / v (an IMU that disagrees with itself: critical) and
-        against the steering model (DEGRADED, and the law uses the measurements)."""
+        """Yaw rate against the open-loop steering model (DEGRADED, and the law uses the
+        measurements). The gyro against a_y / v is the redundancy's W2 (_check_values)."""
         if not c.sensors_ok:
             self._val.plausibility(c.now, c.dt, False, None, 0.0, 0.0)   # resets the residuals
             return
-        bad_a, bad_s = self._val.plausibility(c.now, c.dt, c.speed_ok, c.dm, c.brake_moment, pressure_max_bar)
-        if bad_a:
-            c.faults |= F_YAW
-            c.critical = True
-            c.reasons.append("yaw rate disagrees with a_y / v")
-        if bad_s:
+        if self._val.plausibility(c.now, c.dt, c.speed_ok, c.dm, c.brake_moment, pressure_max_bar):
             c.faults |= F_YAW
             c.degraded = c.use_measured = True
             c.reasons.append("yaw rate disagrees with the steering model")
@@ -471,7 +466,7 @@ class Rcu:
         vf = c.values = self._redundancy.update(
             c.now, c.dt, c.sensors_ok and c.speed_ok, inp.imu_fresh, inp.steer_fresh, inp.yaw_rate, inp.accel_lat,
             inp.steer_angle, inp.wheel_rear_left, inp.wheel_rear_right, c.speed, pressure_max_bar, c.brake_moment,
-            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), slip)
+            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), slip, inp.accel_long)
         if not (vf.gyro or vf.accel_lat or vf.steer or vf.imu_inconsistent):
             return
         c.faults |= F_YAW

@@ -1,46 +1,62 @@
 """Analytic redundancy against value faults: a sensor that keeps a valid CRC but lies.
 
 A gyro bias, a drifting gyro, a frozen output, a steering-angle or lateral-accelerometer
-offset pass every transport check. A delta trike measures its motion twice over,
-through different physics, and this monitor compares the copies:
+offset pass every transport check. A delta trike measures its motion several times
+over, through different physics, and this monitor compares the copies. Slip angles
+(front ``alpha_f = delta - (v_y + l_f r)/v``, rear axle ``alpha_r = -(v_y - l_r r)/v``)
+come from the lateral forces the measurements imply (the linear tyres of the
+calibration), so the witnesses hold in manoeuvres, not only in steady state::
 
-- **yaw rate from the rear wheel speeds** (rigid-body kinematics of the rear axle; the
-  wheels roll along the body x axis, so lateral slip does not enter)::
+    F_yf = (m a_y l_r + J r_dot - M_b) / l      F_yr = (m a_y l_f - J r_dot + M_b) / l
+    alpha_f = F_yf / C_af                       alpha_r = F_yr / C_ar
 
-      r_w = (v_rr - v_rl) / (b_l + b_r)                                        (W1)
+(M_b the brake yaw moment of the measured pressures, eq. 10; sums of the two axle
+equations F_yf + F_yr = m a_y and l_f F_yf - l_r F_yr + M_b = J r_dot).
 
-  valid only while neither rear wheel is braked (measured pressure below
-  ``wheel_yaw_pressure_max_bar`` for ``wheel_yaw_settle_time``: a braked tyre slips,
-  380 N/bar at ~35 kN per unit slip is 0.15 rad/s of error per bar at 14 m/s), and
-  while the inner wheel is loaded (|RI| from a_y below ``wheel_yaw_ri_max``: an
-  unloaded driven wheel slips, a lifted one stops).
-- **yaw rate from the lateral acceleration**, a_y = v (beta_dot + r), so
-  ``r - a_y / v = -beta_dot``                                                  (W2)
-  exact but for the sideslip rate, which the band allows for: the rate of the
-  sideslip the linear tyre model gives for the measured a_y, delta and r
-  (beta_a = (a_y - D delta - h_r r) / h_b, eq. 28), times ``accel_yaw_allowance_gain``.
-- **the steering model** in quasi-steady state: the steady-state yaw rate of the
-  bicycle model, r_ss = v delta / (l (1 + K v^2)), against the (validated) yaw rate;
-  this checks the steering angle (W3). K is the understeer gradient of the calibration.
-- **a noisy sensor never repeats itself**: a MEMS gyro with noise sigma quantised to q
-  repeats its last value with probability p = q / (2 sqrt(pi) sigma) (the density of
-  the difference of two samples at 0, times q); n samples in a row bit-identical have
-  probability p^(n-1). ``repeat_false_alarm`` fixes n: a frozen output is found in
-  n frames, whatever the vehicle does (S: stuck).
+- **W1, the rear wheels** (rigid rear axle, wheels along the body x axis)::
 
-Bands are derived, not tuned: each residual is low-passed with time constant tau
-(``redundancy_filter_time``; a first-order filter with a = T/tau passes
-sigma^2 a / (2 - a) of white noise of variance sigma^2), and the band is
-``redundancy_sigmas`` filtered standard deviations of the residual's noise
-(from the calibration's ``[sensors]`` figures) plus the named systematic allowance.
+      r_w = (v_rr - v_rl) / (b_l + b_r)
+
+  valid only while neither rear wheel is braked (for ``wheel_yaw_settle_time``), the
+  inner one is loaded (|RI| small) and neither slips against the front wheel.
+- **W2, the sideslip kinematics**: a_y = v (beta_dot + r) with the sideslip of the two
+  axles' kinematics, l beta = l_r delta - l_r alpha_f - l_f alpha_r, so::
+
+      r - a_y / v + beta_dot = 0,   beta = (l_r delta - (l_r alpha_f + l_f alpha_r)) / l
+
+  It checks the gyro against a_y in transients (the old a_y/v check needed
+  quasi-steady driving); a steering offset does not enter (only delta_dot does).
+- **W3, the front-axle kinematics** (the front wheel is never braked by the RCU; its
+  speed is v): l r / v = delta - alpha_f + alpha_r, so::
+
+      r_k = v (delta - alpha_f + alpha_r) / l
+
+  It checks the gyro and the steering angle, in manoeuvres and under rear braking
+  (the brake moment enters the slip angles); a_y hardly enters, by
+  m (l_r/C_af - l_f/C_ar) / l = 2e-4 rad per m/s^2 (Table I is nearly neutral).
+- **S: a noisy sensor never repeats itself**: a MEMS gyro with noise sigma quantised to q
+  repeats its last value with probability p = q / (2 sqrt(pi) sigma); n samples in a row
+  bit-identical have probability p^(n-1); ``repeat_false_alarm`` fixes n.
+
+Tyre relaxation (``tyre_relaxation_length`` sigma): the forces follow the kinematic slip
+angles through a first-order lag sigma / v, so W2 and W3 compare the lagged kinematic
+side, L[r], L[delta], L[a_y/v], with the forces (no derivative of a force is needed).
+
+Bands are derived, not tuned: each residual is low-passed (``redundancy_filter_time``
+tau; y += a (x - y), a = T/tau) and the band is ``redundancy_sigmas`` filtered standard
+deviations of its noise (``[sensors]``, through the residual's own difference kernel:
+:func:`kernel_sigma`), plus named allowances: what the linear tyre misses -- the extra
+slip angle of a Magic-Formula tyre (shape ``tyre_shape_factor``) at its utilisation on
+the lowest design friction ``tyre_friction_min`` (:func:`slip_ratio`); the brake moment's
+uncertainty; the body roll the accelerometer sees near a lift. Beyond
+``tyre_utilisation_max`` on that friction no linear model is a witness (W2, W3 pause).
+
+Attribution (signatures): a gyro fault moves W1, W2 and W3; a steering offset only W3;
+an a_y offset only W2. Gyro: W1 out, or W2 and W3 out with the same sign. Steering: W3
+out while W2 (or W1) agrees with the gyro; a_y: W2 out while W3 (or W1) agrees. A
+disagreement nothing attributes is ``imu_inconsistent`` (the RCU goes FAILSAFE). A
+detected value fault is held until ``value_fault_recovery_time`` of clean cycles.
 See docs/safety.md for the numbers.
-
-Attribution: W1 decides between the gyro and a_y when it is valid (gyro against
-wheels out of band: the gyro; W2 out of band while the gyro-vs-wheels residual explains
-less than half of it: a_y). Without W1 a
-disagreement of W2 cannot be attributed: both IMU signals are suspect
-(``imu_inconsistent``: the RCU goes FAILSAFE, as before). A detected value fault is
-held until the residual has been back in band for ``value_fault_recovery_time``.
 """
 from __future__ import annotations
 
@@ -82,11 +98,35 @@ def repeat_count(sigma: float, resolution: float, false_alarm: float) -> int:
     return 1 + max(1, math.ceil(math.log(false_alarm) / math.log(p)))
 
 
-class Bands(NamedTuple):
-    """The monitor's bands, derived from the calibration (module docstring)."""
 
-    wheel_yaw: float          # rad/s, |r_gyro - r_w| (W1); W2's depends on v: accel_yaw_band(v)
-    steer: float              # rad, |delta - delta_ss| absolute part (W3)
+def kernel_sigma(g0: float, g1: float, a: float) -> float:
+    """Standard deviation, per unit sigma of white input noise x, of the low-passed
+    two-tap signal g0 x_k + g1 x_(k-1) (y += a (s - y)): the impulse response is
+    a g0, then a (1 - a)^(j-1) ((1 - a) g0 + g1), so its energy is
+    a^2 g0^2 + a ((1 - a) g0 + g1)^2 / (2 - a). (g0, g1) = (1, 0) gives
+    :func:`filtered_sigma`; (1/T, -1/T) a low-passed difference quotient."""
+    return math.sqrt(a * a * g0 * g0 + a * ((1.0 - a) * g0 + g1) ** 2 / (2.0 - a))
+
+
+def slip_ratio(u: float, shape: float) -> float:
+    """Slip angle of a Magic-Formula tyre F = D sin(C atan(B alpha)) over the linear
+    one F / (B C D) at utilisation u = F / D (0 <= u < 1; shape C > 1)::
+
+        x = B alpha = tan(asin(u) / C),   ratio = C x / u   (-> 1 as u -> 0)
+
+    e.g. C = 1.3: 1.11 at u = 0.5, 1.26 at 0.7, 1.68 at 0.9, 3.4 at 1."""
+    u = min(abs(u), 1.0)
+    if u < 1e-6:
+        return 1.0
+    return shape * math.tan(math.asin(u) / shape) / u
+
+
+class Bands(NamedTuple):
+    """The monitor's fixed bands, derived from the calibration (module docstring);
+    those of W2 and W3 depend on the speed and the tyres' state: see
+    :meth:`AnalyticRedundancy.sideslip_band_quiet`, :meth:`AnalyticRedundancy.kinematic_band_quiet`."""
+
+    wheel_yaw: float          # rad/s, |r_gyro - r_w| (W1), without the speed-proportional drive-slip part
     repeats: dict[str, int]   # S: frames in a row bit-identical = frozen
 
 
@@ -147,6 +187,30 @@ class _Repeats:
         return self.n
 
 
+class _Lag:
+    """The tyres' relaxation: y += a_s (x - y), a_s = dt v / sigma, from the first sample."""
+
+    __slots__ = ("y",)
+
+    def __init__(self) -> None:
+        self.y: float | None = None
+
+    def step(self, x: float, a_s: float) -> float:
+        self.y = x if self.y is None else self.y + a_s * (x - self.y)
+        return self.y
+
+
+class Kinematics(NamedTuple):
+    """One cycle of the axle kinematics (W2, W3): residual samples (rad/s), their
+    allowances by physics (rad/s, low-passed) and whether the linear tyre holds."""
+
+    w2: float
+    w3: float
+    allow2: float
+    allow3: float
+    valid: bool
+
+
 class AnalyticRedundancy:
     """The value-fault monitor (module docstring). One :meth:`update` per cycle."""
 
@@ -154,40 +218,91 @@ class AnalyticRedundancy:
         p, s, vc = cal.vehicle, cal.sensors, cal.validation
         self.period = period
         self.vc = vc
+        self.p = p
         self.track = p.b_l + p.b_r
         self.l = p.l
-        # understeer gradient K (s^2/m^2): r_ss = v delta / (l (1 + K v^2))
-        self.K = p.m * (p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f) / (p.l ** 2 * p.C_alpha_f * p.C_alpha_r)
-        self.hb = -(p.C_alpha_f + p.C_alpha_r) / p.m
-        self.cd_m = (p.l_r * p.C_alpha_r - p.l_f * p.C_alpha_f) / p.m
-        self.D = p.C_alpha_f / p.m
-        self.rear_share = p.l_f / p.l           # the rear axle's share of m a_y (steady state)
-        # yaw stiffness l_f^2 C_af + l_r^2 C_ar (N m/rad): J v / this is the yaw time constant
-        self.yaw_stiffness = p.l_f ** 2 * p.C_alpha_f + p.l_r ** 2 * p.C_alpha_r
-        # steady-state steering angle per unit brake yaw moment (rad/(N m)), see _steer_ss
-        self.steer_per_moment = (p.C_alpha_f + p.C_alpha_r) / (p.l * p.C_alpha_f * p.C_alpha_r)
+        self.g = p.g
+        # static axle loads (N): the tyres' utilisation on the lowest design friction
+        self.fz_f, self.fz_r = p.m * p.g * p.l_r / p.l, p.m * p.g * p.l_f / p.l
         tau, n = vc.redundancy_filter_time, vc.redundancy_sigmas
         self.a = min(1.0, period / tau)
-        self.sr, self.say = s.yaw_rate, s.accel_lat
+        self.s = s
         sw = math.hypot(s.yaw_rate, math.sqrt(2.0) * s.wheel_speed / self.track)
-        self.k_noise = n * filtered_sigma(1.0, period, tau)       # n sigma_f per unit sigma
         self.bands = Bands(
-            wheel_yaw=self.k_noise * sw + vc.wheel_yaw_allowance,
-            steer=self.k_noise * s.steer_angle + vc.steer_model_allowance,
+            wheel_yaw=n * filtered_sigma(sw, period, tau) + vc.wheel_yaw_allowance,
             repeats={sig: repeat_count(sd, resolution[sig], vc.repeat_false_alarm)
                      for sig, sd in (("YawRate", s.yaw_rate), ("AccelLat", s.accel_lat),
                                      ("SteerAngle", s.steer_angle))})
         self._w1, self._w2, self._w3 = _Residual(), _Residual(), _Residual()
-        self._beta_prev: float | None = None
-        self._beta_rate = 0.0                    # rad/s, low-passed rate of the model sideslip
+        self._lag_r, self._lag_d, self._lag_y = _Lag(), _Lag(), _Lag()
+        self._r_prev: float | None = None
+        self._rdot = 0.0                         # rad/s^2, low-passed yaw acceleration (gates, allowances)
+        self._beta_prev: float | None = None     # rad, W2's kinematic sideslip last cycle
+        self._excess_prev: float | None = None   # rad, W2's Magic-Formula sideslip excess last cycle
+        self._brake_beta_prev: float | None = None
+        self._allow = [0.0, 0.0, 0.0]            # low-passed: sideslip-excess rate, brake-sideslip rate, W3 tyre excess
         self._moment_abs = 0.0                   # N m, low-passed |brake yaw moment|
-        self._delta_prev: float | None = None
-        self._delta_rate = 0.0                   # rad/s, low-passed steering rate
+        self._ax = 0.0                           # m/s^2, this cycle's longitudinal acceleration
         self._slide_until = -math.inf
+        self._was_sliding = False
         self._unbraked_since: float | None = None
         self._latch = {k: _Latch() for k in ("gyro", "accel_lat", "steer", "imu")}
         self._rep = {k: _Repeats() for k in self.bands.repeats}
         self.gyro_bias = math.nan
+
+    # --- bands -----------------------------------------------------------------------
+    def wheel_yaw_band(self, v: float, ri: float) -> float:
+        """W1's band (rad/s): noise, the named allowance, unequal drive slip of the two
+        rear wheels (a slip difference is a speed difference kappa v over the track) and
+        the unloaded inner wheel's drive slip (per unit |RI|)."""
+        vc = self.vc
+        return self.bands.wheel_yaw + vc.wheel_yaw_slip_allowance * v / self.track + vc.wheel_yaw_allowance_ri * abs(ri)
+
+    def sideslip_band_quiet(self, v: float) -> float:
+        """W2's band (rad/s) without allowances by physics: n sigma of the low-passed
+        r - a_y/v + beta_dot (gyro white; a_y through -(1/v) a_k - c_b (a_k - a_(k-1))/T
+        with c_b = m (l_r^2/C_af + l_f^2/C_ar)/l^2; delta through (l_r/l)(delta_k -
+        delta_(k-1))/T) plus ``accel_yaw_allowance``."""
+        p, s, T, a = self.p, self.s, self.period, self.a
+        c_b = p.m * (p.l_r ** 2 / p.C_alpha_f + p.l_f ** 2 / p.C_alpha_r) / p.l ** 2
+        var = ((s.yaw_rate * kernel_sigma(1.0, 0.0, a)) ** 2
+               + (s.accel_lat * kernel_sigma(-(1.0 / v + c_b / T), c_b / T, a)) ** 2
+               + (s.steer_angle * kernel_sigma(p.l_r / (p.l * T), -p.l_r / (p.l * T), a)) ** 2)
+        return self.vc.redundancy_sigmas * math.sqrt(var) + self.vc.accel_yaw_allowance
+
+    def kinematic_band_quiet(self, v: float) -> float:
+        """W3's band (rad/s) without allowances by physics: n sigma of the low-passed
+        r + c r_dot - v delta / l + ... (gyro through (1 + c/T) r_k - (c/T) r_(k-1) with
+        c = v J (1/C_af + 1/C_ar) / l^2, the yaw acceleration's share of the slip angles;
+        delta and a_y white) plus ``kinematic_allowance``."""
+        p, s, T, a = self.p, self.s, self.period, self.a
+        c = v * p.J * (1.0 / p.C_alpha_f + 1.0 / p.C_alpha_r) / p.l ** 2
+        k1 = p.m * (p.l_r / p.C_alpha_f - p.l_f / p.C_alpha_r) / p.l
+        white = kernel_sigma(1.0, 0.0, a)
+        var = ((s.yaw_rate * kernel_sigma(1.0 + c / T, -c / T, a)) ** 2
+               + (v / p.l * s.steer_angle * white) ** 2 + (v / p.l * k1 * s.accel_lat * white) ** 2)
+        return self.vc.redundancy_sigmas * math.sqrt(var) + self.vc.kinematic_allowance
+
+    def detection_band(self, signal: str, v: float) -> float:
+        """The band a fault's effect on ``signal`` must exceed to be detectable in quiet
+        driving at speed v (m/s), in the signal's unit: the widest of its witnesses' bands
+        (the gyro: W1, W2, W3; a_y: W2 times v; the steering angle: W3 times l/v)."""
+        if signal == "YawRate":
+            return max(self.wheel_yaw_band(v, 0.0), self.sideslip_band_quiet(v), self.kinematic_band_quiet(v))
+        if signal == "AccelLat":
+            return v * self.sideslip_band_quiet(v)
+        if signal == "SteerAngle":
+            return self.kinematic_band_quiet(v) * self.l / v
+        raise ValueError(f"no value-fault band for {signal!r}")
+
+    def steer_for(self, r: float, v: float, accel_lat: float, brake_moment: float = 0.0) -> float:
+        """The front-wheel angle (rad) W3 expects in steady state (r_dot = 0) at yaw rate
+        r, speed v, lateral acceleration a_y and brake yaw moment M_b:
+        delta = l r / v + alpha_f - alpha_r."""
+        p = self.p
+        f_f = (p.m * accel_lat * p.l_r - brake_moment) / p.l
+        f_r = (p.m * accel_lat * p.l_f + brake_moment) / p.l
+        return p.l * r / v + f_f / p.C_alpha_f - f_r / p.C_alpha_r
 
     # --- witnesses -------------------------------------------------------------------
     def wheel_yaw_valid(self, now: float, pressure_max_bar: float, ri: float, rear_slip: float = 0.0) -> bool:
@@ -203,97 +318,108 @@ class AnalyticRedundancy:
             self._unbraked_since = now
         return now - self._unbraked_since >= vc.wheel_yaw_settle_time - 1e-9
 
-    def accel_yaw_band(self, v: float) -> float:
-        """W2's band (rad/s) at speed v: the noise of r - a_y/v, plus the sideslip rate
-        the residual contains by physics: the modelled one (linear tyres), and the one
-        a brake yaw moment M_b causes before the tyres turn it into lateral force -- the
-        yaw acceleration M_b/J over the yaw time constant J v / (l_f^2 C_af + l_r^2 C_ar)
-        (low-passed |M_b|: a bang-bang law such as ``paper`` keeps the tyres in transients)."""
-        vc = self.vc
-        brake = vc.accel_yaw_brake_margin * v * self._moment_abs / self.yaw_stiffness
-        return self.accel_yaw_band_quiet(v) + vc.accel_yaw_allowance_gain * abs(self._beta_rate) + brake
-
-    def steer_ss(self, r: float, v: float, brake_moment: float) -> float:
-        """Steady-state front-wheel angle (rad) of the linear bicycle model that gives
-        yaw rate r at speed v with the brake yaw moment M_b (N m)::
-
-            delta_ss = r l (1 + K v^2) / v - M_b (C_af + C_ar) / (l C_af C_ar)
-        """
-        return r * self.l * (1.0 + self.K * v * v) / v - brake_moment * self.steer_per_moment
-
     def _sliding(self, now: float, rear_slip: float) -> bool:
         """A rear tyre braked past its peak (or was, within the settle time): it has lost
-        its lateral force, the rear slides, and the linear model's sideslip rate does not
-        hold -- by at most the rear axle's lateral force m a_y l_f / l over m v."""
+        its lateral force and the other rear tyre carries the axle's."""
         if rear_slip > self.vc.accel_yaw_slip_max:
             self._slide_until = now + self.vc.wheel_yaw_settle_time
         return now < self._slide_until
 
-    def _steer_rate(self, delta: float, dt: float) -> None:
-        if self._delta_prev is not None:
-            self._delta_rate += self.a * ((delta - self._delta_prev) / dt - self._delta_rate)
-        self._delta_prev = delta
-
-    def _sideslip_rate(self, ay: float, r: float, delta: float, v: float, dt: float) -> None:
-        beta = (ay - self.D * delta - self.cd_m / v * r) / self.hb
-        if self._beta_prev is not None and dt > 0:
-            self._beta_rate += self.a * ((beta - self._beta_prev) / dt - self._beta_rate)
-        self._beta_prev = beta
-
-    def detection_band(self, signal: str, v: float) -> float:
-        """The band a fault's effect on ``signal`` must exceed to be detectable in quiet
-        driving at speed v (m/s): the widest of its witnesses' bands (the gyro: W1;
-        a_y: W2 in m/s^2; the steering angle: W3)."""
-        if signal == "YawRate":
-            return max(self.bands.wheel_yaw, self.accel_yaw_band_quiet(v))
-        if signal == "AccelLat":
-            return v * self.accel_yaw_band_quiet(v)
-        if signal == "SteerAngle":
-            return self.bands.steer
-        raise ValueError(f"no value-fault band for {signal!r}")
-
-    def accel_yaw_band_quiet(self, v: float) -> float:
-        """W2's band without a sideslip rate (straight or steady driving)."""
-        return self.k_noise * math.hypot(self.sr, self.say / v) + self.vc.accel_yaw_allowance
-
     def frozen(self) -> bool:
         """A signal is frozen now (repeat count at or above its limit)."""
         return any(self._rep[k].n >= n for k, n in self.bands.repeats.items())
+
+    def _rate(self, x: float, prev: float | None, dt: float) -> float:
+        return 0.0 if prev is None else (x - prev) / dt
+
+    def _kinematics(self, r: float, ay: float, delta: float, v: float, dt: float, brake_moment: float,
+                    sliding: bool) -> Kinematics:
+        """This cycle's W2 and W3 residual samples and allowances (module docstring)."""
+        p, vc, a = self.p, self.vc, self.a
+        sigma = vc.tyre_relaxation_length
+        a_s = 1.0 if sigma <= 0.0 else min(1.0, dt * v / sigma)
+        # the front wheel's speed v is along its plane: the body's forward speed is v cos(delta)
+        lr, ld = self._lag_r.step(r, a_s), self._lag_d.step(delta, a_s)
+        ly = self._lag_y.step(ay / (v * math.cos(delta)), a_s)
+        rdot = self._rate(r, self._r_prev, dt)
+        self._r_prev = r
+        self._rdot += a * (rdot - self._rdot)
+        # a rear tyre past its peak carries no lateral force: the other one carries the axle's
+        c_r = 0.5 * p.C_alpha_r if sliding else p.C_alpha_r
+        # axle loads with the longitudinal load transfer m a_x h / l (braking loads the front)
+        shift = p.m * self._ax * p.h / p.l
+        fz_f = max(self.fz_f - shift, 0.1 * self.fz_f)
+        fz_r = max(self.fz_r + shift, 0.1 * self.fz_r) * (0.5 if sliding else 1.0)
+        if sliding != self._was_sliding:      # the model switched: no rate across the switch
+            self._beta_prev = self._excess_prev = self._brake_beta_prev = None
+            self._was_sliding = sliding
+        mb = brake_moment
+        # W3: l r / v = delta - alpha_f + alpha_r, forces with this cycle's yaw acceleration
+        f_f = (p.m * ay * p.l_r + p.J * rdot - mb) / p.l
+        f_r = (p.m * ay * p.l_f - p.J * rdot + mb) / p.l
+        w3 = lr - v / p.l * (math.sin(ld) - (f_f / p.C_alpha_f - f_r / c_r) * math.cos(ld))
+        # W2: l beta = l_r delta - l_r alpha_f - l_f alpha_r (r_dot's share is l_r/C_af - l_f/C_ar: ~0)
+        f_f0, f_r0 = (p.m * ay * p.l_r - mb) / p.l, (p.m * ay * p.l_f + mb) / p.l
+        beta = (p.l_r * ld - p.l_r * f_f0 / p.C_alpha_f - p.l_f * f_r0 / c_r) / p.l
+        w2 = lr - ly + self._rate(beta, self._beta_prev, dt)
+        self._beta_prev = beta
+        # the linear tyres' error on the lowest design friction (smooth forces: no raw r_dot)
+        mu = vc.tyre_friction_min
+        sf = (p.m * ay * p.l_r + p.J * self._rdot - mb) / p.l
+        sr = (p.m * ay * p.l_f - p.J * self._rdot + mb) / p.l
+        u_f, u_r = abs(sf) / (mu * fz_f), abs(sr) / (mu * fz_r)
+        valid = max(u_f, u_r) <= vc.tyre_utilisation_max
+        shape = vc.tyre_shape_factor
+        # cornering stiffness taken as proportional to the axle load (load sensitivity 0: the widest)
+        lt_f, lt_r = abs(fz_f / self.fz_f - 1.0), abs(fz_r / (self.fz_r * (0.5 if sliding else 1.0)) - 1.0)
+        x_f = (slip_ratio(u_f, shape) * (1.0 + lt_f) - 1.0) * sf / p.C_alpha_f if valid else 0.0
+        x_r = (slip_ratio(u_r, shape) * (1.0 + lt_r) - 1.0) * sr / c_r if valid else 0.0
+        excess = (p.l_r * x_f + p.l_f * x_r) / p.l              # rad, sideslip the linear model misses
+        brake_beta = mb * (p.l_r / p.C_alpha_f - p.l_f / c_r) / p.l ** 2
+        al = self._allow
+        al[0] += a * (self._rate(excess, self._excess_prev, dt) - al[0])
+        al[1] += a * (self._rate(brake_beta, self._brake_beta_prev, dt) - al[1])
+        al[2] += a * (abs(x_f) + abs(x_r) - al[2])
+        self._excess_prev, self._brake_beta_prev = excess, brake_beta
+        self._moment_abs += a * (abs(mb) - self._moment_abs)
+        rel = vc.brake_moment_allowance_rel
+        allow2 = abs(al[0]) + rel * abs(al[1])
+        allow3 = v / p.l * (al[2] + rel * self._moment_abs * (1.0 / p.C_alpha_f + 1.0 / c_r) / p.l
+                            + (0.5 * abs(sr) / c_r if sliding else 0.0))
+        return Kinematics(w2, w3, allow2, allow3, valid)
 
     # --- the cycle -------------------------------------------------------------------
     def reset(self) -> None:
         """Below the minimum speed or with invalid inputs: residuals restart (latches stay)."""
         for r in (self._w1, self._w2, self._w3):
             r.reset()
-        self._beta_prev, self._beta_rate = None, 0.0
-        self._moment_abs = 0.0
-        self._delta_prev, self._delta_rate = None, 0.0
+        self._lag_r, self._lag_d, self._lag_y = _Lag(), _Lag(), _Lag()
+        self._r_prev = self._beta_prev = self._excess_prev = self._brake_beta_prev = None
+        self._rdot, self._allow, self._moment_abs = 0.0, [0.0, 0.0, 0.0], 0.0
         self._unbraked_since = None
         self.gyro_bias = math.nan
 
     def update(self, now: float, dt: float, active: bool, imu_fresh: bool, steer_fresh: bool, yaw_rate: float,
                accel_lat: float, delta: float, wheel_rl: float, wheel_rr: float, v: float,
-               pressure_max_bar: float, brake_moment: float, ri: float, rear_slip: float) -> ValueFaults:
+               pressure_max_bar: float, brake_moment: float, ri: float, rear_slip: float,
+               accel_long: float = 0.0) -> ValueFaults:
         """One cycle. ``active``: inputs valid and above the minimum speed (else only the
         repeat counters run). Values in SI units, pressure in bar, ``brake_moment`` the
         yaw moment of the measured pressures (N m, tyre-limited), ``ri`` from a_y,
-        ``rear_slip`` the larger longitudinal slip of the rear wheels (-)."""
-        vc = self.vc
+        ``rear_slip`` the larger longitudinal slip of the rear wheels (-), ``accel_long`` a_x (m/s^2:
+        the load transfer between the axles)."""
+        self._ax = accel_long if math.isfinite(accel_long) else 0.0
         reasons: list[str] = []
         stuck = self._repeats(imu_fresh, steer_fresh, yaw_rate, accel_lat, delta, reasons)
-        gyro_bad = stuck["YawRate"]
-        ay_bad = stuck["AccelLat"]
-        steer_bad = stuck["SteerAngle"]
+        gyro_bad, ay_bad, steer_bad = stuck["YawRate"], stuck["AccelLat"], stuck["SteerAngle"]
         inconsistent = False
         if active and dt > 0:
-            self._moment_abs += self.a * (abs(brake_moment) - self._moment_abs)
-            self._steer_rate(delta, dt)
-            g, a_bad, s_bad, inc = self._residuals(now, dt, yaw_rate, accel_lat, delta, wheel_rl, wheel_rr, v,
-                                                   pressure_max_bar, brake_moment, ri, rear_slip, reasons)
-            gyro_bad, ay_bad, steer_bad, inconsistent = gyro_bad or g, ay_bad or a_bad, steer_bad or s_bad, inc
+            g, a_bad, s_bad, inconsistent = self._residuals(now, dt, yaw_rate, accel_lat, delta, wheel_rl, wheel_rr,
+                                                            v, pressure_max_bar, brake_moment, ri, rear_slip, reasons)
+            gyro_bad, ay_bad, steer_bad = gyro_bad or g, ay_bad or a_bad, steer_bad or s_bad
         else:
             self.reset()
-        rec = vc.value_fault_recovery_time
+        rec = self.vc.value_fault_recovery_time
         latch = self._latch
         return ValueFaults(latch["gyro"].update(gyro_bad, now, rec), latch["accel_lat"].update(ay_bad, now, rec),
                            latch["steer"].update(steer_bad, now, rec), latch["imu"].update(inconsistent, now, rec),
@@ -311,65 +437,56 @@ class AnalyticRedundancy:
                 reasons.append(f"{sig} frozen ({n} identical samples)")
         return out
 
+    def _judge(self, res: _Residual, x: float, valid: bool, band: float, now: float) -> bool | None:
+        """A witness's verdict: None while it is not valid (its residual restarts)."""
+        if not valid:
+            res.reset()
+            return None
+        return res.update(x, self.a, band, now, self.vc.redundancy_debounce_time)
+
     def _residuals(self, now: float, dt: float, r: float, ay: float, delta: float, v_rl: float, v_rr: float,
                    v: float, pressure_max_bar: float, brake_moment: float, ri: float, rear_slip: float,
                    reasons: list[str]) -> tuple[bool, bool, bool, bool]:
-        vc, a = self.vc, self.a
-        deb = vc.redundancy_debounce_time
-        self._sideslip_rate(ay, r, delta, v, dt)
-        gyro_bad = ay_bad = steer_bad = inconsistent = False
-        # W1: gyro against the rear wheels
-        w1 = self.wheel_yaw_valid(now, pressure_max_bar, ri, rear_slip)
-        if w1:
-            r_w = (v_rr - v_rl) / self.track
-            band = self.bands.wheel_yaw + vc.wheel_yaw_allowance_ri * abs(ri)   # drive slip grows with load transfer
-            gyro_bad = self._w1.update(r - r_w, a, band, now, deb)
-            self.gyro_bias = self._w1.value
-            if gyro_bad:
-                reasons.append(f"yaw rate disagrees with the rear wheels by {self._w1.value:+.3f} rad/s")
-        else:
-            self._w1.reset()
-            self.gyro_bias = math.nan
-        # W2: gyro against a_y / v (the same residual, in m/s^2, judges a_y once W1 clears the
-        # gyro); not near a lift, where the rolling body tilts the accelerometer (g sin phi),
-        # nor with a rear tyre braked past its peak (no cornering stiffness: the rear slides)
-        w2 = self._w2
-        # a rear tyre past its peak, or all tyres beyond the linear range: the rear slides
-        sliding = self._sliding(now, rear_slip if abs(ay) <= vc.steer_check_accel_max else math.inf)
-        # and only quasi-steady: a counter-steer drives a sideslip rate through a_y = 0
-        if (abs(ri) <= vc.accel_yaw_ri_max and abs(ay) <= vc.accel_yaw_accel_max
-                and abs(self._delta_rate) <= vc.accel_yaw_steer_rate_max):
-            band = self.accel_yaw_band(v) + (abs(ay) * self.rear_share / v if sliding else 0.0)
-            w2_bad = w2.update(r - ay / v, a, band, now, deb)
-        else:
-            w2.update(r - ay / v, a, math.inf, now, deb)
-            w2_bad = False
-        if w2_bad:
-            # with a faulty gyro both residuals carry its error (same filter); with a faulty
-            # a_y the wheels side with the gyro: its residual explains under half of W2's
-            if w1 and not gyro_bad and abs(self._w1.value) < 0.5 * abs(w2.value):
-                ay_bad = True
-                reasons.append(f"a_y disagrees with v x yaw rate by {-self._w2.value * v:+.2f} m/s^2")
-            elif not w1:
-                inconsistent = True     # nothing tells which of the two is wrong
-                reasons.append("yaw rate disagrees with a_y / v (redundancy W2, no wheel witness)")
-        # W3: steering angle against the steady-state steering model (linear, quasi-steady)
-        if not (gyro_bad or inconsistent) and abs(ay) <= vc.steer_check_accel_max:
-            r_ref = r_w if w1 else r
-            from_yaw = self.steer_ss(r_ref, v, 0.0)
-            from_moment = brake_moment * self.steer_per_moment
-            delta_ss = from_yaw - from_moment
-            # the brake moment's part is only as good as the tyre-limited moment: allowed in full
-            band = self.bands.steer + vc.steer_model_allowance_rel * abs(from_yaw) + abs(from_moment)
-            # quasi-steady, and no sliding rear: the yaw rate then comes from the steering
-            quasi_steady = (abs(self._beta_rate) <= vc.steer_check_beta_rate_max
-                            and abs(self._delta_rate) <= vc.steer_check_steer_rate_max and not sliding)
-            if quasi_steady:
-                steer_bad = self._w3.update(delta - delta_ss, a, band, now, deb)
-                if steer_bad:
-                    reasons.append(f"steering angle disagrees with the yaw rate by {self._w3.value:+.4f} rad")
-            else:
-                self._w3.reset()
-        else:
-            self._w3.reset()
-        return gyro_bad, ay_bad, steer_bad, inconsistent
+        vc = self.vc
+        sliding = self._sliding(now, rear_slip)
+        k = self._kinematics(r, ay, delta, v, dt, brake_moment, sliding)
+        w1_ok = self.wheel_yaw_valid(now, pressure_max_bar, ri, rear_slip)
+        b1 = self._judge(self._w1, r - (v_rr - v_rl) / self.track, w1_ok, self.wheel_yaw_band(v, ri), now)
+        self.gyro_bias = self._w1.value if w1_ok else math.nan
+        # W2 not near a lift: the rolling body tilts the accelerometer by g sin(phi)
+        tilt = self.g * vc.body_roll_at_lift * abs(ri) / v
+        b2 = self._judge(self._w2, k.w2, k.valid and abs(ri) <= vc.accel_yaw_ri_max,
+                         self.sideslip_band_quiet(v) + k.allow2 + tilt, now)
+        b3 = self._judge(self._w3, k.w3, k.valid, self.kinematic_band_quiet(v) + k.allow3, now)
+        return self._attribute(b1, b2, b3, v, now, reasons)
+
+    def _attribute(self, b1: bool | None, b2: bool | None, b3: bool | None, v: float, now: float,
+                   reasons: list[str]) -> tuple[bool, bool, bool, bool]:
+        """Signatures: a gyro fault moves every witness the same way, a steering offset
+        only W3, an a_y offset only W2. A witness 'agrees' when its residual explains less
+        than half of the one out of band (the residuals share one filter). A verdict on one
+        witness waits until it has been out for 1.5 tau: a steering step also kicks W2
+        (through delta_dot, by (l_r/l) s/tau e^(-t/tau) against W3's (v/l) s (1 - e^(-t/tau))),
+        and from 8 m/s on that kick explains less than half of W3 after 1.2 tau."""
+        e1, e2, e3 = self._w1.value, self._w2.value, self._w3.value
+        hold = 1.5 * self.vc.redundancy_filter_time - 1e-9
+        h2 = bool(b2) and now - self._w2.out_since >= hold
+        h3 = bool(b3) and now - self._w3.out_since >= hold
+        gyro = bool(b1) or (bool(b2) and bool(b3) and e2 * e3 > 0.0)
+        steer = accel = False
+        if not gyro and h3:
+            steer = (b2 is not None and abs(e2) < 0.5 * abs(e3)) or (b1 is not None and abs(e1) < 0.5 * abs(e3))
+        if not gyro and h2:
+            accel = (b3 is not None and abs(e3) < 0.5 * abs(e2)) or (b1 is not None and abs(e1) < 0.5 * abs(e2))
+        inconsistent = (h2 or h3) and not (gyro or steer or accel)
+        if gyro:
+            which = f"the rear wheels by {e1:+.3f}" if b1 else f"a_y/v and the steering kinematics by {e2:+.3f}/{e3:+.3f}"
+            reasons.append(f"yaw rate disagrees with {which} rad/s")
+        if steer:
+            reasons.append(f"steering angle disagrees with the yaw rate by {-e3 * self.l / v:+.4f} rad")
+        if accel:
+            reasons.append(f"a_y disagrees with v x (yaw rate + sideslip rate) by {-e2 * v:+.2f} m/s^2")
+        if inconsistent:
+            reasons.append("yaw rate disagrees with a_y / v or the steering kinematics, nothing tells which "
+                           f"(W2 {e2:+.3f}, W3 {e3:+.3f} rad/s)")
+        return gyro, accel, steer, inconsistent

@@ -120,18 +120,6 @@ def test_speed_from_front_wheel_or_median():
     assert f.val.speed() == pytest.approx(12.0)     # front braked by the rider: median
 
 
-def test_yaw_vs_accel_plausibility():
-    f = Feed()
-    from firmware_py.bicycle_model import BicycleModel
-    m = BicycleModel(CAL.vehicle)
-    bad = None
-    n = round((CAL.validation.plausibility_debounce_time + 5 * CAL.validation.plausibility_filter_time) / T)
-    for _ in range(n):
-        f.cycle(imu={"YawRate": 0.5, "AccelLat": 0.0})          # turning hard with no a_y
-        bad, _ = f.val.plausibility(f.t, T, True, m.discretize(10.0, T), 0.0, 50.0)
-    assert bad
-
-
 def test_evaluate_returns_the_validated_values():
     f = Feed()
     imu = {"YawRate": 0.12, "AccelLat": 1.5, "AccelLong": -0.4}

@@ -1,14 +1,15 @@
 """Analytic redundancy (firmware_py/redundancy.py): bands from the noise figures, and
 detection of gyro / a_y / steering value faults on synthetic straight and steady-turn
 data that obeys the monitor's own physics (rigid rear axle, a_y = v r in steady state,
-the linear steady-state steering model)."""
+the linear steady-state steering model), and on a linear bicycle model with tyre
+relaxation and brake pulses in a slalom (the kinematic witnesses W2, W3)."""
 import math
 
 import numpy as np
 import pytest
 
 from firmware_py.calibration import load_calibration
-from firmware_py.redundancy import AnalyticRedundancy, filtered_sigma, repeat_count
+from firmware_py.redundancy import AnalyticRedundancy, filtered_sigma, kernel_sigma, repeat_count, slip_ratio
 
 CAL = load_calibration()
 T = 0.01
@@ -54,7 +55,7 @@ class Drive:
     def step(self):
         v, r, s, n = self.v, self.r, self.s, self.rng.standard_normal(5)
         b = CAL.vehicle.b_l + CAL.vehicle.b_r
-        delta = self.m.steer_ss(r, v, 0.0)
+        delta = self.m.steer_for(r, v, v * r)
         q = lambda x, k: round(x / RES[k]) * RES[k]
         g = q(r + self.gyro_bias + s.yaw_rate * n[0], "YawRate")
         if self.gyro_stuck is not None:
@@ -90,7 +91,7 @@ def test_gyro_bias_found_against_the_rear_wheels(bias):
     outs = d.run(1.0)
     t = first(outs, "gyro")
     # the low-passed residual b (1 - exp(-t/tau)) crosses the band B, then the debounce
-    vc, band = CAL.validation, d.m.bands.wheel_yaw
+    vc, band = CAL.validation, d.m.wheel_yaw_band(d.v, 0.0)
     t_expect = vc.redundancy_filter_time * math.log(abs(bias) / (abs(bias) - band)) + vc.redundancy_debounce_time
     assert t is not None and t <= t_expect + 0.03
     # the residual estimates the bias
@@ -125,7 +126,8 @@ def test_lateral_accelerometer_bias_attributed_to_a_y():
     d.ay_bias = 1.0
     outs = d.run(1.0)
     t = first(outs, "accel_lat")
-    assert t is not None and t <= 0.1 and not any(o.gyro for o in outs)
+    # one witness (W2) judges a_y: out of band, then held 1.5 tau before the verdict
+    assert t is not None and t <= 0.3 and not any(o.gyro or o.steer or o.imu_inconsistent for o in outs)
 
 
 @pytest.mark.parametrize("r", [0.0, 0.15])
@@ -144,3 +146,153 @@ def test_braking_makes_the_wheel_witness_invalid():
     assert not m.wheel_yaw_valid(0.05, 0.0, 0.0)          # released, still settling
     assert m.wheel_yaw_valid(0.05 + CAL.validation.wheel_yaw_settle_time, 0.0, 0.0)
     assert not m.wheel_yaw_valid(1.0, 0.0, 0.9)           # inner wheel nearly unloaded
+
+
+# --- the kinematic witnesses (W2 sideslip, W3 front axle) in manoeuvres -------------
+
+def test_kernel_sigma_matches_a_low_passed_difference_quotient():
+    rng = np.random.default_rng(11)
+    x = rng.standard_normal(200_000)
+    a, g0, g1 = T / 0.1, 6.6, -5.6
+    s = g0 * x[1:] + g1 * x[:-1]
+    y, acc = np.empty_like(s), 0.0
+    for i, si in enumerate(s):
+        acc += a * (si - acc)
+        y[i] = acc
+    assert y[1000:].std() == pytest.approx(kernel_sigma(g0, g1, a), rel=0.03)
+    assert kernel_sigma(1.0, 0.0, a) == pytest.approx(filtered_sigma(1.0, T, 0.1))
+
+
+@pytest.mark.parametrize("u", [0.1, 0.5, 0.7, 0.9])
+def test_slip_ratio_inverts_the_magic_formula(u):
+    C, B = 1.3, 12.0
+    alpha = slip_ratio(u, C) * u / (B * C)          # ratio x the linear slip angle F / (B C D), D = 1
+    assert math.sin(C * math.atan(B * alpha)) == pytest.approx(u, rel=1e-9)
+
+
+class Bicycle:
+    """The linear bicycle model with relaxation-lagged slip angles and brake moment, the
+    physics W2 and W3 assume, integrated at 1 ms and sampled with the calibration's noise."""
+
+    def __init__(self, v=14.0, seed=0, cal=CAL, noise=True):
+        self.p, self.v, self.cal, self.noise = cal.vehicle, v, cal, noise
+        self.m = AnalyticRedundancy(cal, T, RES)
+        self.rng = np.random.default_rng(seed)
+        self.beta = self.r = self.af = self.ar = 0.0
+        self.t = 0.0
+        self.steer = lambda t: 0.0
+        self.moment = lambda t: 0.0
+        self.gyro_bias = self.ay_bias = self.steer_bias = 0.0
+
+    def _advance(self, h):
+        p, v, sig = self.p, self.v, self.cal.validation.tyre_relaxation_length
+        d = self.steer(self.t)
+        af_kin = d - self.beta - p.l_f * self.r / v
+        ar_kin = -self.beta + p.l_r * self.r / v
+        self.af += (af_kin - self.af) * v / sig * h
+        self.ar += (ar_kin - self.ar) * v / sig * h
+        ff, fr = p.C_alpha_f * self.af, p.C_alpha_r * self.ar
+        rdot = (p.l_f * ff - p.l_r * fr + self.moment(self.t)) / p.J
+        self.beta += ((ff + fr) / (p.m * v) - self.r) * h
+        self.r += rdot * h
+        self.t += h
+        return (ff + fr) / p.m
+
+    def step(self):
+        for _ in range(10):
+            ay = self._advance(T / 10)
+        s, n = self.cal.sensors, self.rng.standard_normal(3) * (1.0 if self.noise else 0.0)
+        q = lambda x, k: round(x / RES[k]) * RES[k]
+        g = q(self.r + self.gyro_bias + s.yaw_rate * n[0], "YawRate")
+        a = q(ay + self.ay_bias + s.accel_lat * n[1], "AccelLat")
+        d = q(self.steer(self.t) + self.steer_bias + s.steer_angle * n[2], "SteerAngle")
+        ri = -2 * self.p.h * a / (self.p.b_l + self.p.b_r) / self.p.g
+        # the rear brakes on (W1 invalid): the kinematic witnesses alone
+        return self.m.update(self.t, T, True, True, True, g, a, d, 0.0, 0.0, self.v, 5.0,
+                             self.moment(self.t), ri, 0.0)
+
+    def run(self, seconds):
+        return [self.step() for _ in range(int(round(seconds / T)))]
+
+
+def _slalom(b, amp=0.03, freq=0.6, pulses=True):
+    """Sine steering of amplitude ``amp`` (rad; 0.03 at 14 m/s: a_y up to ~3 m/s^2) and
+    an outer-wheel brake pulse train (2 kN m), as a controller in a manoeuvre does."""
+    b.steer = lambda t: amp * math.sin(2 * math.pi * freq * t)
+    if pulses:
+        b.moment = lambda t: (2000.0 if (t % 0.7) < 0.25 else 0.0) * math.copysign(1.0, -math.sin(2 * math.pi * freq * t))
+
+
+def _any(outs):
+    return any(o.gyro or o.accel_lat or o.steer or o.imu_inconsistent for o in outs)
+
+
+@pytest.mark.parametrize("v", [8.0, 14.0, 20.0])
+def test_no_false_detection_in_a_braked_slalom(v):
+    b = Bicycle(v=v, seed=21)
+    _slalom(b, amp=0.03 * 14.0 / v)
+    assert not _any(b.run(10.0))
+
+
+@pytest.mark.parametrize("bias", [0.1, -0.1, 0.25])
+def test_gyro_bias_mid_manoeuvre_found_by_the_kinematic_witnesses(bias):
+    b = Bicycle(seed=22)
+    _slalom(b)
+    b.run(1.3)
+    b.gyro_bias = bias
+    outs = b.run(0.6)
+    t = first(outs, "gyro")
+    assert t is not None and t <= 0.3
+    assert not any(o.steer or o.accel_lat for o in outs)
+
+
+def test_steering_bias_mid_manoeuvre_attributed_to_the_steering_angle():
+    b = Bicycle(seed=23)
+    _slalom(b)
+    b.run(1.3)
+    b.steer_bias = math.radians(2.0)
+    outs = b.run(0.6)
+    t = first(outs, "steer")
+    assert t is not None and t <= 0.3 and not any(o.gyro or o.accel_lat for o in outs)
+
+
+def test_lateral_accelerometer_bias_mid_manoeuvre_attributed_to_a_y():
+    b = Bicycle(seed=24)
+    _slalom(b)
+    b.run(1.3)
+    b.ay_bias = 1.0
+    outs = b.run(0.6)
+    t = first(outs, "accel_lat")
+    assert t is not None and t <= 0.3 and not any(o.gyro or o.steer for o in outs)
+
+
+def test_without_relaxation_in_the_monitor_the_lag_shows():
+    """The relaxation term is needed: a monitor that ignores it sees the tyres' lag as a
+    yaw-rate error in a fast slalom (the test's physics has sigma = 0.4 m)."""
+    b = Bicycle(seed=25, v=8.0, noise=False)
+    _slalom(b, amp=0.06, freq=1.2, pulses=False)
+    vc = CAL.validation
+    cal0 = CAL.replace(validation=type(vc)(**{**vc.__dict__, "tyre_relaxation_length": 0.0}))
+    m0 = AnalyticRedundancy(cal0, T, RES)
+    worst = worst0 = 0.0
+    for _ in range(300):
+        b.step()
+    for _ in range(300):
+        b.step()
+        worst = max(worst, abs(b.m._w3.value))
+    b2 = Bicycle(seed=25, v=8.0, noise=False)
+    b2.m = m0
+    _slalom(b2, amp=0.06, freq=1.2, pulses=False)
+    for _ in range(600):
+        b2.step()
+        worst0 = max(worst0, abs(m0._w3.value))
+    assert worst0 > 2 * worst
+
+
+def test_sideslip_witness_replaces_the_old_yaw_vs_accel_check():
+    """Turning at 0.5 rad/s with no a_y and a straight steering wheel: the gyro disagrees
+    with both kinematic witnesses (the old input_validation check's case)."""
+    m = AnalyticRedundancy(CAL, T, RES)
+    outs = [m.update(k * T, T, True, True, True, 0.5, 0.0, 0.0, 10.0, 10.0, 10.0, 5.0, 0.0, 0.0, 0.0)
+            for k in range(50)]
+    assert first(outs, "gyro") is not None and first(outs, "gyro") <= 0.1
