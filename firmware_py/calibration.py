@@ -199,7 +199,6 @@ class ValidationParams:
     wheel_yaw_settle_time: float = _p(0, 2, "s", "... for this long (a released wheel spins back up)")
     wheel_yaw_ri_max: float = _p(0, 1, "-", "... and |RI| (from a_y) below this (the inner driven wheel keeps load)")
     wheel_yaw_allowance: float = _p(0, 0.5, "rad/s", "wheel yaw band: systematic part (tyre radii)")
-    wheel_yaw_slip_allowance: float = _p(0, 0.05, "-", "wheel yaw band: unequal drive slip of the rear wheels (x v / track)")
     wheel_yaw_slip_max: float = _p(0, 1, "-", "... and both rear wheel slips (against the front wheel, either sign) below this")
     wheel_yaw_allowance_ri: float = _p(0, 1, "rad/s", "wheel yaw band: part per unit |RI| (the unloaded inner wheel's drive slip)")
     accel_yaw_allowance: float = _p(0, 0.5, "rad/s", "sideslip-kinematics (W2) band: systematic part (speed change, r_dot's share)")
@@ -212,6 +211,7 @@ class ValidationParams:
     tyre_shape_factor: float = _p(1.01, 2, "-", "Magic-Formula lateral shape factor C of the tyres (their nonlinearity)")
     tyre_friction_min: float = _p(0.1, 1.5, "-", "lowest road friction the kinematic witnesses must hold on")
     tyre_utilisation_max: float = _p(0.1, 0.99, "-", "W2, W3 only while each axle's lateral force is below this share of mu_min F_z")
+    steer_verdict_utilisation_max: float = _p(0.05, 0.99, "-", "W3 alone judges the steering angle only while the front tyre is below this share of mu_min F_z")
 
 
 @dataclass(frozen=True)

@@ -458,7 +458,11 @@ class Rcu:
         # measured pressure asks more of a tyre than its friction (the brake moment was
         # tyre-limited): that tyre is past its peak
         front = inp.wheel_front
-        spin = abs(0.5 * (inp.wheel_rear_left + inp.wheel_rear_right) - front) / (front if front > 1.0 else 1.0)
+        # a rear wheel faster than the front one spins (in a turn the inner is slower, the
+        # outer faster only by r b/2: well below the slip limit)
+        ahead = max(abs(0.5 * (inp.wheel_rear_left + inp.wheel_rear_right) - front),
+                    inp.wheel_rear_left - front, inp.wheel_rear_right - front)
+        spin = ahead / (front if front > 1.0 else 1.0)
         slip = max(*rear_wheel_slips(front, inp.wheel_rear_left, inp.wheel_rear_right), spin)
         unlimited = self._alloc.yaw_moment_of(inp.pressure_left, inp.pressure_right)
         if c.brakes_ok and abs(unlimited) > abs(c.brake_moment) + 1.0:
@@ -466,7 +470,7 @@ class Rcu:
         vf = c.values = self._redundancy.update(
             c.now, c.dt, c.sensors_ok and c.speed_ok, inp.imu_fresh, inp.steer_fresh, inp.yaw_rate, inp.accel_lat,
             inp.steer_angle, inp.wheel_rear_left, inp.wheel_rear_right, c.speed, pressure_max_bar, c.brake_moment,
-            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), slip, inp.accel_long)
+            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), slip, inp.accel_long, inp.wheel_front)
         if not (vf.gyro or vf.accel_lat or vf.steer or vf.imu_inconsistent):
             return
         c.faults |= F_YAW

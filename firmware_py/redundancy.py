@@ -200,6 +200,13 @@ class _Lag:
         return self.y
 
 
+def _explained(a: tuple[bool | None, float], b: tuple[bool | None, float], e: float) -> bool:
+    """The other witnesses (verdict, residual; verdict None: not valid) agree with the
+    checked signal: at least one is valid and each valid one explains under half of e."""
+    valid = [x for ok, x in (a, b) if ok is not None]
+    return bool(valid) and all(abs(x) < 0.5 * abs(e) for x in valid)
+
+
 class Kinematics(NamedTuple):
     """One cycle of the axle kinematics (W2, W3): residual samples (rad/s), their
     allowances by physics (rad/s, low-passed) and whether the linear tyre holds."""
@@ -209,6 +216,7 @@ class Kinematics(NamedTuple):
     allow2: float
     allow3: float
     valid: bool
+    front_linear: bool   # the front tyre in its linear range on mu_min: W3 alone can judge the steering angle
 
 
 class AnalyticRedundancy:
@@ -236,14 +244,18 @@ class AnalyticRedundancy:
         self._w1, self._w2, self._w3 = _Residual(), _Residual(), _Residual()
         self._lag_r, self._lag_d, self._lag_y = _Lag(), _Lag(), _Lag()
         self._r_prev: float | None = None
-        self._rdot = 0.0                         # rad/s^2, low-passed yaw acceleration (gates, allowances)
+        self._rdots = (0.0, 0.0, 0.0)               # rad/s^2, the last three yaw accelerations
+        self._rd = 0.0                              # rad/s^2, their median, low-passed
         self._beta_prev: float | None = None     # rad, W2's kinematic sideslip last cycle
         self._excess_prev: float | None = None   # rad, W2's Magic-Formula sideslip excess last cycle
         self._brake_beta_prev: float | None = None
         self._allow = [0.0, 0.0, 0.0]            # low-passed: sideslip-excess rate, brake-sideslip rate, W3 tyre excess
         self._moment_abs = 0.0                   # N m, low-passed |brake yaw moment|
         self._ax = 0.0                           # m/s^2, this cycle's longitudinal acceleration
+        self._v_front = math.nan
+        self._drive_slip = 0.0                   # low-passed mean slip of the rear wheels against the front (-)
         self._slide_until = -math.inf
+        self._lift_until = -math.inf
         self._was_sliding = False
         self._unbraked_since: float | None = None
         self._latch = {k: _Latch() for k in ("gyro", "accel_lat", "steer", "imu")}
@@ -251,12 +263,17 @@ class AnalyticRedundancy:
         self.gyro_bias = math.nan
 
     # --- bands -----------------------------------------------------------------------
-    def wheel_yaw_band(self, v: float, ri: float) -> float:
-        """W1's band (rad/s): noise, the named allowance, unequal drive slip of the two
-        rear wheels (a slip difference is a speed difference kappa v over the track) and
-        the unloaded inner wheel's drive slip (per unit |RI|)."""
+    def wheel_yaw_band(self, v: float, ri: float, drive_slip: float = 0.0) -> float:
+        """W1's band (rad/s): noise, the named allowances, and the unequal drive slip of
+        the two rear wheels. Both carry the same drive force on unequal loads (shares
+        s_l = b_r/b + RI/2 and s_r = 1 - s_l, eq. 19 and the offset CoG), so with the
+        measured mean drive slip kappa (rear wheels ahead of the front one; at most the
+        slip at equal loads) their slips differ by kappa |1/s_l - 1/s_r| / 2: a speed
+        difference of that times v, over the track."""
         vc = self.vc
-        return self.bands.wheel_yaw + vc.wheel_yaw_slip_allowance * v / self.track + vc.wheel_yaw_allowance_ri * abs(ri)
+        s_l = min(0.95, max(0.05, self.p.b_r / self.track + 0.5 * (ri if math.isfinite(ri) else 0.0)))
+        unequal = abs(drive_slip) * 0.5 * abs(1.0 / s_l - 1.0 / (1.0 - s_l)) * v / self.track
+        return self.bands.wheel_yaw + unequal + vc.wheel_yaw_allowance_ri * abs(ri)
 
     def sideslip_band_quiet(self, v: float) -> float:
         """W2's band (rad/s) without allowances by physics: n sigma of the low-passed
@@ -333,7 +350,7 @@ class AnalyticRedundancy:
         return 0.0 if prev is None else (x - prev) / dt
 
     def _kinematics(self, r: float, ay: float, delta: float, v: float, dt: float, brake_moment: float,
-                    sliding: bool) -> Kinematics:
+                    sliding: bool, ri: float) -> Kinematics:
         """This cycle's W2 and W3 residual samples and allowances (module docstring)."""
         p, vc, a = self.p, self.vc, self.a
         sigma = vc.tyre_relaxation_length
@@ -343,13 +360,14 @@ class AnalyticRedundancy:
         ly = self._lag_y.step(ay / (v * math.cos(delta)), a_s)
         rdot = self._rate(r, self._r_prev, dt)
         self._r_prev = r
-        self._rdot += a * (rdot - self._rdot)
         # a rear tyre past its peak carries no lateral force: the other one carries the axle's
-        c_r = 0.5 * p.C_alpha_r if sliding else p.C_alpha_r
+        # (at its static half of the load and stiffness; its load shift is in the allowance)
+        share = 0.5 if sliding else 1.0
+        c_r = share * p.C_alpha_r
         # axle loads with the longitudinal load transfer m a_x h / l (braking loads the front)
         shift = p.m * self._ax * p.h / p.l
         fz_f = max(self.fz_f - shift, 0.1 * self.fz_f)
-        fz_r = max(self.fz_r + shift, 0.1 * self.fz_r) * (0.5 if sliding else 1.0)
+        fz_r = max(self.fz_r + shift, 0.1 * self.fz_r) * share
         if sliding != self._was_sliding:      # the model switched: no rate across the switch
             self._beta_prev = self._excess_prev = self._brake_beta_prev = None
             self._was_sliding = sliding
@@ -363,15 +381,17 @@ class AnalyticRedundancy:
         beta = (p.l_r * ld - p.l_r * f_f0 / p.C_alpha_f - p.l_f * f_r0 / c_r) / p.l
         w2 = lr - ly + self._rate(beta, self._beta_prev, dt)
         self._beta_prev = beta
-        # the linear tyres' error on the lowest design friction (smooth forces: no raw r_dot)
+        # the linear tyres' error on the lowest design friction
         mu = vc.tyre_friction_min
-        sf = (p.m * ay * p.l_r + p.J * self._rdot - mb) / p.l
-        sr = (p.m * ay * p.l_f - p.J * self._rdot + mb) / p.l
+        # the yaw acceleration's share from the median of the last three (a gyro step is one sample)
+        self._rdots = (self._rdots[1], self._rdots[2], rdot)
+        self._rd += a * (sorted(self._rdots)[1] - self._rd)
+        sf, sr = f_f0 + p.J * self._rd / p.l, f_r0 - p.J * self._rd / p.l
         u_f, u_r = abs(sf) / (mu * fz_f), abs(sr) / (mu * fz_r)
         valid = max(u_f, u_r) <= vc.tyre_utilisation_max
         shape = vc.tyre_shape_factor
         # cornering stiffness taken as proportional to the axle load (load sensitivity 0: the widest)
-        lt_f, lt_r = abs(fz_f / self.fz_f - 1.0), abs(fz_r / (self.fz_r * (0.5 if sliding else 1.0)) - 1.0)
+        lt_f, lt_r = abs(fz_f / self.fz_f - 1.0), abs(fz_r / (self.fz_r * share) - 1.0)
         x_f = (slip_ratio(u_f, shape) * (1.0 + lt_f) - 1.0) * sf / p.C_alpha_f if valid else 0.0
         x_r = (slip_ratio(u_r, shape) * (1.0 + lt_r) - 1.0) * sr / c_r if valid else 0.0
         excess = (p.l_r * x_f + p.l_f * x_r) / p.l              # rad, sideslip the linear model misses
@@ -386,7 +406,7 @@ class AnalyticRedundancy:
         allow2 = abs(al[0]) + rel * abs(al[1])
         allow3 = v / p.l * (al[2] + rel * self._moment_abs * (1.0 / p.C_alpha_f + 1.0 / c_r) / p.l
                             + (0.5 * abs(sr) / c_r if sliding else 0.0))
-        return Kinematics(w2, w3, allow2, allow3, valid)
+        return Kinematics(w2, w3, allow2, allow3, valid, u_f <= vc.steer_verdict_utilisation_max)
 
     # --- the cycle -------------------------------------------------------------------
     def reset(self) -> None:
@@ -395,20 +415,24 @@ class AnalyticRedundancy:
             r.reset()
         self._lag_r, self._lag_d, self._lag_y = _Lag(), _Lag(), _Lag()
         self._r_prev = self._beta_prev = self._excess_prev = self._brake_beta_prev = None
-        self._rdot, self._allow, self._moment_abs = 0.0, [0.0, 0.0, 0.0], 0.0
+        self._allow, self._moment_abs, self._drive_slip = [0.0, 0.0, 0.0], 0.0, 0.0
+        self._rdots = (0.0, 0.0, 0.0)
+        self._rd = 0.0
         self._unbraked_since = None
         self.gyro_bias = math.nan
 
     def update(self, now: float, dt: float, active: bool, imu_fresh: bool, steer_fresh: bool, yaw_rate: float,
                accel_lat: float, delta: float, wheel_rl: float, wheel_rr: float, v: float,
                pressure_max_bar: float, brake_moment: float, ri: float, rear_slip: float,
-               accel_long: float = 0.0) -> ValueFaults:
+               accel_long: float = 0.0, wheel_front: float = math.nan) -> ValueFaults:
         """One cycle. ``active``: inputs valid and above the minimum speed (else only the
         repeat counters run). Values in SI units, pressure in bar, ``brake_moment`` the
         yaw moment of the measured pressures (N m, tyre-limited), ``ri`` from a_y,
         ``rear_slip`` the larger longitudinal slip of the rear wheels (-), ``accel_long`` a_x (m/s^2:
-        the load transfer between the axles)."""
+        the load transfer between the axles), ``wheel_front`` the front wheel speed (the
+        rear wheels' drive slip; nan: v)."""
         self._ax = accel_long if math.isfinite(accel_long) else 0.0
+        self._v_front = wheel_front if math.isfinite(wheel_front) and wheel_front > 1.0 else math.nan
         reasons: list[str] = []
         stuck = self._repeats(imu_fresh, steer_fresh, yaw_rate, accel_lat, delta, reasons)
         gyro_bad, ay_bad, steer_bad = stuck["YawRate"], stuck["AccelLat"], stuck["SteerAngle"]
@@ -449,18 +473,31 @@ class AnalyticRedundancy:
                    reasons: list[str]) -> tuple[bool, bool, bool, bool]:
         vc = self.vc
         sliding = self._sliding(now, rear_slip)
-        k = self._kinematics(r, ay, delta, v, dt, brake_moment, sliding)
+        k = self._kinematics(r, ay, delta, v, dt, brake_moment, sliding, ri)
         w1_ok = self.wheel_yaw_valid(now, pressure_max_bar, ri, rear_slip)
-        b1 = self._judge(self._w1, r - (v_rr - v_rl) / self.track, w1_ok, self.wheel_yaw_band(v, ri), now)
+        vf = v if math.isnan(self._v_front) else self._v_front
+        self._drive_slip += self.a * ((0.5 * (v_rl + v_rr) - vf) / vf - self._drive_slip)
+        b1 = self._judge(self._w1, r - (v_rr - v_rl) / self.track, w1_ok, self.wheel_yaw_band(v, ri, self._drive_slip), now)
         self.gyro_bias = self._w1.value if w1_ok else math.nan
-        # W2 not near a lift: the rolling body tilts the accelerometer by g sin(phi)
+        # the rolling body tilts the accelerometer by g sin(phi) (W2's band)
         tilt = self.g * vc.body_roll_at_lift * abs(ri) / v
-        b2 = self._judge(self._w2, k.w2, k.valid and abs(ri) <= vc.accel_yaw_ri_max,
+        # W2, W3 pause near a lift, while both rear tyres slip (one braked, the other spinning
+        # unloaded: the rear axle has no cornering stiffness left) and for the settle time
+        # after either (the tipped body rolls back and lands)
+        lim = vc.accel_yaw_slip_max * vf
+        # (one spinning while the other is braked; or both past their peak under lateral load,
+        # |RI| above W1's limit: on a straight road the rear carries next to no side force)
+        both = ((v_rl - vf > lim and vf - v_rr > lim) or (v_rr - vf > lim and vf - v_rl > lim)
+                or (min(abs(v_rl - vf), abs(v_rr - vf)) > lim and abs(ri) > vc.wheel_yaw_ri_max))
+        if both or not abs(ri) <= vc.accel_yaw_ri_max:
+            self._lift_until = now + vc.wheel_yaw_settle_time
+        settled = now >= self._lift_until
+        b2 = self._judge(self._w2, k.w2, k.valid and settled,
                          self.sideslip_band_quiet(v) + k.allow2 + tilt, now)
-        b3 = self._judge(self._w3, k.w3, k.valid, self.kinematic_band_quiet(v) + k.allow3, now)
-        return self._attribute(b1, b2, b3, v, now, reasons)
+        b3 = self._judge(self._w3, k.w3, k.valid and settled, self.kinematic_band_quiet(v) + k.allow3, now)
+        return self._attribute(b1, b2, b3, v, now, k.front_linear, reasons)
 
-    def _attribute(self, b1: bool | None, b2: bool | None, b3: bool | None, v: float, now: float,
+    def _attribute(self, b1: bool | None, b2: bool | None, b3: bool | None, v: float, now: float, front_linear: bool,
                    reasons: list[str]) -> tuple[bool, bool, bool, bool]:
         """Signatures: a gyro fault moves every witness the same way, a steering offset
         only W3, an a_y offset only W2. A witness 'agrees' when its residual explains less
@@ -473,12 +510,13 @@ class AnalyticRedundancy:
         h2 = bool(b2) and now - self._w2.out_since >= hold
         h3 = bool(b3) and now - self._w3.out_since >= hold
         gyro = bool(b1) or (bool(b2) and bool(b3) and e2 * e3 > 0.0)
-        steer = accel = False
-        if not gyro and h3:
-            steer = (b2 is not None and abs(e2) < 0.5 * abs(e3)) or (b1 is not None and abs(e1) < 0.5 * abs(e3))
-        if not gyro and h2:
-            accel = (b3 is not None and abs(e3) < 0.5 * abs(e2)) or (b1 is not None and abs(e1) < 0.5 * abs(e2))
-        inconsistent = (h2 or h3) and not (gyro or steer or accel)
+        # one witness out: every other valid one (at least one) must explain under half of it
+        # W3 alone out is a steering fault only while the front tyre is linear: beyond, it is
+        # also what a front tyre sliding on a low-friction road looks like (no verdict)
+        lone3 = h3 and front_linear
+        steer = not gyro and lone3 and _explained((b1, e1), (b2, e2), e3)
+        accel = not gyro and h2 and _explained((b1, e1), (b3, e3), e2)
+        inconsistent = (h2 or lone3) and not (gyro or steer or accel)
         if gyro:
             which = f"the rear wheels by {e1:+.3f}" if b1 else f"a_y/v and the steering kinematics by {e2:+.3f}/{e3:+.3f}"
             reasons.append(f"yaw rate disagrees with {which} rad/s")

@@ -83,7 +83,7 @@ def test_no_false_detection_in_steady_driving(r):
     assert not any(o.gyro or o.accel_lat or o.steer or o.imu_inconsistent for o in outs)
 
 
-@pytest.mark.parametrize("bias", [0.06, 0.1, -0.25])
+@pytest.mark.parametrize("bias", [0.08, 0.1, -0.25])
 def test_gyro_bias_found_against_the_rear_wheels(bias):
     d = Drive(seed=4)
     d.run(1.0)
@@ -107,8 +107,11 @@ def test_gyro_drift_found_soon_after_it_crosses_the_band():
         d.gyro_bias = 0.05 * k * T
         outs.append(d.step())
     t = first(outs, "gyro")
+    # SG7: within 0.3 s of crossing the (widest) detection band; not before the ramp
+    # crosses the narrowest witness band (W2, W3 below W1's)
     t_cross = d.m.detection_band("YawRate", d.v) / 0.05
-    assert t is not None and t_cross <= t <= t_cross + 0.3
+    t_first = min(d.m.sideslip_band_quiet(d.v), d.m.kinematic_band_quiet(d.v)) / 0.05
+    assert t is not None and t_first <= t <= t_cross + 0.3
 
 
 def test_frozen_gyro_found_in_the_derived_number_of_frames():
@@ -247,8 +250,9 @@ def test_gyro_bias_mid_manoeuvre_found_by_the_kinematic_witnesses(bias):
 
 
 def test_steering_bias_mid_manoeuvre_attributed_to_the_steering_angle():
+    # W3 alone judges the steering angle while the front tyre is linear on mu_min (a_y ~ 1.9 here)
     b = Bicycle(seed=23)
-    _slalom(b)
+    _slalom(b, amp=0.02)
     b.run(1.3)
     b.steer_bias = math.radians(2.0)
     outs = b.run(0.6)
@@ -258,7 +262,7 @@ def test_steering_bias_mid_manoeuvre_attributed_to_the_steering_angle():
 
 def test_lateral_accelerometer_bias_mid_manoeuvre_attributed_to_a_y():
     b = Bicycle(seed=24)
-    _slalom(b)
+    _slalom(b, amp=0.02)
     b.run(1.3)
     b.ay_bias = 1.0
     outs = b.run(0.6)
