@@ -21,7 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "controller": ("firmware_py.cli", "run the RCU firmware as a CAN node"),
     "hil": ("tools.bench.hil", "plant and controller as separate processes on a bus, logged"),
     "analyze": ("tools.logs.analyze", "analyse a CAN log (candump, ASC, BLF, MF4, ...; any DBC): timing, E2E, bus load, rollover view, --plot, --export"),
-    "monitor": ("tools.monitor.cli", "live terminal view of a trike bus or a log: RCU mode, RI gauges, brakes, rates, E2E"),
+    "monitor": ("tools.monitor.cli", "live terminal view of a trike bus or a log: RCU mode, RI gauges, brakes, rates, E2E, SecOC auth (--key)"),
     "replay": ("tools.logs.replay", "replay a log's sensor frames through the firmware and diff its commands"),
     "timing": ("tools.bench.timing", "measure loop timing, jitter and latency in real time"),
     "faults": ("tools.safety.faults", "fault-injection campaign against the safety goals"),

@@ -68,19 +68,31 @@ class AuthCheck(Accumulator):
         std = (fa.flags & FLAG_EXT_ERR_RTR) == 0
         rows = np.flatnonzero(std & np.isin(fa.can_id, (self.cmd_id, self.sync_id)) & (fa.dlc == 8))
         for r in rows.tolist():
-            data = fa.data[r, :8].tobytes()
-            if int(fa.can_id[r]) == self.sync_id:
-                v = self.verifier.follow(data)
-                self.syncs[{"ok": "accepted", "repeat": "repeated"}.get(v.value, v.value)] += 1
-                continue
-            if self.verifier.reset < 0:
-                reason = "no_sync"
-            else:
-                v = self.verifier.verify(data)
-                reason = "verified" if v is self.verdict_ok else v.value
-            self.counts[reason] += 1
-            if reason != "verified" and len(self.first) < FIRST:
-                self.first.append((int(fa.line[r]), int(fa.ts_ns[r]), reason))
+            self.check(int(fa.can_id[r]), fa.data[r, :8].tobytes(), int(fa.line[r]), int(fa.ts_ns[r]))
+
+    def check(self, can_id: int, data: bytes, line: int = 0, ts_ns: int = 0) -> str | None:
+        """One 8-byte standard data frame at the sync's or the command's ID, in bus order:
+        a ``SecOcSync`` moves the epoch (None returned), a ``BrakeCmd`` is verified and its
+        verdict returned and counted: ``verified``, ``mac``, ``freshness`` or ``no_sync``."""
+        if can_id == self.sync_id:
+            v = self.verifier.follow(data)
+            self.syncs[{"ok": "accepted", "repeat": "repeated"}.get(v.value, v.value)] += 1
+            return None
+        if self.verifier.reset < 0:
+            reason = "no_sync"
+        else:
+            v = self.verifier.verify(data)
+            reason = "verified" if v is self.verdict_ok else v.value
+        self.counts[reason] += 1
+        if reason != "verified" and len(self.first) < FIRST:
+            self.first.append((line, ts_ns, reason))
+        return reason
+
+    def clear_counts(self) -> None:
+        """Counters to zero; the epochs followed so far stay (the next command still verifies)."""
+        self.counts = dict.fromkeys(self.counts, 0)
+        self.syncs = dict.fromkeys(self.syncs, 0)
+        self.first.clear()
 
     def report(self, time=None) -> dict:
         if self.verifier is None:

@@ -5,7 +5,9 @@ Sources: a bus (python-can: socketcan/vcan, udp_multicast, virtual, ... as
 back in its own time at ``--speed`` (0: as fast as possible). Keys on a terminal: ``q``
 quits, ``p`` pauses (a log stops playing; a bus keeps being counted, the screen freezes),
 ``r`` resets the counters. ``--snapshot`` plays the whole log (or listens ``--duration``
-seconds), prints the final screen as plain text and exits: for scripts and tests.
+seconds), prints the final screen as plain text and exits: for scripts and tests. ``--key PATH``
+verifies every ``BrakeCmd`` (SecOC) as the brake unit does; without it the screen says that
+the MACs are not verified.
 
 Memory is bounded however long it runs: the log is read in chunks and the state keeps
 only fixed-size windows and histories (:mod:`tools.monitor.state`).
@@ -36,7 +38,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
   trike monitor -i udp_multicast -c 239.74.163.2  # the bench's multicast bus
   trike monitor run.log --speed 2                 # a log, twice as fast as recorded
   trike monitor run.log --snapshot                # the final screen as text, then exit
-  trike monitor -i socketcan -c vcan0 --snapshot --duration 5"""
+  trike monitor -i socketcan -c vcan0 --key secoc.key   # also verify every BrakeCmd (SecOC MAC, freshness)
+  trike monitor -i socketcan -c vcan0 --snapshot --duration 5
+
+To watch a `trike hil --interface udp_multicast` run, give both the same port (without
+one, hil takes a private port that nothing else hears):
+  export CAN_CONFIG='{"port": 43113}'
+  trike hil -i udp_multicast --clock real --duration 30 --key secoc.key &
+  trike monitor -i udp_multicast -c 239.74.163.2 --key secoc.key"""
     parser.add_argument("log", nargs="?", type=Path, default=None, help="a log to play instead of a bus")
     from tools.cli_args import in_range
     parser.add_argument("--speed", type=in_range(0, 1e6), default=None,
@@ -46,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"stop after S s of listening (bus; default with --snapshot {DEFAULT_LISTEN_S:g})")
     parser.add_argument("--dbc", type=Path, default=None, help="DBC (default dbc/trike.dbc)")
     parser.add_argument("--width", type=int, default=110, help="width of the --snapshot text")
+    parser.add_argument("--key", default=None, metavar="PATH",
+                        help="SecOC key file: verify every BrakeCmd (MAC and freshness) as the brake unit does; "
+                             "without it the MACs are not verified (the screen says so)")
     add_bus_arguments(parser)
 
 
@@ -165,7 +177,11 @@ def run(args: argparse.Namespace) -> int:
     if args.log is not None and not args.log.exists():
         raise FileNotFoundError(f"no such log: {args.log}")
     contract = default_contract() if args.dbc is None else load_foreign_contract(args.dbc)
-    state = MonitorState(contract)
+    key = None
+    if args.key:
+        from dbc.secoc import Key
+        key = Key.load(args.key)      # a bad key file: one line, exit 2
+    state = MonitorState(contract, key)
     source = str(args.log) if args.log is not None else f"{args.interface or 'bus'}:{args.channel or ''}"
     mon = Monitor(state, source)
     if args.snapshot:

@@ -9,6 +9,13 @@ state and the rejected frames by reason. Kept for the rollover view: the last va
 ``PlantTruthA`` (true RI), ``BrakeCmd`` (demands) and ``BrakeStatus`` (pressures), and a
 short history (:data:`HISTORY` points) of the estimated and the true RI.
 
+Authentication (``BrakeCmd`` carries a SecOC MAC, :mod:`dbc.secoc`): with a key, every
+``SecOcSync`` and ``BrakeCmd`` goes through the analyser's :class:`tools.logs.secoc_check.AuthCheck`
+(a following verifier, judging each command as the brake unit does); a command that fails
+(MAC or freshness) is a rejected frame of ``BrakeCmd`` and its demand is not shown. Without a
+key the MACs are not verified (said on screen); the brake unit's own tally
+(``BrakeStatus.AuthRejected`` / ``AuthFault``) is shown either way.
+
 Times are the frames' own timestamps (a log plays in its own time; a live bus stamps on
 reception); ``now`` is given by the driver (the latest frame, or that plus the wall time
 since, while the bus is silent).
@@ -27,6 +34,7 @@ RATE_WINDOW = 1.0     # s of arrivals kept per message for its rate
 HISTORY = 48          # RI points kept for the gauges' history ...
 HISTORY_DT = 0.1      # ... one per this many s of bus time (about 5 s of history)
 MAX_RATE_SAMPLES = 4096
+AUTH_REJECTS = ("mac", "freshness")      # SecOC verdicts for which the brake unit rejects a command
 
 
 @dataclass
@@ -57,7 +65,8 @@ class MessageView:
 class MonitorState:
     """The monitor's model of the bus; :meth:`feed` one frame, :meth:`reset` the counters."""
 
-    def __init__(self, contract: Contract) -> None:
+    def __init__(self, contract: Contract, key=None) -> None:
+        """``key``: a :class:`dbc.secoc.Key` (or a key file path) to verify ``BrakeCmd``; None: not verified."""
         self.contract = contract
         self.decoder = FrameDecoder(contract, consumed=None)
         db = contract.db
@@ -65,6 +74,9 @@ class MonitorState:
         from tools.logs.rollover_view import fault_names
         self.fault_names = fault_names(db)
         self.values: dict[str, dict[str, float]] = {}     # last good signals per message (kept by reset)
+        from tools.logs.secoc_check import AuthCheck
+        self.auth = AuthCheck.build(contract, {"key": key})   # None: no key, or no SecOC in this DBC
+        self.has_key = key is not None
         self.reset()
 
     @staticmethod
@@ -87,10 +99,25 @@ class MonitorState:
         self.ri_true_history: deque = deque(maxlen=HISTORY)
         self.latest: float | None = None
         self.first: float | None = None
+        self.auth_last: tuple[float, str] | None = None    # (time, verdict) of the last BrakeCmd verified
+        if self.auth is not None:
+            self.auth.clear_counts()
+
+    def _authenticate(self, msg: can.Message, t: float) -> str | None:
+        """The SecOC verdict of a ``BrakeCmd`` (None: not verified, or not a command)."""
+        a = self.auth
+        if (a is None or msg.arbitration_id not in (a.cmd_id, a.sync_id) or msg.is_extended_id
+                or msg.is_error_frame or msg.is_remote_frame or len(msg.data) != 8):
+            return None
+        verdict = a.check(msg.arbitration_id, bytes(msg.data), self.frames, int(round(t * 1e9)))
+        if verdict is not None:
+            self.auth_last = (t, verdict)
+        return verdict
 
     def feed(self, msg: can.Message) -> None:
         fr = self.decoder.decode(msg)
         t = fr.timestamp
+        verdict = self._authenticate(msg, t)
         self.frames += 1
         self.latest = t if self.latest is None else max(self.latest, t)
         if self.first is None:
@@ -105,8 +132,11 @@ class MonitorState:
         good = fr.status in (DecodeStatus.OK, DecodeStatus.NOT_CONSUMED)
         if mv.receiver is not None:
             mv.receiver.on_frame(good, t)
-        if not good:
+        if good and verdict in AUTH_REJECTS:
+            good, key = False, f"auth_{verdict}"      # the brake unit would not apply it
+        elif not good:
             key = fr.status.value
+        if not good:
             mv.rejected[key] = mv.rejected.get(key, 0) + 1
             return
         mv.last_good = t
@@ -142,6 +172,13 @@ class MonitorState:
 
     def value(self, message: str, signal: str) -> float | None:
         return self.values.get(message, {}).get(signal)
+
+    def auth_summary(self) -> dict | None:
+        """BrakeCmd authentication as counted here: ``{verified, mac, freshness, no_sync,
+        syncs: {...}, last: (t, verdict) | None}``; None when not verified (no key)."""
+        if self.auth is None:
+            return None
+        return {**self.auth.counts, "syncs": dict(self.auth.syncs), "last": self.auth_last}
 
     def e2e_summary(self, now: float) -> dict[str, int]:
         out: dict[str, int] = {}

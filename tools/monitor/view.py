@@ -4,8 +4,9 @@ Layout (top to bottom): a header (source, time, frames, paused), the RCU (mode, 
 bits), the rollover gauges (estimated RI from ``RcuEstimate.RiModel``, true RI from
 ``PlantTruthA.RiTrue`` when the plant sends it, each a bar from -1.5 to +1.5 with the
 value and a sparkline of the last points), the rear brakes (demand and measured pressure
-per side, bar), and the message table (rate, age of the last good frame, E2E state,
-rejected frames by reason).
+per side, bar; below them the authentication of ``BrakeCmd``: verified with ``--key``,
+or said to be not verified, and the brake unit's own tally), and the message table (rate,
+age of the last good frame, E2E state, rejected frames by reason).
 """
 from __future__ import annotations
 
@@ -78,7 +79,33 @@ def render(state: MonitorState, now: float, source: str, paused: bool = False):
         brakes.add_row(*map(Text, (f"rear {side.lower():<5}", f"demand {_num(d, '{:6.1f}')} bar", level(d, BRAKE_FULL_BAR),
                                    f"measured {_num(m, '{:6.1f}')} bar", level(m, BRAKE_FULL_BAR))))
     return Group(head, Panel(Group(rcu, gauges), title="rollover", title_align="left"),
-                 Panel(brakes, title="rear brakes", title_align="left"), _messages(state, now))
+                 Panel(Group(brakes, _auth(state)), title="rear brakes", title_align="left"), _messages(state, now))
+
+
+def _auth(state: MonitorState) -> Text:
+    """BrakeCmd's SecOC state: verified here with ``--key`` (counts, last verdict, the syncs
+    followed), else said plainly that it is not; and the brake unit's own tally (BrakeStatus)."""
+    a = state.auth_summary()
+    out = Text("SecOC BrakeCmd  ", style="bold")
+    if a is not None:
+        bad = a["mac"] + a["freshness"]
+        out.append(f"verified {a['verified']}  ", style="green" if a["verified"] else "")
+        out.append(f"MAC failures {a['mac']}  freshness failures {a['freshness']}", style="bold red" if bad else "")
+        if a["last"] is not None:
+            t, verdict = a["last"]
+            t0 = state.first if state.first is not None else t
+            out.append(f"  last: {verdict} at {t - t0:.3f} s",
+                       style="green" if verdict == "verified" else "bold red")
+        out.append(f"\n  SecOcSync accepted {a['syncs']['accepted']}, MAC failures {a['syncs']['mac']}; "
+                   f"commands before any sync {a['no_sync']}")
+    elif state.has_key:
+        out.append("not verified: this DBC has no SecOC BrakeCmd/SecOcSync", style="yellow")
+    else:
+        out.append("MACs NOT verified (no --key)", style="yellow")
+    rej, fault = state.value("BrakeStatus", "AuthRejected"), state.value("BrakeStatus", "AuthFault")
+    if rej is not None:
+        out.append(f"\n  brake unit reports: AuthRejected {int(rej)}, AuthFault {int(fault or 0)}")
+    return out
 
 
 def _messages(state: MonitorState, now: float) -> Table:

@@ -130,3 +130,83 @@ def test_snapshot_cli_on_a_log_and_bad_input(tmp_path, run_frames):
     r = subprocess.run([sys.executable, "-m", "tools.cli", "monitor", str(tmp_path / "nope.log"), "--snapshot"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "nope.log" in r.stderr and "Traceback" not in r.stderr
+
+
+TEST_KEY = ROOT / "tests" / "data" / "secoc_TEST_KEY_not_secret.key"
+FORGED_LEFT_BAR = 150.0        # what the forged last command demands on the left
+
+
+def _attacked(frames):
+    """The run with three forged BrakeCmds (a bit pattern changed, MAC as sent; the last
+    command demands FORGED_LEFT_BAR) and one replayed right after its original."""
+    cmd_id = C["BrakeCmd"].frame_id
+    cmds = [i for i, f in enumerate(frames) if f.arbitration_id == cmd_id]
+    forge, replay = {cmds[40], cmds[90], cmds[-1]}, {cmds[120]}
+    raw = int(round(FORGED_LEFT_BAR / 0.05))          # PressureDemandLeft: 12 bits at 0.05 bar from bit 0
+    out = []
+    for i, f in enumerate(frames):
+        if i in forge:
+            d = bytearray(f.data)
+            if i == cmds[-1]:
+                d[0], d[1] = raw & 0xFF, (d[1] & 0xF0) | (raw >> 8)
+            else:
+                d[3] ^= 0x5A          # SyncEcho: any value is in range, so only the MAC can tell
+            f = can.Message(timestamp=f.timestamp, arbitration_id=cmd_id, is_extended_id=False, data=bytes(d))
+        out.append(f)
+        if i in replay:
+            out.append(f)
+    first_sync = next(i for i, f in enumerate(frames) if f.arbitration_id == C["SecOcSync"].frame_id)
+    before_sync = sum(1 for i in cmds if i < first_sync)
+    return out, len(cmds), before_sync, len(forge), len(replay)
+
+
+def _row(text, start):
+    return next(x for x in text.splitlines() if x.strip("│ ").startswith(start))
+
+
+def test_brakecmd_authentication_on_screen_with_and_without_a_key(run_frames):
+    from dbc.secoc import Key
+    frames, n_cmd, before_sync, n_forged, n_replayed = _attacked(run_frames)
+    last_cmd = max(i for i, f in enumerate(run_frames) if f.arbitration_id == C["BrakeCmd"].frame_id)
+    authentic_left = _last(run_frames[:last_cmd], "BrakeCmd", "PressureDemandLeft")   # the command before it
+    assert abs(authentic_left - FORGED_LEFT_BAR) > 1          # the forged demand would show
+
+    mon = Monitor(MonitorState(C, Key.load(TEST_KEY)), "test")
+    end = play_log(mon, iter(frames), 0.0, lambda now: None)
+    text = plain_text(mon.screen(end), 160)
+    auth = _row(text, "SecOC BrakeCmd")
+    assert f"verified {n_cmd - n_forged - before_sync} " in auth, auth
+    assert f"MAC failures {n_forged}  freshness failures {n_replayed}" in auth
+    t_last = run_frames[last_cmd].timestamp - run_frames[0].timestamp
+    assert f"last: mac at {t_last:.3f} s" in auth                                    # the last command is forged
+    assert f"commands before any sync {before_sync}" in text and "SecOcSync accepted " in text
+    assert "brake unit reports: AuthRejected 0, AuthFault 0" in text                  # the sim's brake unit saw none
+    cmd_row = next(x for x in text.splitlines() if "auth_mac" in x)           # the message table
+    assert cmd_row.strip("│ ").startswith("BrakeCmd ")
+    assert f"auth_freshness {n_replayed}, auth_mac {n_forged}" in cmd_row, cmd_row
+    assert mon.state.rejected_total() == n_forged + n_replayed
+    assert f"demand {authentic_left:6.1f} bar" in _row(text, "rear left")          # a forged demand is not shown
+    mon.key("r")
+    assert "verified 0 " in _row(plain_text(mon.screen(end), 160), "SecOC BrakeCmd")
+
+    bare = Monitor(MonitorState(C), "test")                  # no key: said plainly, nothing rejected
+    end = play_log(bare, iter(frames), 0.0, lambda now: None)
+    text = plain_text(bare.screen(end), 160)
+    assert "MACs NOT verified (no --key)" in _row(text, "SecOC BrakeCmd")
+    assert f"demand {FORGED_LEFT_BAR:6.1f} bar" in _row(text, "rear left")
+    assert bare.state.rejected_total() == 0
+
+
+def test_snapshot_cli_with_a_key(tmp_path, run_frames):
+    from tools.logs.logio import write_candump
+    frames, n_cmd, before_sync, n_forged, n_replayed = _attacked(run_frames)
+    log = tmp_path / "attacked.log"
+    write_candump(log, frames)
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "monitor", str(log), "--snapshot", "--width", "160",
+                        "--key", str(TEST_KEY)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"MAC failures {n_forged}  freshness failures {n_replayed}" in _row(r.stdout, "SecOC BrakeCmd")
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "monitor", str(log), "--snapshot",
+                        "--key", str(tmp_path / "nope.key")], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "nope.key" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
