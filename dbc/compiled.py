@@ -18,12 +18,18 @@ cache directory only costs the parse.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Callable
+
+try:        # CPython's own SHA-256 (3.11: _sha256, 3.12+: _sha2): the same digest as hashlib's without
+    from _sha256 import sha256 as _sha256    # loading OpenSSL (~3-8 ms of every analysis's start-up)
+except ImportError:
+    try:
+        from _sha2 import sha256 as _sha256
+    except ImportError:
+        from hashlib import sha256 as _sha256
 
 SCHEMA = 1
 _SIGNAL_FIELDS = ("name", "start", "length", "byte_order", "is_signed", "is_float", "scale", "offset",
@@ -180,7 +186,7 @@ def _cantools_version() -> str:
 
 def cache_key(dbc_bytes: bytes) -> str:
     """SHA-256 over the DBC's content and the code that compiles it (this module, cantools)."""
-    h = hashlib.sha256(dbc_bytes)
+    h = _sha256(dbc_bytes)
     h.update(Path(__file__).read_bytes())
     h.update(_cantools_version().encode())
     return h.hexdigest()
@@ -198,6 +204,7 @@ def _write(path: Path, snap: dict) -> None:
     """Atomically (temporary file + rename); a cache that cannot be written is skipped."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        import tempfile
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".part")
         with os.fdopen(fd, "w") as f:
             json.dump(snap, f, separators=(",", ":"))

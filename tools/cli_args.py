@@ -21,7 +21,6 @@ import errno
 import gzip
 import math
 import os
-import tempfile
 import zlib
 from pathlib import Path
 from typing import Callable, Iterator
@@ -128,6 +127,7 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
     block succeeds, so a failure (or Ctrl-C) leaves no partial file behind."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
+    import tempfile     # here: most commands never write a file
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".part" + "".join(p.suffixes), dir=p.parent)
     os.close(fd)
     try:

@@ -68,6 +68,7 @@ class FrameBatch:
     crc_bad: dict[str, np.ndarray] = field(init=False)  # rows with the DBC length and a bad CRC
     accepted: dict[str, np.ndarray] = field(init=False)
     _decoded: dict = field(init=False, default_factory=dict)
+    _data: dict = field(init=False, default_factory=dict)    # payloads of the accepted rows, gathered once
 
     def __post_init__(self) -> None:
         fa = self.frames
@@ -89,12 +90,22 @@ class FrameBatch:
                 data = fa.data[acc]
                 bad = profile2_crc_batch(data, md.data_ids, md.length) != data[:, 0]
                 self.crc_bad[md.name] = acc[bad]
-                acc = acc[~bad]
+                if bad.any():
+                    acc, data = acc[~bad], data[~bad]
+                self._data[md.name] = data
             self.accepted[md.name] = acc
 
     @property
     def frames(self) -> FrameArrays:
         return self.chunk.frames
+
+    def accepted_data(self, message: str) -> np.ndarray:
+        """Payloads of the accepted frames of ``message`` (uint8 [m, width]), gathered once
+        per batch (the CRC check already holds those of a protected message)."""
+        d = self._data.get(message)
+        if d is None:
+            d = self._data[message] = self.frames.data[self.accepted[message]]
+        return d
 
     def signals(self, message: str, names: tuple[str, ...]):
         """``(rows, {signal: values})`` of the accepted frames of ``message``, or
@@ -108,7 +119,7 @@ class FrameBatch:
             return None, None
         ck = (message, names)
         if ck not in self._decoded:
-            self._decoded[ck] = md.decode_data(self.frames.data[rows], set(names))
+            self._decoded[ck] = md.decode_data(self.accepted_data(message), set(names))
         return rows, self._decoded[ck]
 
 

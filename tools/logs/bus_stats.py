@@ -119,6 +119,20 @@ class UnknownIds(Accumulator):
                 "frame_format_errors": {"count": sum(self.format_errors.values()), "by_message": self.format_errors}}
 
 
+def frame_bits(dlc, extended, remote):
+    """(nominal, worst-case stuffing) bits on the wire of frames (ints or numpy arrays), as
+    can-utils ``canbusload`` counts them: 47 + 8·DLC (67 + 8·DLC for a 29-bit ID; a remote
+    frame carries no data), plus (34 + 8·DLC − 1) // 4 (resp. 54 + …) stuff bits worst case."""
+    dl = np.where(remote, 0, 8 * np.asarray(dlc, np.int64))
+    nominal = np.where(extended, 67, 47) + dl
+    return nominal, nominal + (np.where(extended, 54, 34) + dl - 1) // 4
+
+
+# the same per (FLAG_EXT | FLAG_RTR) << 8 | DLC, for one table look-up per frame
+_KIND = np.arange(1024)
+_NOMINAL_BITS, _WORST_BITS = frame_bits(_KIND & 0xFF, (_KIND >> 8) & FLAG_EXT != 0, (_KIND >> 8) & FLAG_RTR != 0)
+
+
 class BusLoad(Accumulator):
     """Bits on the wire as can-utils ``canbusload`` counts them (module docstring of
     :mod:`tools.logs.analyze`), mean and per whole second."""
@@ -151,18 +165,20 @@ class BusLoad(Accumulator):
         lo, hi = int(fa.ts_ns.min()), int(fa.ts_ns.max())
         self.t_min = lo if self.t_min is None else min(self.t_min, lo)
         self.t_max = hi if self.t_max is None else max(self.t_max, hi)
-        ok = ~batch.err
-        if not ok.any():
-            return
-        flags = fa.flags[ok]
+        if batch.err.any():
+            ok = ~batch.err
+            flags, dlc, ts = fa.flags[ok], fa.dlc[ok], fa.ts_ns[ok]
+            if not flags.size:
+                return
+        else:
+            flags, dlc, ts = fa.flags, fa.dlc, fa.ts_ns
         self.frames += int(flags.size)
-        ext = (flags & FLAG_EXT) != 0
-        dl = np.where((flags & FLAG_RTR) != 0, 0, 8 * fa.dlc[ok].astype(np.int64))
-        nominal = np.where(ext, 67, 47) + dl
-        worst = nominal + (np.where(ext, 54, 34) + dl - 1) // 4
+        # bits per frame depend on (29-bit, remote, DLC) only: one table look-up per frame
+        kind = dlc.astype(np.intp) | ((flags & (FLAG_EXT | FLAG_RTR)).astype(np.intp) << 8)
+        nominal, worst = _NOMINAL_BITS[kind], _WORST_BITS[kind]
         self.nominal += int(nominal.sum())
         self.worst += int(worst.sum())
-        sec = np.maximum((fa.ts_ns[ok] - self.t_first) // 1_000_000_000, 0)
+        sec = np.maximum((ts - self.t_first) // 1_000_000_000, 0)
         m = int(sec.max()) + 1
         if m > 10_000_000:      # absurd time span (bad timestamps): do not allocate
             return
@@ -266,11 +282,15 @@ class MessageE2E:
         if ok_rows.size == 0:
             self.rejected_since_good += rows.size
             return
-        pos = np.searchsorted(rows, ok_rows)    # positions of accepted frames among the message's rows
-        skipped = np.diff(pos, prepend=-1) - 1     # rejected frames before each accepted one
+        if ok_rows.size == rows.size:              # none rejected in this chunk
+            skipped, tail = np.zeros(ok_rows.size, np.int64), 0
+        else:
+            pos = np.searchsorted(rows, ok_rows)    # positions of accepted frames among the message's rows
+            skipped = np.diff(pos, prepend=-1) - 1     # rejected frames before each accepted one
+            tail = int(rows.size - 1 - pos[-1])
         skipped[0] += self.rejected_since_good
-        self.rejected_since_good = int(rows.size - 1 - pos[-1])
-        c = counters_batch(fa.data[ok_rows])
+        self.rejected_since_good = tail
+        c = counters_batch(batch.accepted_data(name))
         if self.last_counter is not None:
             cc, rr, sk = np.concatenate(([self.last_counter], c)), np.concatenate(([-1], ok_rows)), skipped
         else:

@@ -85,6 +85,8 @@ def parse_candump_line(raw: bytes) -> tuple[int, int, int, bytes, int, str]:
     frac = m["frac"] or b""
     frac_ns = int((frac + b"000000000")[:9]) if frac else 0
     ts_ns = sec * 1_000_000_000 + frac_ns
+    if ts_ns >= 1 << 63:
+        raise LineError("timestamp beyond 2262 (does not fit 64-bit nanoseconds)")
     id_text = m["id"]
     can_id = int(id_text, 16)
     flags = 0
@@ -180,17 +182,16 @@ def open_binary(path: str | os.PathLike) -> IO[bytes]:
 
 #: a line length must occur at least this often in a chunk to be parsed vectorised
 MIN_GROUP = 16
+#: seconds from which a time may not fit int64 ns (2262): left to the per-line parser
+MAX_SECONDS = (1 << 63) // 1_000_000_000
 
 _HEX = np.full(256, -1, np.int16)
 for _i, _c in enumerate(b"0123456789abcdef"):
     _HEX[_c] = _i
 for _i, _c in enumerate(b"ABCDEF"):
     _HEX[_c] = 10 + _i
-_DIG = np.full(256, -1, np.int16)
-for _i in range(10):
-    _DIG[48 + _i] = _i
-_HEX_OK = _HEX >= 0
-_DIG_OK = _DIG >= 0
+_NONSPACE = np.ones(256, bool)           # the bytes of an interface name: regex \S
+_NONSPACE[list(b" \t\n\r\f\v")] = False
 _DIR_OK = np.zeros(256, bool)
 _DIR_OK[list(b"RrTt")] = True
 _POW10 = np.array([10 ** k for k in range(19)], np.int64)
@@ -249,34 +250,77 @@ def _layout_of(line: bytes) -> _Layout | None:
 
 _U = np.uint64
 _ASCII0 = _U(0x3030303030303030)
-_HI = _U(0xF0F0F0F0F0F0F0F0)
-_LO = _U(0x0F0F0F0F0F0F0F0F)
-_SIX = _U(0x0606060606060606)
-_BIT4 = _U(0x1010101010101010)
+_PAST9 = _U(0x7676767676767676)      # + this sets bit 7 of every byte above 9
+_BIT7 = _U(0x8080808080808080)
+_BYTES_0_4 = _U(0x000000FF000000FF)
+_MUL_01_45 = _U(100 + (1_000_000 << 32))
+_MUL_23_67 = _U(1 + (10_000 << 32))
 
 
-def _digits(block: np.ndarray, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-    """Decimal digits in columns a..b of each row: (valid bool [n], value int64 [n]).
+@dataclass
+class _Rows:
+    """Lines of one length as a ``[n, L]`` block; for evenly spaced lines also where they
+    sit in the chunk's text (``text[first + k * stride]`` starts line k), so that 8 bytes
+    at a column can be read as one ``uint64`` per line without a copy."""
 
-    The digits are copied right-aligned into '0'-padded 8-byte words and converted 8 at
-    a time with SWAR arithmetic (validate: high nibble 3 and low nibble < 10 in every
-    byte; convert: three multiply-shift-mask steps), instead of one pass per digit."""
-    n = block.shape[0]
+    block: np.ndarray
+    text: np.ndarray | None = None
+    first: int = 0
+    stride: int = 0
+
+    def word(self, c: int) -> np.ndarray | None:
+        """Bytes ``c .. c+7`` of every line as a little-endian uint64 (an unaligned strided
+        view), or None (lines not evenly spaced, or the last line's 8 bytes leave the text)."""
+        if self.text is None:
+            return None
+        n = self.block.shape[0]
+        off = self.first + c
+        if off < 0 or off + (n - 1) * self.stride + 8 > self.text.size:
+            return None
+        return np.ndarray((n,), "<u8", self.text, off, (self.stride,))
+
+
+def _swar_digits(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """8 ASCII digits per uint64, most significant in the lowest byte, already XORed with
+    '0': (valid, value). Valid: no byte above 9 (``x + 0x76..`` or ``x`` itself has bit 7 of
+    such a byte set; a carry out of an invalid byte only sets more bits). Value: digit pairs
+    ``10 d_i + d_i+1`` in the even bytes, then two multiplications place the four pairs
+    (the SWAR parse of simdjson, Lemire 2018) -- five passes instead of one per digit."""
+    ok = (((x + _PAST9) | x) & _BIT7) == 0
+    v = x * _U(10) + (x >> _U(8))
+    v = ((v & _BYTES_0_4) * _MUL_01_45 + ((v >> _U(16)) & _BYTES_0_4) * _MUL_23_67) >> _U(32)
+    return ok, v
+
+
+def _digits(rows: _Rows, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Decimal digits in columns a..b of each line: (valid bool [n], value int64 [n]).
+
+    In pieces of up to 8 digits from the left, each one uint64 (:func:`_swar_digits`): read
+    in place from the text when the lines are evenly spaced (shifted left so that the bytes
+    after the piece drop out and zeros lead), else copied right-aligned into '0'-padded words."""
+    n = rows.block.shape[0]
     w = b - a
-    nw = max(1, (w + 7) // 8)
-    z = np.full((n, 8 * nw), 48, np.uint8)
-    z[:, 8 * nw - w:] = block[:, a:b]
-    words = z.view("<u8")
+    k = max(1, (w + 7) // 8)
+    first = w - 8 * (k - 1)
     ok = np.ones(n, bool)
     val = np.zeros(n, np.uint64)
-    for k in range(nw):
-        x = words[:, k] ^ _ASCII0
-        ok &= ((x & _HI) == 0) & ((((x & _LO) + _SIX) & _BIT4) == 0)
-        v = x & _LO
-        v = (v * _U(10) + (v >> _U(8))) & _U(0x00FF00FF00FF00FF)
-        v = (v * _U(100) + (v >> _U(16))) & _U(0x0000FFFF0000FFFF)
-        v = (v * _U(10000) + (v >> _U(32))) & _U(0x00000000FFFFFFFF)
-        val = val * _U(100_000_000) + v
+    words = None
+    p = a
+    for j in range(k):
+        wp = first if j == 0 else 8
+        word = rows.word(p)
+        if word is not None:
+            x = (word ^ _ASCII0) << _U(8 * (8 - wp))
+        else:
+            if words is None:
+                z = np.full((n, 8 * k), 48, np.uint8)
+                z[:, 8 * k - w:] = rows.block[:, a:b]
+                words = z.view("<u8")
+            x = words[:, j] ^ _ASCII0
+        pok, v = _swar_digits(x)
+        ok &= pok
+        val = val * _U(100_000_000) + v if j else v
+        p += wp
     return ok, val.view(np.int64)
 
 
@@ -305,41 +349,30 @@ def _hex_value(block: np.ndarray, a: int, b: int) -> tuple[np.ndarray, np.ndarra
     return np.ones(n, bool), v
 
 
-def _parse_group(block: np.ndarray, lay: _Layout):
-    """Validate and convert a [n, L] block of lines with layout ``lay``.
-
-    Returns ``ok`` (bool [n]) and, for the ok rows, (ts_ns, can_id, dlc, data, flags,
-    chan_codes, chan_names)."""
-    n = block.shape[0]
-    ok = np.ones(n, bool)
-    for c in lay.const_cols:
-        ok &= block[:, c] == lay.template[c]
+def _timestamps(rows: _Rows, lay: _Layout, ok: np.ndarray) -> np.ndarray | None:
+    """ns since the epoch of every line (``ok`` cleared where a digit is not one, or where
+    the time may not fit int64 ns: the per-line parser decides those), or None when the
+    seconds have more than 10 digits."""
     s0, s1 = lay.sec
-    if s1 - s0 > 18:
-        return np.zeros(n, bool), None
-    sok, sec = _digits(block, s0, s1)
-    ok &= sok
+    if s1 - s0 > 10:
+        return None
+    sok, sec = _digits(rows, s0, s1)
+    ok &= sok & (sec < MAX_SECONDS)
     ts = sec * 1_000_000_000
     if lay.frac is not None:
         f0, f1 = lay.frac
         fw = min(f1 - f0, 9)
-        fok, frac = _digits(block, f0, f0 + fw)
+        fok, frac = _digits(rows, f0, f0 + fw)
         ok &= fok
         if f1 - f0 > fw:
-            ok &= _digits(block, f0 + fw, f1)[0]
+            ok &= _digits(rows, f0 + fw, f1)[0]
         ts += frac * _POW10[9 - fw]
-    i0, i1 = lay.ident
-    iok, ident = _hex_value(block, i0, i1)
-    ok &= iok
-    can_id = ident.astype(np.uint32)
-    flags = np.zeros(n, np.uint8)
-    if i1 - i0 > 3:
-        flags |= FLAG_EXT
-        err = (can_id & CAN_ERR_FLAG) != 0
-        flags[err] |= FLAG_ERR
-        can_id &= 0x1FFFFFFF
-    else:
-        ok &= can_id <= 0x7FF   # else: left to the per-line parser's report
+    return ts
+
+
+def _payload(block: np.ndarray, lay: _Layout, ok: np.ndarray) -> np.ndarray:
+    """The data bytes of every line (uint8 [n, 8 or 64]); ``ok`` cleared where not hex."""
+    n = block.shape[0]
     d0, d1 = lay.data
     nbytes = (d1 - d0) // 2
     data = np.zeros((n, DATA_WIDTH if nbytes <= DATA_WIDTH else FD_DATA_WIDTH), np.uint8)
@@ -353,6 +386,49 @@ def _parse_group(block: np.ndarray, lay: _Layout):
             hx = (h & 0xF).astype(np.uint8)
             db = (hx[:, 0::2] << 4) | hx[:, 1::2]
         data[:, :nbytes] = db
+    return data
+
+
+def _channel_check(block: np.ndarray, lay: _Layout, ok: np.ndarray) -> np.ndarray:
+    """Lines whose interface name is the first line's (bool [n]); ``ok`` cleared where the
+    name holds a blank (regex ``\\S+``: such a line is not this layout)."""
+    c0, c1 = lay.chan
+    first = block[0, c0:c1]
+    same = np.ones(block.shape[0], bool)
+    for k in range(c1 - c0):
+        same &= block[:, c0 + k] == first[k]
+    if not (same.all() and _NONSPACE[first].all()):
+        for k in range(c1 - c0):
+            ok &= _NONSPACE[block[:, c0 + k]]
+    return same
+
+
+def _parse_group(rows: _Rows, lay: _Layout):
+    """Validate and convert a [n, L] block of lines with layout ``lay``.
+
+    Returns ``ok`` (bool [n]) and, for the ok rows, (ts_ns, can_id, dlc, data, flags,
+    chan_codes, chan_names)."""
+    block = rows.block
+    n = block.shape[0]
+    ok = np.ones(n, bool)
+    for c in lay.const_cols:
+        ok &= block[:, c] == lay.template[c]
+    ts = _timestamps(rows, lay, ok)
+    if ts is None:
+        return np.zeros(n, bool), None
+    i0, i1 = lay.ident
+    iok, ident = _hex_value(block, i0, i1)
+    ok &= iok
+    can_id = ident.astype(np.uint32)
+    flags = np.zeros(n, np.uint8)
+    if i1 - i0 > 3:
+        flags |= FLAG_EXT
+        err = (can_id & CAN_ERR_FLAG) != 0
+        flags[err] |= FLAG_ERR
+        can_id &= 0x1FFFFFFF
+    else:
+        ok &= can_id <= 0x7FF   # else: left to the per-line parser's report
+    data = _payload(block, lay, ok)
     if lay.fdflag is not None:
         fl = _HEX[block[:, lay.fdflag]]
         ok &= fl >= 0
@@ -363,20 +439,16 @@ def _parse_group(block: np.ndarray, lay: _Layout):
         dcol = block[:, lay.direction]
         ok &= _DIR_OK[dcol]
         flags |= np.where((dcol | 0x20) == ord("t"), FLAG_TX, 0).astype(np.uint8)
+    same = _channel_check(block, lay, ok)
     if not ok.all():
         if not ok.any():
             return ok, None
-        block, ts, can_id, data, flags = block[ok], ts[ok], can_id[ok], data[ok], flags[ok]
+        block, ts, can_id, data, flags, same = block[ok], ts[ok], can_id[ok], data[ok], flags[ok], same[ok]
     m = block.shape[0]
-    dlc = np.full(m, nbytes, np.uint8)
-    # interface names
+    dlc = np.full(m, (lay.data[1] - lay.data[0]) // 2, np.uint8)
     c0, c1 = lay.chan
-    first = block[0, c0:c1].copy()
-    same = np.ones(m, bool)
-    for k in range(c1 - c0):
-        same &= block[:, c0 + k] == first[k]
     if same.all():
-        names = [bytes(first).decode(errors="replace")]
+        names = [bytes(block[0, c0:c1]).decode(errors="replace")]
         codes = np.zeros(m, np.uint16)
     else:
         v = np.ascontiguousarray(block[:, c0:c1]).view(f"V{c1 - c0}").ravel()
@@ -394,9 +466,17 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
     a = np.frombuffer(buf, np.uint8)
     if a.size == 0:
         return LogChunk(FrameArrays.empty(), 0, [], 0)
-    starts, ends = _line_bounds(a)
+    pieces = None
+    bounds = _uniform_bounds(buf, a)
+    if bounds is not None:        # every line one length (as far as the LFs at the slot ends tell)
+        pieces, fallback = _parse_groups(a, bounds[0], bounds[1] - bounds[0])
+        if _holds_lf(buf, bounds, fallback):
+            pieces = None         # a slot that failed holds an LF: the lines are not what they seemed
+    if pieces is None:
+        bounds = _line_bounds(a)
+        pieces, fallback = _parse_groups(a, bounds[0], bounds[1] - bounds[0])
+    starts, ends = bounds
     n_lines = starts.size
-    pieces, fallback = _parse_groups(a, starts, ends - starts)
     fbchunk, fb_lines = _parse_lines(a, starts, ends, fallback, first_line, max_issues)
     if len(pieces) == 1 and len(fbchunk.frames) == 0:   # one group, all good: the arrays as they are
         idx, ts, cid, dlc, data, flags, codes, names = pieces[0]
@@ -404,6 +484,30 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
     else:
         fa = _assemble(pieces, fbchunk.frames, fb_lines, n_lines, first_line)
     return LogChunk(fa, fbchunk.n_unparsed, fbchunk.unparsed, n_lines)
+
+
+def _uniform_bounds(buf: bytes, a: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Start and end of every line when ``buf`` (``a``: its bytes) looks like lines of one
+    length, each ending in LF -- judged from the first line and the LF at the end of every
+    line's slot, without a search of the whole text: an LF elsewhere fails the layout check
+    of its slot, and a failed slot holding an LF sends the chunk to :func:`_line_bounds` --
+    else None."""
+    step = buf.find(b"\n") + 1
+    if step < 2 or len(buf) % step or buf[step - 2] == 13:
+        return None
+    n = len(buf) // step
+    if n < MIN_GROUP or not (a[step - 1::step] == 10).all():
+        return None
+    starts = np.arange(0, len(buf), step, dtype=np.int64)
+    return starts, starts + (step - 1)
+
+
+def _holds_lf(buf: bytes, bounds, fallback: list[np.ndarray]) -> bool:
+    """Whether a slot no layout fitted holds an LF (then the slots were not the lines)."""
+    if not fallback:
+        return False
+    rows = np.concatenate(fallback)
+    return any(buf.find(b"\n", s, e) >= 0 for s, e in zip(bounds[0][rows].tolist(), bounds[1][rows].tolist()))
 
 
 def _line_bounds(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -435,6 +539,8 @@ def _parse_groups(a: np.ndarray, starts: np.ndarray, lens: np.ndarray):
         idx = _parse_length(a, starts, idx, L, pieces)
         if idx.size:
             fallback.append(idx)
+    if uniform:
+        return pieces, fallback
     in_big = np.isin(lens, big) if big.size else np.zeros(n_lines, bool)   # everything not in a big group
     rest = np.flatnonzero(~in_big & (lens > 0))
     if rest.size:
@@ -461,11 +567,12 @@ def _parse_length(a: np.ndarray, starts: np.ndarray, idx: np.ndarray, L: int, pi
             # evenly spaced lines: a zero-copy 2-D view
             block = np.lib.stride_tricks.as_strided(a[int(st[0]):], shape=(st.size, L),
                                                     strides=(stride, 1), writeable=False)
+            rows = _Rows(block, a, int(st[0]), stride)
         else:
             if win is None:
                 win = np.lib.stride_tricks.sliding_window_view(a, L)
-            block = win[st]
-        ok, res = _parse_group(block, lay)
+            rows = _Rows(win[st])
+        ok, res = _parse_group(rows, lay)
         if res is not None:
             pieces.append((idx if ok.all() else idx[ok],) + res)
         if ok.all():

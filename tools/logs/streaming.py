@@ -20,8 +20,9 @@ def percentile(x, q: float) -> float:
     h = (x.size - 1) * np.float64(q / 100.0)
     lo = int(math.floor(h))
     hi = min(lo + 1, x.size - 1)
-    part = np.partition(x, (lo, hi))
-    a, b, t = part[lo], part[hi], h - lo
+    part = np.partition(x, lo)       # one selection: the next order statistic is the least above it
+    a, t = part[lo], h - lo
+    b = part[hi:].min() if hi > lo else a
     d = b - a
     return float(b - d * (1 - t) if t >= 0.5 else a + d * t)
 

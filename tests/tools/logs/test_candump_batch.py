@@ -253,3 +253,54 @@ def test_wrong_dlc_frames_are_not_decoded():
     f = parse_candump_bytes(text).frames
     out = BatchDecoder(Contract(db, require_cycle_times=False)).decode(f)
     assert out["Imu"].rows.tolist() == [1]
+
+
+# --------------------------------------------------------------------------- the numpy parser is the per-line one
+
+def _reference(text: bytes):
+    """Frames and unparsed line numbers as the per-line parser reads ``text`` (LF lines, CR stripped)."""
+    frames, bad = [], []
+    for no, raw in enumerate(text.split(b"\n")[:-1] if text.endswith(b"\n") else text.split(b"\n"), 1):
+        if not raw.strip():
+            continue
+        try:
+            ts, cid, ln, payload, fl, ch = parse_candump_line(raw)
+        except ValueError:
+            bad.append(no)
+            continue
+        frames.append((no, ts, cid, ln, payload[:8].ljust(8, b"\0"), fl, ch))
+    return frames, bad
+
+
+def _parsed(text: bytes):
+    ch = parse_candump_bytes(text)
+    f = ch.frames
+    got = [(int(f.line[i]), int(f.ts_ns[i]), int(f.can_id[i]), int(f.dlc[i]), bytes(f.data[i, :8]), int(f.flags[i]),
+            f.channels[int(f.channel[i])]) for i in range(len(f))]
+    return got, [u.line for u in ch.unparsed]
+
+
+MUTANTS = b" \n\r\tG0aF#.()xR"
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 39), st.integers(0, 45), st.sampled_from(list(MUTANTS))), max_size=4),
+       st.booleans())
+def test_numpy_parser_equals_the_per_line_parser_on_damaged_lines(damage, two_ids):
+    """Lines of one length (the uniform fast path) with a few bytes replaced -- blanks in the
+    interface name, LFs and CRs inside a line, bad digits -- parse exactly as line by line."""
+    lines = [bytearray(b"(1700000000.%06d) vcan0 %03X#%016X" % (i * 1000, 0x100 + (i % 3 if two_ids else 0),
+                                                              i * 0x0101010101)) for i in range(40)]
+    for line, col, byte in damage:
+        lines[line][col] = byte
+    text = b"\n".join(bytes(x) for x in lines) + b"\n"
+    assert _parsed(text) == _reference(text)
+
+
+def test_times_beyond_int64_nanoseconds_are_reported_not_wrapped():
+    line = b"(9999999999.000000) vcan0 123#00"
+    for reps in (1, 40):
+        ch = parse_candump_bytes(b"\n".join([line] * reps) + b"\n")
+        assert len(ch.frames) == 0 and ch.n_unparsed == reps and "2262" in ch.unparsed[0].reason
+    ok = b"(9223372035.999999) vcan0 123#00"
+    assert int(parse_candump_bytes(b"\n".join([ok] * 40) + b"\n").frames.ts_ns[0]) == 9223372035999999000
