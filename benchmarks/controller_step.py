@@ -4,7 +4,9 @@ One cycle = RX of 5 frames (Steering, Imu, WheelSpeeds, BrakeStatus, Sync) from 
 python-can ``virtual`` bus, decode + E2E, validation, ZOH discretisation, Kalman
 filter, rollover index, control law, allocation, and TX of 3 frames (BrakeCmd,
 RcuStatus, RcuEstimate) -- ``Rcu.cycle(now)`` exactly as ``trike controller`` runs it.
-The sensor node's own sends are outside the timed region. The garbage collector is
+The sensor node's own sends are outside the timed region. The sensor values carry one
+LSB of alternating dither (a bit-identical stream is judged frozen and the RCU would time
+its DEGRADED path); every recorded cycle must end ACTIVE. The garbage collector is
 disabled as in ``run_controller`` (openpilot practice). Times are the thread's CPU
 time (``time.thread_time_ns``), so other processes on the machine do not inflate
 them; wall time is shown beside.
@@ -21,6 +23,7 @@ Then the in-cycle breakdown (stages timed inside real cycles; the timers' own co
 is calibrated and subtracted) and the stages alone (median of batches, best of 5).
 
     .venv/bin/python benchmarks/controller_step.py [--cycles 10000] [--law paper] [--json]
+    .venv/bin/python benchmarks/controller_step.py --baseline main --rounds 3 --cycles 3000   # old vs new
 """
 from __future__ import annotations
 
@@ -29,8 +32,11 @@ import collections
 import gc
 import json
 import math
+import shutil
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -115,6 +121,11 @@ class Bench:
             self.rcu._decoder = FrameDecoder(contract, consumed=CONSUMED, fast=False)
         self.enc = FrameEncoder(contract)
         self.gain = BicycleModel(cal.vehicle).steady_state_yaw_rate(1.0, 13.9)
+        # one LSB (DBC resolution) of alternating dither: a real sensor is never noise-free, and
+        # a bit-identical stream is rightly judged frozen (redundancy.py: DEGRADED, not the ACTIVE path)
+        self.lsb = {sig: float(contract[msg].cantools_message.get_signal_by_name(sig).scale)
+                    for msg, sig in (("Imu", "YawRate"), ("Imu", "AccelLat"), ("Steering", "SteerAngle"))}
+        self.not_active = 0            # recorded cycles that ended outside ACTIVE
         self.k = 0
         self.cpu: list[float] = []    # thread CPU time per cycle, µs
         self.wall: list[float] = []   # wall time per cycle, µs (includes preemption)
@@ -128,9 +139,13 @@ class Bench:
             r = 0.2 * math.sin(2 * math.pi * 0.3 * t)
             v = 13.9
             left, right = rcu.last_demand
+            d = k % 2
+            lsb = self.lsb
             frames = [
-                enc.encode("Steering", {"SteerAngle": r / self.gain, "SteerRate": 0.0}, timestamp=t),
-                enc.encode("Imu", {"YawRate": r, "AccelLat": v * r}, timestamp=t),
+                enc.encode("Steering", {"SteerAngle": r / self.gain + d * lsb["SteerAngle"], "SteerRate": 0.0},
+                           timestamp=t),
+                enc.encode("Imu", {"YawRate": r + d * lsb["YawRate"], "AccelLat": v * r + d * lsb["AccelLat"]},
+                           timestamp=t),
                 # rear wheels consistent with the yaw rate (the RCU cross-checks the gyro against them)
                 enc.encode("WheelSpeeds", {"WheelSpeedFront": v, "WheelSpeedRearLeft": v - r * self.cal.vehicle.b_l,
                                            "WheelSpeedRearRight": v + r * self.cal.vehicle.b_r}, timestamp=t),
@@ -152,9 +167,12 @@ class Bench:
             if record:
                 self.cpu.append((c1 - c0) / 1e3)
                 self.wall.append((w1 - w0) / 1e3)
+                if rcu.mode.name != "ACTIVE":
+                    self.not_active += 1
 
     def check(self) -> None:
-        assert self.rcu.mode.name == "ACTIVE", (self.rcu.mode, self.rcu.reasons)
+        assert self.rcu.mode.name == "ACTIVE" and self.not_active == 0, \
+            (self.rcu.mode, self.not_active, self.rcu.reasons)
         assert self.rcu.frames_rejected == 0
 
     def close(self) -> None:
@@ -223,10 +241,11 @@ _STAGES = {
     "plausibility": [("_val", "plausibility")],
     "zoh": [("_model", "zoh")],
     "estimator": [("_est", "step")],
-    "filterpy": [("_est.kf", "predict"), ("_est.kf", "update")],
+    "kalman": [("_est", "_advance")],
     "process": [("", "_process")],
     "tx": [("", "_transmit")],
     "encode": [("_encoder", "encode")],
+    "sign": [("_signer", "sign")],
     "send": [("_bus", "send")],
 }
 
@@ -286,10 +305,11 @@ def in_cycle_breakdown(n: int, law: str, driver: str = "virtual") -> tuple[list[
         ("validation: yaw-rate plausibility", per["plausibility"]),
         ("ZOH discretisation (closed form)", per["zoh"]),
         ("state estimator step", per["estimator"]),
-        ("  filterpy predict + update", per["filterpy"]),
+        ("  Kalman predict + update (traced from filterpy)", per["kalman"]),
         ("RI, supervisor, law, allocation, bookkeeping", proc_rest),
         ("TX: encode x3 + bus send x3", per["tx"]),
         ("  encode + E2E protect x3", per["encode"]),
+        ("  SecOC sign BrakeCmd (freshness + AES-128-CMAC)", per["sign"]),
         ("  bus send x3 (python-can)", per["send"]),
         ("not attributed (whole - RX - process - TX; timer noise)", whole - sum(per[k] for k in top)),
         ("whole cycle (mean, untimed)", whole),
@@ -361,17 +381,69 @@ def stages() -> list[tuple[str, float]]:
         kf.predict(u=est._u, B=dm.Gamma, F=dm.Phi, Q=Q)
         kf.update(z, R=est._R, H=H)
 
+    gen, Qt, Ht = est._fast, tuple(Q.ravel().tolist()), tuple(H.ravel().tolist())
+
+    def generated_only():
+        prior = gen.predict(*est.x, *est.P, *dm.raw[:8], 0.01, 0.0, *Qt)
+        return gen.update(*prior, 0.1, 1.4, *Ht, *est._Rt)
+
+    ref = StateEstimator(cal, fast=False)
+    ref.step(0.01, 13.9, 0.01, 0.0, (0.1, 1.4), active=True)
+
     rows += [
         ("ZOH discretisation, closed form, scalars (zoh)", stage(lambda: model.zoh(13.9, 0.01))),
         ("ZOH discretisation, closed form, arrays", stage(lambda: model.discretize(13.9, 0.01))),
         ("ZOH discretisation, scipy expm (reference)", stage(lambda: model.discretize_expm(13.9, 0.01), 1000)),
         ("filterpy predict + update alone", stage(filterpy_only)),
+        ("the same, traced from filterpy (kalman_scalar)", stage(generated_only)),
         ("state estimator step (incl. ZOH, Q, NIS)", stage(lambda: est.step(0.01, 13.9, 0.01, 0.0, (0.1, 1.4),
                                                                              active=True))),
+        ("the same on filterpy (fast=False, the reference)",
+         stage(lambda: ref.step(0.01, 13.9, 0.01, 0.0, (0.1, 1.4), active=True))),
     ]
     a.shutdown()
     b.shutdown()
     return rows
+
+
+# --- old vs new: this bench on another revision's code, in alternating processes ----------
+
+_AB_VARIANTS = (("virtual", "fast"), ("memory", "fast"))
+_AB_CHILD = ("import json, runpy, sys; m = runpy.run_path(sys.argv[1]); "
+             "print(json.dumps(m['full_cycles'](int(sys.argv[2]), sys.argv[3], variants=m['_AB_VARIANTS'])))")
+
+
+def _cycles_in_process(bench: Path, n: int, law: str) -> dict:
+    """:func:`full_cycles` (virtual and memory bus, fast codec) of the code next to
+    ``bench`` (a copy of this file in that tree), in a fresh process."""
+    out = subprocess.run([sys.executable, "-c", _AB_CHILD, str(bench), str(n), law],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def against_baseline(rev: str, rounds: int, n: int, law: str) -> list[dict]:
+    """This tree and revision ``rev`` (exported with ``git archive``), each measured by
+    this same bench (dither included) in its own process, alternating, ``rounds`` times."""
+    root = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory(prefix="controller-step-") as tmp:
+        tree = Path(tmp)
+        archive = subprocess.run(["git", "-C", str(root), "archive", rev], capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+        shutil.copy(__file__, tree / "benchmarks" / "_controller_step_ab.py")
+        out = []
+        for i in range(rounds):
+            for label, bench in ((rev, tree / "benchmarks" / "_controller_step_ab.py"), ("this tree", Path(__file__))):
+                load = _load()
+                out.append({"round": i + 1, "code": label, "load": load, **_cycles_in_process(bench, n, law)})
+    return out
+
+
+def _print_against(rows: list[dict]) -> None:
+    print(f"{'round':<7}{'code':<14}{'load':>6}" + "".join(f"{v + ' p50/p99/max us':>30}" for v, _ in _AB_VARIANTS))
+    for r in rows:
+        cells = "".join(f"{r[f'{v}/{c}']['p50']:>12.1f}{r[f'{v}/{c}']['p99']:>9.1f}{r[f'{v}/{c}']['max']:>9.1f}"
+                        for v, c in _AB_VARIANTS)
+        print(f"{r['round']:<7}{r['code'][:13]:<14}{r['load']:>6}{cells}")
 
 
 def _load() -> str:
@@ -386,7 +458,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cycles", type=int, default=10_000, help="recorded cycles per variant")
     p.add_argument("--law", choices=LAW_NAMES, default="paper")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--baseline", metavar="REV", help="instead: full cycles of this tree against git revision REV, "
+                   "alternating processes (each measured by this bench), --rounds times")
+    p.add_argument("--rounds", type=int, default=3)
     args = p.parse_args(argv)
+    if args.baseline:
+        rows = against_baseline(args.baseline, args.rounds, args.cycles, args.law)
+        if args.json:
+            print(json.dumps(rows))
+        else:
+            _print_against(rows)
+        return 0
     load_before = _load()
     res = full_cycles(args.cycles, args.law)
     breakdown, timer_cost = in_cycle_breakdown(max(args.cycles // 4, 500), args.law)

@@ -24,6 +24,11 @@ the measurements (RESET: psi_dot measured, beta solved from eq. 28). A non-finit
 implausible state, or an averaged normalised innovation squared (NIS) above
 ``nis_diverged``, is reported as DIVERGED and the filter is reset. The NIS of a
 consistent filter is chi-square with 2 degrees of freedom (mean 2).
+
+The predict and update are filterpy's. By default they run as the float code that
+kalman_scalar.py traces from filterpy's own ``predict``/``update`` (checked against filterpy
+once per process; about a tenth of the CPU); ``StateEstimator(cal, fast=False)`` runs
+filterpy itself. The matrices (Phi, Gamma, Q, H, R) are built here, once, for both.
 """
 from __future__ import annotations
 
@@ -35,7 +40,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from .bicycle_model import BicycleModel
+from . import kalman_scalar
 from .calibration import Calibration
+from .kalman_scalar import SingularInnovation, inverse2
 
 
 class FilterState(enum.IntEnum):
@@ -56,27 +63,35 @@ class Estimate(NamedTuple):
 
 
 class StateEstimator:
-    """The RCU's filter. Call :meth:`step` once per control cycle."""
+    """The RCU's filter. Call :meth:`step` once per control cycle.
 
-    def __init__(self, cal: Calibration) -> None:
+    The Kalman predict and update are filterpy's ``KalmanFilter`` (:attr:`kf`, the
+    reference). With ``fast=True`` (the default) the same arithmetic runs as code traced
+    from filterpy itself (kalman_scalar.py), checked against it once per process: about
+    a tenth of the CPU time. Either way the filter's state is held here as flat
+    row-major tuples, :attr:`x` = (beta, psi_dot) and :attr:`P` (4 entries).
+    """
+
+    def __init__(self, cal: Calibration, fast: bool = True) -> None:
         self.cal = cal
         self.model = BicycleModel(cal.vehicle)
         p, s, e = cal.vehicle, cal.sensors, cal.estimator
         self.kf = KalmanFilter(dim_x=2, dim_z=2, dim_u=2)
         self.kf.inv = self._inv2  # S is 2x2: closed-form inverse, ~10x cheaper than np.linalg.inv
-        # F, B (= Gamma) and Q of each step are written in place into the filter's own
-        # arrays (flat views below); predict() then uses them (numpy on 2x2 is overhead)
+        # the reference path writes each step's F, B (= Gamma), Q, u, z and H in place into
+        # the filter's own arrays (flat views below); predict() and update() then use them
         kf = self.kf
         kf.F, kf.B, kf.Q = np.eye(2), np.zeros((2, 2)), np.zeros((2, 2))
         self._Ff, self._Bf, self._Qf = kf.F.reshape(-1), kf.B.reshape(-1), kf.Q.reshape(-1)
         self._SI = np.zeros((2, 2))        # the inverse of S, rewritten by each update
         self._SIf = self._SI.reshape(-1)
-        self._P0 = np.diag([e.initial_beta_std ** 2, e.initial_yaw_rate_std ** 2])
+        self._P0 = (e.initial_beta_std ** 2, 0.0, 0.0, e.initial_yaw_rate_std ** 2)
         self._qF = e.lateral_force_noise_density ** 2     # N^2/Hz
         self._qM = e.yaw_moment_noise_density ** 2        # (N m)^2/Hz
         self._sd2 = s.steer_angle ** 2
         self._D = p.C_alpha_f / p.m
         self._R = np.diag([s.yaw_rate ** 2, s.accel_lat ** 2 + self._D ** 2 * self._sd2])
+        self._Rt = tuple(self._R.ravel().tolist())
         self.kf.R = self._R                 # update() uses kf.R when given none
         self._m, self._J = p.m, p.J
         self._hb = -(p.C_alpha_f + p.C_alpha_r) / p.m                    # eq. (28), beta column
@@ -88,31 +103,33 @@ class StateEstimator:
         self._nis_tau, self._nis_diverged, self._beta_limit = e.nis_average_time, e.nis_diverged, e.beta_limit
         self.state = FilterState.HOLD_LOW_SPEED
         self._need_init = True
-        self._u = np.zeros((2, 1))          # input held over the coming step
+        self._u = np.zeros((2, 1))          # the reference path's input array
         self._uf = self._u.reshape(-1)
+        self._u_held = (0.0, 0.0)           # input (delta, M_z) held over the coming step
         self.nis = math.nan
         self.nis_mean = 2.0
         self.resets = 0
         self.divergences = 0
+        self.x: tuple[float, float] = (0.0, 0.0)
+        self.P: tuple[float, float, float, float] = self._P0
         self.reset_state(0.0, 0.0)
+        self._fast = kalman_scalar.steps(self._check_cases) if fast else None
 
     # --- helpers ---------------------------------------------------------------------
     def _set_u(self, delta: float, brake_moment: float) -> None:
-        u = self._uf          # in place: predict() reads it and keeps nothing
-        u[0] = delta
-        u[1] = brake_moment
+        self._u_held = (float(delta), float(brake_moment))
 
     def reset_state(self, beta: float, yaw_rate: float) -> None:
-        self.kf.x = np.array([[beta], [yaw_rate]])
-        self.kf.P = self._P0.copy()
+        self.x = (float(beta), float(yaw_rate))
+        self.P = self._P0
 
     @property
     def beta(self) -> float:
-        return self.kf.x.item(0)
+        return self.x[0]
 
     @property
     def yaw_rate(self) -> float:
-        return self.kf.x.item(1)
+        return self.x[1]
 
     def process_noise(self, dm, v: float) -> np.ndarray:
         """Q of the module docstring for the discrete model ``dm`` at speed v."""
@@ -178,34 +195,27 @@ class StateEstimator:
             self._set_u(delta, brake_moment)
             self.nis, self.nis_mean = math.nan, 2.0
             return self._out()
+        v, dt, delta, brake_moment = float(v), float(dt), float(delta), float(brake_moment)
         if dm is None:
             raw, T = self.model._zoh(v, dt), dt
         else:
             raw, T = dm.raw, dm.T
-        kf = self.kf
-        # this step's Phi, Gamma and Q, in place in kf.F, kf.B, kf.Q (predict() reads them)
-        F, B, Q = self._Ff, self._Bf, self._Qf
-        F[0], F[1], F[2], F[3], B[0], B[1], B[2], B[3] = raw[:8]
         q11, q12, q22 = self._q_entries(raw, T, v)
-        Q[0], Q[1], Q[2], Q[3] = q11, q12, q12, q22
-        kf.predict(self._u)               # F, B, Q: kf's own, just written
+        # z: the a_y measurement less its delta feed-through; H of eq. (28) (H_beta does not depend on v)
+        zz = None if z is None else (float(z[0]), float(z[1]) - self._D * delta)
+        H = (0.0, 1.0, self._hb, self._cd_m / v)
+        x, P, y, SI = self._advance(raw[:4], raw[4:8], (q11, q12, q12, q22), zz, H)
         nis = math.nan
-        if z is not None:
-            zz = self._zf                  # preallocated, written in place (filterpy copies z)
-            zz[0], zz[1] = z[0], z[1] - self._D * delta
-            self._Hf[3] = self._cd_m / v   # H[1, 0] = H_beta does not depend on v
-            kf.update(self._z, None, self._H)   # R: kf.R (= self._R)
-            (y1,), (y2,) = kf.y.tolist()
-            (i11, i12), (i21, i22) = kf.SI.tolist()
+        if y is not None:
+            (y1, y2), (i11, i12, i21, i22) = y, SI
             nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i21 * y1 + i22 * y2)
             a = min(1.0, dt / self._nis_tau)
             self.nis_mean += a * (nis - self.nis_mean)
         self.nis = nis
-        u = self._uf
-        u[0] = delta
-        u[1] = brake_moment
-        b, r = kf.x.ravel().tolist()
-        (P11, P12), (_, P22) = kf.P.tolist()
+        self._u_held = (delta, brake_moment)
+        self.x, self.P = x, P
+        b, r = x
+        P11, P12, _, P22 = P
         nis_mean = self.nis_mean
         if (not (math.isfinite(b) and math.isfinite(r) and math.isfinite(P11 + P12 + P22))
                 or abs(b) > self._beta_limit
@@ -221,24 +231,72 @@ class StateEstimator:
         self.state = _RUNNING
         return Estimate(b, r, _RUNNING, nis, nis_mean)
 
+    def _advance(self, F: tuple, B: tuple, Q: tuple, z: tuple | None, H: tuple) -> tuple:
+        """filterpy's predict over this step (F = Phi, B = Gamma, Q, the held input), then
+        its update with ``z`` when there is one: (x, P, y, SI) as flat tuples, y and SI
+        None without an update. The generated code when fast; filterpy itself otherwise,
+        and whenever S has no closed-form inverse (np.linalg.inv then decides, as it did)."""
+        fast = self._fast
+        if fast is not None:
+            try:
+                prior = fast.predict(*self.x, *self.P, *F, *B, *self._u_held, *Q)
+                if z is None:
+                    return prior[:2], prior[2:], None, None
+                post = fast.update(*prior, *z, *H, *self._Rt)
+                return post[:2], post[2:6], post[6:8], post[8:]
+            except SingularInnovation:
+                pass
+        return self._advance_reference(F, B, Q, z, H)
+
+    def _advance_reference(self, F: tuple, B: tuple, Q: tuple, z: tuple | None, H: tuple) -> tuple:
+        """:meth:`_advance` on filterpy's ``KalmanFilter`` (the reference): this step's
+        matrices written in place into kf's own arrays, which predict() and update() read."""
+        kf = self.kf
+        kf.x = np.array([[self.x[0]], [self.x[1]]])
+        kf.P = np.array(self.P).reshape(2, 2)
+        self._Ff[:], self._Bf[:], self._Qf[:], self._uf[:] = F, B, Q, self._u_held
+        kf.predict(self._u)               # F, B, Q: kf's own, just written
+        if z is None:
+            return tuple(kf.x.ravel().tolist()), tuple(kf.P.ravel().tolist()), None, None
+        self._zf[:], self._Hf[:] = z, H    # preallocated (filterpy copies z)
+        kf.update(self._z, None, self._H)   # R: kf.R (= self._R)
+        return (tuple(kf.x.ravel().tolist()), tuple(kf.P.ravel().tolist()), tuple(kf.y.ravel().tolist()),
+                tuple(kf.SI.ravel().tolist()))
+
     def current(self) -> Estimate:
         """The estimate as it stands, without a step."""
         return self._out()
 
     def _out(self) -> Estimate:
-        b, r = self.kf.x.ravel().tolist()
+        b, r = self.x
         return Estimate(b, r, self.state, self.nis, self.nis_mean)
 
     def _inv2(self, S: np.ndarray) -> np.ndarray:
         """Inverse of S (2x2, the innovation covariance) into one array rewritten by each
         update (filterpy uses it at once, for K; kf.SI is that array)."""
-        (a, b), (c, d) = S.tolist()
-        det = a * d - b * c
-        if det == 0.0 or not math.isfinite(det):
+        try:
+            entries = inverse2(*S.ravel().tolist())
+        except SingularInnovation:
             return np.linalg.inv(S)  # raises LinAlgError for a singular S: the caller resets
-        out = self._SIf
-        out[0], out[1], out[2], out[3] = d / det, -b / det, -c / det, a / det
+        self._SIf[:] = entries
         return self._SI
+
+    def _check_cases(self) -> list[tuple]:
+        """Steps of this filter for :func:`kalman_scalar.self_check`: the model at speeds
+        across the envelope and periods from 1 kHz to 50 Hz, from the initial covariance
+        and from a correlated one; (x, P, F, B, u, Q, z, H, R) each."""
+        pb, _, _, pr = self._P0
+        c = 0.3 * math.sqrt(pb * pr)
+        cases = []
+        for v in (3.0, 8.0, 13.9, 25.0, 40.0):
+            for T in (0.001, 0.01, 0.02):
+                raw = self.model._zoh(v, T)
+                q11, q12, q22 = self._q_entries(raw, T, v)
+                H = (0.0, 1.0, self._hb, self._cd_m / v)
+                for P in (self._P0, (pb, c, c, pr)):
+                    cases.append(((0.01, 0.2), P, raw[:4], raw[4:8], (0.02, -800.0), (q11, q12, q12, q22),
+                                  (0.21, 2.4 - self._D * 0.02), H, self._Rt))
+        return cases
 
 
 _RUNNING = FilterState.RUNNING

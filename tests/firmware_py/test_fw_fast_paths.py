@@ -99,24 +99,27 @@ def test_zoh_is_discretize_without_arrays(v, T):
 
 
 def test_filter_step_is_the_same_with_either_model_form():
-    """dm=None, a DiscreteModel and a DiscreteStep give bit-identical estimates, and the
-    step's Phi, Gamma, Q are in kf.F, kf.B, kf.Q (what filterpy's predict used)."""
+    """dm=None, a DiscreteModel and a DiscreteStep give bit-identical estimates, on the
+    generated step and on filterpy, and the reference step's Phi, Gamma, Q are in kf.F,
+    kf.B, kf.Q (what filterpy's predict used)."""
     rng = np.random.default_rng(1)
-    ests = [StateEstimator(CAL) for _ in range(3)]
-    for k in range(300):
-        v = 13.9 + 3 * math.sin(0.01 * k)
-        delta, m_z = 0.02 * math.sin(0.05 * k), -800.0 * max(0.0, math.sin(0.02 * k))
-        z = None if k % 7 == 3 else (float(rng.normal(0.2, 0.05)), float(rng.normal(2.5, 0.3)))
-        outs = [ests[0].step(0.01, v, delta, m_z, z, active=True),
-                ests[1].step(0.01, v, delta, m_z, z, active=True, dm=MODEL.discretize(v, 0.01)),
-                ests[2].step(0.01, v, delta, m_z, z, active=True, dm=MODEL.zoh(v, 0.01))]
-        assert len({repr(tuple(o)) for o in outs}) == 1, k
-        assert len({e.kf.P.tobytes() for e in ests}) == 1
+    for fast in (True, False):
+        ests = [StateEstimator(CAL, fast=fast) for _ in range(3)]
+        for k in range(300):
+            v = 13.9 + 3 * math.sin(0.01 * k)
+            delta, m_z = 0.02 * math.sin(0.05 * k), -800.0 * max(0.0, math.sin(0.02 * k))
+            z = None if k % 7 == 3 else (float(rng.normal(0.2, 0.05)), float(rng.normal(2.5, 0.3)))
+            outs = [ests[0].step(0.01, v, delta, m_z, z, active=True),
+                    ests[1].step(0.01, v, delta, m_z, z, active=True, dm=MODEL.discretize(v, 0.01)),
+                    ests[2].step(0.01, v, delta, m_z, z, active=True, dm=MODEL.zoh(v, 0.01))]
+            assert len({repr(tuple(o)) for o in outs}) == 1, k
+            assert len({repr(e.P) for e in ests}) == 1
     dm = MODEL.discretize(v, 0.01)
     kf = ests[2].kf
     assert np.array_equal(kf.F, dm.Phi) and np.array_equal(kf.B, dm.Gamma)
     assert np.array_equal(kf.Q, ests[2].process_noise(dm, v))
     assert np.allclose(kf.SI @ kf.S, np.eye(2), rtol=0, atol=1e-12)   # the closed-form inverse, in place
+    assert kf.P.ravel().tolist() == list(ests[2].P)
 
 
 # --- min()/max() written out: exactly the builtins, NaN, infinities and signed zeros included
