@@ -43,7 +43,8 @@ def test_every_option_is_reported_in_a_thread_without_touching_the_caller():
     t.start()
     t.join()
     rep = out["rep"]
-    assert set(rep) == {"warm_up", "sched_fifo", "cpu_affinity", "mlockall", "timer_slack", "gc"}
+    assert set(rep) == {"warm_up", "sched_fifo", "cpu_affinity", "mlockall", "timer_slack", "cpu_latency", "gc"}
+    assert rep["cpu_latency"].startswith("not requested")
     for k in ("sched_fifo", "cpu_affinity", "timer_slack"):
         assert rep[k].startswith(("applied", "refused: ")), rep[k]
     if rep["sched_fifo"].startswith("applied"):
@@ -60,3 +61,27 @@ def test_loop_gc_freezes_and_restores():
     assert gc.isenabled() and gc.get_freeze_count() == 0
     with loop_gc(RealtimeOptions(gc_control=False)):
         assert gc.isenabled()
+
+
+def test_cpu_latency_request_writes_the_pm_qos_value_and_holds_the_file(tmp_path):
+    from firmware_py import realtime
+
+    path = tmp_path / "cpu_dma_latency"
+    path.write_bytes(b"")
+    rep = realtime._apply_cpu_latency(0, str(path))
+    assert rep.startswith("applied (0 us")
+    assert path.read_bytes() == (0).to_bytes(4, "little", signed=True)
+    held = realtime._cpu_latency_request.pop()
+    assert not held.closed          # the request lasts while the file is open
+    held.close()
+    assert realtime._apply_cpu_latency(5, str(tmp_path / "no" / "such")).startswith("refused: ")
+    assert realtime._apply_cpu_latency(None).startswith("not requested")
+
+
+@pytest.mark.parametrize("argv", [(), ("--realtime",), ("--realtime", "--no-gc-control", "--cpu-latency", "10"),
+                                  ("--fifo", "7", "--pin", "0", "--timer-slack", "3", "--mlock")])
+def test_options_to_argv_round_trips(argv):
+    from firmware_py.realtime import options_to_argv
+
+    o = options_from_args(_args(*argv))
+    assert options_from_args(_args(*options_to_argv(o))) == o

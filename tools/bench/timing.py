@@ -34,7 +34,7 @@ import numpy as np
 
 from dbc.codec import FrameDecoder, load_contract
 from firmware_py.control_laws import LAW_NAMES
-from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
+from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args, options_to_argv
 
 from tools.bench.recorder import Recorder
 
@@ -345,18 +345,7 @@ PLANT_KEYS = ("outcome", "ticks", "overruns", "real_time_factor", "sim_time", "s
 def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -> list[str]:
     from tools.bench.process_group import python_module_argv
 
-    o = spec.opts
-    rt: list[str] = []
-    if o.fifo is not None:
-        rt += ["--fifo", str(o.fifo)]
-    if o.cpu is not None:
-        rt += ["--pin", str(o.cpu)]
-    if o.mlock:
-        rt += ["--mlock"]
-    if o.timer_slack_ns is not None:
-        rt += ["--timer-slack", str(o.timer_slack_ns)]
-    if not o.gc_control:
-        rt += ["--no-gc-control"]
+    rt = options_to_argv(spec.opts)
     key = ["--key", spec.key_path] if spec.key_path else []
     return python_module_argv("tools.bench.timing_node", *bus_args, *key, "--rate", str(spec.rate_hz),
                               "--duration", str(spec.duration), "--law", spec.law, "--phase-us", str(spec.phase_us),

@@ -3,9 +3,9 @@
 ``python -m tools.bench.timing_node --rate 100 --duration 60 --realtime --samples F``
 builds the RCU (imports, calibration, codec, bus: all of start-up), applies the
 real-time options (:mod:`firmware_py.realtime`, each reported applied or refused),
-waits for the plant's first ``Sync`` and then runs ``Rcu.cycle(now)`` on a
-:class:`dbc.clock.FixedRateScheduler` for ``duration`` s, its phase locked to that
-Sync plus ``--phase-us`` (the plant publishes a period's frames just before the
+listens to the plant's first Syncs to find its tick grid (:func:`plant_grid`) and then runs
+``Rcu.cycle(now)`` on a :class:`dbc.clock.FixedRateScheduler` for ``duration`` s, its phase
+locked to that grid plus ``--phase-us`` (the plant publishes a period's frames just before the
 cycle that uses them). It measures each cycle where it happens -- wake-up lateness,
 thread CPU time, wall time, the start on the bus clock -- into arrays allocated
 before the loop (the loop allocates nothing that lives), samples its own RSS, and
@@ -27,17 +27,37 @@ from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_
 from tools.bench.process_group import rss_bytes
 
 SYNC_WAIT_S = 120.0     # the plant may take long to start (20-40x longer in the emulated VM)
+GRID_SYNCS = 50         # Syncs listened to before the loop starts, to find the plant's grid
 
 
-def wait_first_sync(bus, sync_id: int, timeout: float) -> float:
-    """Block until a Sync frame is on the bus; its arrival in ``time.monotonic`` seconds."""
+def _sync_arrivals(bus, sync_id: int, n: int, timeout: float) -> list[float]:
+    """Arrival times (``time.monotonic`` s) of the next ``n`` Sync frames on the bus."""
     end = time.monotonic() + timeout
-    while time.monotonic() < end:
+    out: list[float] = []
+    while len(out) < n:
+        if time.monotonic() >= end:
+            raise TimeoutError(f"the plant sent {len(out)} of {n} Syncs within {timeout:g} s")
         m = bus.recv(timeout=0.05)
         if m is not None and m.arbitration_id == sync_id and not m.is_error_frame:
             # the bus stamps arrival on the epoch clock; move it onto the monotonic one
-            return time.monotonic() - max(0.0, time.time() - float(m.timestamp))
-    raise TimeoutError(f"the plant sent no Sync within {timeout:g} s")
+            out.append(time.monotonic() - max(0.0, time.time() - float(m.timestamp)))
+    return out
+
+
+def plant_grid(arrivals: list[float], period: float) -> float:
+    """A time on the plant's tick grid, from Sync arrivals: the earliest arrival modulo the
+    period. A Sync is never early, only late (the plant was pre-empted, or its first tick
+    paid first-call costs), so the least late one marks the grid best; locking on the
+    first alone kept its lateness as a standing phase error (measured: 2.2 ms of data age
+    at p50 with a 0.5 ms phase)."""
+    t0 = arrivals[0]
+    offsets = [((t - t0 + period / 2) % period) - period / 2 for t in arrivals]
+    return t0 + min(offsets)
+
+
+def wait_plant_grid(bus, sync_id: int, period: float, n: int, timeout: float) -> float:
+    """Listen to ``n`` Syncs; a time on the plant's grid (monotonic s)."""
+    return plant_grid(_sync_arrivals(bus, sync_id, n, timeout), period)
 
 
 def first_slot(t_sync: float, phase: float, period: float, now: float | None = None) -> float:
@@ -138,10 +158,10 @@ def main(argv: list[str] | None = None) -> int:
         out["rss_after_startup"] = rss_bytes()
         if args.ready_file:
             args.ready_file.write_text(f"{os.getpid()}\n")
-        t_sync = wait_first_sync(bus, contract["Sync"].frame_id, SYNC_WAIT_S)
+        period = 1.0 / args.rate
+        t_sync = wait_plant_grid(bus, contract["Sync"].frame_id, period, GRID_SYNCS, SYNC_WAIT_S)
         with loop_gc(opts):
-            res = measured_loop(rcu, args.rate, args.duration, t0=first_slot(t_sync, args.phase_us * 1e-6,
-                                                                              1.0 / args.rate))
+            res = measured_loop(rcu, args.rate, args.duration, t0=first_slot(t_sync, args.phase_us * 1e-6, period))
         np.savez(args.samples, rss_t=res["rss_t"], rss=res["rss"], **res["samples"])
         out.update({k: res[k] for k in ("deadline_misses", "skipped", "ticks")})
         out["cycles"] = int(res["samples"]["cpu"].size)

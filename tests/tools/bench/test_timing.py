@@ -118,7 +118,8 @@ def test_cli_json_is_one_object_with_every_figure(tmp_path, capsys):
         for key in ("wakeup_lateness_us", "cycle_cpu_us", "cycle_wall_us"):
             assert set(c[key]) == {"p50", "p99", "p99.9", "max", "n"} and c[key]["n"] > 0, key
         assert c["ticks"] > 0 and c["error"] == "" and set(c["options"]) == {"sched_fifo", "cpu_affinity",
-                                                                           "mlockall", "timer_slack", "gc", "warm_up"}
+                                                                           "mlockall", "timer_slack", "cpu_latency",
+                                                                           "gc", "warm_up"}
         assert r["latency_sensor_to_brakecmd_us"]["all_sensors"]["n"] > 0
         assert {"Imu", "Sync", "BrakeCmd", "RcuStatus"} <= set(r["jitter"])
         assert r["frames"] > 0 and "_samples" not in r
@@ -166,3 +167,18 @@ def test_bad_arguments_are_clear():
         run(_args("--rate", "5000"))
     with pytest.raises(ValueError, match="duration"):
         run(_args("--duration", "0"))
+
+
+def test_plant_grid_is_marked_by_the_least_late_sync():
+    from tools.bench.timing_node import plant_grid
+
+    period = 0.01
+    # the grid is 5.000 + k * period; the first Sync came 2.2 ms late, others 0.1-3 ms late,
+    # one of them on time: the grid is found whatever the first one's lateness
+    late = [0.0022, 0.0004, 0.0030, 0.0, 0.0011, 0.0049]
+    arrivals = [5.0 + k * period + d for k, d in enumerate(late)]
+    t = plant_grid(arrivals, period)
+    assert ((t - 5.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
+    # lateness just under half a period still counts as lateness, not as an early Sync
+    t = plant_grid([1.0 + 0.0049, 1.01], period)
+    assert ((t - 1.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
