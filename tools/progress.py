@@ -48,6 +48,7 @@ class Progress:
         self._t0 = clock()
         self._last = -float("inf")
         self._drawn = False
+        self._shown = 0             # ``done`` of the last line written
 
     def __enter__(self) -> "Progress":
         return self
@@ -104,10 +105,15 @@ class Progress:
         else:
             self.stream.write(text + "\n")
         self.stream.flush()
+        self._shown = self.done
 
     def close(self) -> None:
+        """Ends the progress; the final count is shown when the last line was older (a
+        count-only progress, or work that ended between two intervals)."""
         if self.quiet:
             return
+        if self.done != self._shown:
+            self._emit(self.line())
         if self.tty and self._drawn:
             self.stream.write("\n")
             self.stream.flush()

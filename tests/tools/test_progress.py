@@ -49,3 +49,16 @@ def test_quiet_writes_nothing():
         bar.advance(3)
         bar.message("hello")
     assert out.getvalue() == ""
+
+
+def test_a_count_only_progress_ends_with_its_final_count():
+    """analyze of a large log: the frame count is unknown in advance; the last line the user
+    sees is the total, not the count at the last interval."""
+    for out in (io.StringIO(), _Tty()):
+        clk = _Clock()
+        with Progress("analyze big.log", total=None, unit="frames", stream=out, interval=5.0, clock=clk) as bar:
+            for _ in range(12):
+                clk.t += 0.1
+                bar.advance(100_000)
+        last = out.getvalue().replace("\r", "\n").strip().splitlines()[-1]
+        assert "1200000 frames" in last and out.getvalue().endswith("\n"), last

@@ -94,12 +94,18 @@ class IntervalTracker:
             d[n] = [-math.inf, math.inf]
         return d
 
-    def _merge(self, d: dict, vals: dict, s: int, e: int) -> None:
-        for n in self.names:
-            seg = vals[n][s:e]
-            if seg.size:
-                d[n][0] = max(d[n][0], float(seg.max()))
-                d[n][1] = min(d[n][1], float(seg.min()))
+    def _run_extremes(self, vals: dict, runs: list[tuple[int, int]], n: int) -> dict:
+        """Per tracked value, (max, min) over each run ``[s, e)`` of the samples: one
+        ``reduceat`` per value and extreme (a run ends before a sample where the condition
+        no longer holds, so the boundaries s0 < e0 < s1 < ... are increasing)."""
+        bounds = np.array([x for run in runs for x in run], np.intp)
+        if bounds[-1] == n:           # the last run reaches the end: reduceat's last segment does
+            bounds = bounds[:-1]
+        out = {}
+        for name in self.names:
+            v = vals[name]
+            out[name] = (np.maximum.reduceat(v, bounds)[::2], np.minimum.reduceat(v, bounds)[::2])
+        return out
 
     def _close(self, d: dict, t_end: int) -> None:
         d["end"] = t_end
@@ -115,21 +121,18 @@ class IntervalTracker:
         a = active.astype(np.int8)
         prev = 1 if self.open is not None else 0
         edges = np.diff(np.concatenate(([prev], a, [0])))
-        starts = np.flatnonzero(edges == 1)
-        ends = np.flatnonzero(edges == -1)
-        # runs: (start index or None for the continuation, end index exclusive)
-        runs = []
-        if prev:
-            runs.append((None, int(ends[0])))
-            ends = ends[1:]
-        runs.extend((int(s), int(e)) for s, e in zip(starts, ends))
-        for s, e in runs:
-            if s is None:
-                d = self.open
-                s = 0
-            else:
-                d = self._new(int(t[s]))
-            self._merge(d, vals, s, e)
+        starts = np.flatnonzero(edges == 1).tolist()
+        ends = np.flatnonzero(edges == -1).tolist()
+        # runs: (start index, end index exclusive); the first continues the open interval if prev
+        runs = ([(0, ends.pop(0))] if prev else []) + list(zip(starts, ends))
+        if not runs:
+            return
+        ext = self._run_extremes(vals, runs, n) if self.names else {}
+        for k, (s, e) in enumerate(runs):
+            d = self.open if (prev and k == 0) else self._new(int(t[s]))
+            for name, (mx, mn) in ext.items():
+                d[name][0] = max(d[name][0], float(mx[k]))
+                d[name][1] = min(d[name][1], float(mn[k]))
             if e < n:
                 self._close(d, int(t[e]))
                 self.open = None
