@@ -138,7 +138,8 @@ ROWS: list[tuple[str, int, str]] = [
     ("sweep --speeds nan --out {out}", 2, "speed"),
     ("sweep --maneuvers nope --out {out}", 2, "nope"),
     ("sweep --vehicles {binary} --amplitudes 3 --out {out}", 2, "binary"),
-    ("sweep --out {file}", 2, "afile"),
+    ("sweep --out {file}", 2, "--out"),
+    ("sweep --out {under}/s", 2, "--out"),
     # --- monitor
     ("monitor {missing} --snapshot", 2, "missing"),
     ("monitor {dir} --snapshot", 2, "adir"),

@@ -7,6 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
+from tools.cli_args import output_dir
 from tools.sweep.spec import KEYS, SpecError, SweepSpec, build_spec, load_spec
 
 EPILOG = """examples:
@@ -55,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="Dask scheduler ADDRESS (default: $DASK_SCHEDULER_ADDRESS, else an embedded LocalCluster)")
     e.add_argument("--workers", type=int, default=None, help="embedded cluster size (default: one per core)")
     e.add_argument("--out", type=Path, default=Path("out/sweep"), help="output directory (default out/sweep)")
-    e.add_argument("--resume", action="store_true", help="skip cases already in --out")
+    e.add_argument("--resume", action="store_true",
+                   help="skip cases already finished in --out (error rows are run again and replaced)")
     e.add_argument("--json", action="store_true", help="print the sweep.json object on stdout")
     e.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -73,6 +75,9 @@ def run(args: argparse.Namespace) -> int:
     spec = spec_from_args(args)             # SpecError (a ValueError): one line, exit 2, nothing written
     if args.workers is not None and args.workers < 1:
         raise SpecError(f"--workers {args.workers}: need at least 1")
+    output_dir(args.out, "--out")           # a file, a path under a file, unwritable: named as --out
+    if (args.out / "parts").exists() and not (args.out / "parts").is_dir():
+        raise SpecError(f"--out {args.out}: {args.out / 'parts'} is a file, not the results directory")
     store = ResultStore(args.out)
     if store.keys and not args.resume:
         raise SpecError(f"--out {args.out} already holds {len(store.keys)} results: "
@@ -85,8 +90,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"trike sweep: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"trike sweep: interrupted: {len(ResultStore(args.out).keys)} finished cases are in "
-              f"{store.parts}; run the same command with --resume to go on", file=sys.stderr)
+        done = ResultStore(args.out)
+        print(f"trike sweep: interrupted: {len(done.finished)} finished cases are in {store.parts}"
+              f"{_error_note(done)}; run the same command with --resume to go on", file=sys.stderr)
         return 130
     if args.json:
         json.dump(result, sys.stdout)
@@ -98,6 +104,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _terminated(signum, frame) -> None:
     raise KeyboardInterrupt
+
+
+def _error_note(store) -> str:
+    n = len(store.error_keys)
+    return f" (and {n} error rows, which --resume runs again)" if n else ""
 
 
 def _print_summary(res: dict) -> None:

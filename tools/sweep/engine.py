@@ -8,8 +8,9 @@ Dask future; bisection steps get a higher priority, so a search moves on as soon
 as its previous step is back, while independent searches run in parallel.
 
 Every row is written to the store the moment its future completes (before anything
-else is done with it). A case already stored - an earlier run with ``--resume``, or
-a duplicate probe - is never run again; its stored row is used instead.
+else is done with it). A case already finished - an ok row of an earlier run with
+``--resume``, or a duplicate probe - is never run again; its stored row is used instead.
+A stored error row is not a finished case: it is run again, and its new row replaces it.
 """
 from __future__ import annotations
 

@@ -1,7 +1,8 @@
 """The engine on a real (in-process) Dask cluster: rows equal `trike sim`'s, errors become
-rows, --resume runs nothing twice, boundary mode gives the table."""
+rows (and --resume runs them again), --resume runs no finished case twice, boundary mode gives the table."""
 from dataclasses import replace
 
+import pyarrow.parquet as pq
 import pytest
 from distributed import Client
 
@@ -46,10 +47,26 @@ def test_rows_match_trike_sim_and_a_raising_case_is_an_error_row(client, tmp_pat
         assert rows[("threshold", 3.5)][k] == v, k
     assert (tmp_path / "sweep.json").is_file() and (tmp_path / "heatmap_brake_work.png").is_file()
 
+    # an error row is not a finished case: --resume runs it again (with its off twin, the
+    # reference path; that row is already stored and is not written twice) and the new row
+    # replaces the error row: still one row per case
     monkeypatch.setattr(task, "_run_one", real)
+    assert ResultStore(tmp_path).error_keys == {rows[("threshold", 3.0)]["case_key"]}
     again = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
-    assert again["cases_run"] == 0 and again["cases_reused"] == 4      # error rows are results too
-    assert len(list((tmp_path / "parts").glob("*.parquet"))) == 4
+    assert again["cases_reused"] == 3 and again["cases_run"] == 2 and again["errors"] == []
+    assert again["complete"] and again["cases"] == 4
+    parts = sorted((tmp_path / "parts").glob("*.parquet"))
+    stored = ResultStore(tmp_path).read_rows()
+    assert len(parts) == 4 and len({r["case_key"] for r in stored}) == 4
+    assert all(r["status"] == "ok" for r in stored)
+    cfg3 = Case("dlc", 13.9, 3.0, "threshold", duration_s=2.5).sim_config()
+    sim3, _ = run_with_reference(cfg3)
+    fixed = {(r["law"], r["amplitude_deg"]): r for r in stored}[("threshold", 3.0)]
+    assert all(fixed[k] == v for k, v in sim3.metrics.items())
+    assert pq.read_table(tmp_path / "results.parquet").num_rows == 4
+    # and now everything is finished: a second resume runs nothing
+    third = run_session(spec, ResultStore(tmp_path), client=client, quiet=True)
+    assert third["cases_run"] == 0 and third["cases_reused"] == 4
 
 
 def test_boundary_mode_on_a_narrow_bracket(client, tmp_path, monkeypatch):

@@ -25,7 +25,8 @@ def test_append_is_per_case_keyed_and_never_duplicates(tmp_path):
     assert st.append(_row("a")) and st.append(_row("b", status="error"))
     assert not st.append(_row("a", amp=9.9))          # same key: not written again
     again = ResultStore(tmp_path)                     # what --resume sees
-    assert again.keys == {"a", "b"}
+    assert again.keys == {"a", "b"} and again.finished == {"a"} and again.error_keys == {"b"}
+    assert "a" in again and "b" not in again          # an error row is not a finished case
     rows = {r["case_key"]: r for r in again.read_rows()}
     assert rows["a"]["amplitude_deg"] == 3.0 and rows["b"]["error"] == "ValueError: boom"
     # the parts are one Parquet dataset with unified columns (error rows lack the metrics)
@@ -65,3 +66,27 @@ def test_ratios_are_against_off_at_the_same_site():
     assert r["lift_ratio"] == 1.5 and r["rollover_ratio"] is None
     table = envelope_table(b, [r], ["off", "paper"]).splitlines()
     assert table[2] == "| dlc | 8 | 4.00 | 5.00 | 6.00 (1.50×) | - |"
+
+
+def test_a_retried_error_row_is_replaced_never_duplicated(tmp_path):
+    st = ResultStore(tmp_path)
+    st.create()
+    st.append(_row("a", status="error"))
+    resumed = ResultStore(tmp_path)
+    assert resumed.append(_row("a", status="error", error="ValueError: again"))   # failed again: replaced
+    assert ResultStore(tmp_path).read_rows()[0]["error"] == "ValueError: again"
+    assert resumed.append(_row("a", lift=0.25))                                  # now it ran: replaced
+    assert not resumed.append(_row("a", lift=9.0))                               # finished: never again
+    final = ResultStore(tmp_path)
+    assert [p.name for p in final.parts.iterdir()] == ["a.parquet"]
+    (row,) = final.read_rows()
+    assert row["status"] == "ok" and row["wheel_lift_s"] == 0.25 and final.finished == {"a"}
+
+
+def test_an_unreadable_part_is_not_a_finished_case(tmp_path):
+    st = ResultStore(tmp_path)
+    st.create()
+    (st.parts / "x.parquet").write_bytes(b"not parquet at all")
+    again = ResultStore(tmp_path)
+    assert again.keys == {"x"} and "x" not in again                  # --resume runs it again
+    assert again.append(_row("x")) and ResultStore(tmp_path).finished == {"x"}
