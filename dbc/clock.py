@@ -81,7 +81,9 @@ class FixedRateScheduler:
     is late by a whole period or more, the missed deadlines are *skipped* and
     counted — never run as a catch-up burst — and the next tick is the first
     deadline still ahead. Wake-up lateness (actual - deadline) of every tick is kept
-    in ``lateness`` (bounded to the last ``keep`` ticks).
+    in ``lateness`` (bounded to the last ``keep`` ticks). The first tick is never a
+    miss: no cycle ran before it to overrun it (the time between construction and the
+    first ``wait_next``, or a ``t0`` already past, is the loop's start, not an overrun).
     """
 
     clock: Clock
@@ -109,14 +111,14 @@ class FixedRateScheduler:
         target = self.deadline(self._k)
         now = self.clock.now()
         if now > target:
-            # the previous cycle ran past this tick's start: a missed deadline
-            self.deadline_misses += 1
             behind = int((now - target) // self.period)
-            if behind:
+            if self.ticks:
+                # the previous cycle ran past this tick's start: a missed deadline
+                self.deadline_misses += 1
                 # late by whole periods: skip them instead of bursting through them
                 self.skipped += behind
-                self._k += behind
-                target = self.deadline(self._k)
+            self._k += behind
+            target = self.deadline(self._k)
         self.clock.sleep_until(target)
         woke = self.clock.now()
         self.lateness.append(woke - target)

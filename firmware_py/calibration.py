@@ -218,7 +218,8 @@ class ValidationParams:
 
 @dataclass(frozen=True)
 class SupervisorParams:
-    init_timeout: float = _p(0.01, 60, "s", "INIT -> FAILSAFE if the inputs are not all valid by then")
+    init_timeout: float = _p(0.01, 60, "s",
+                             "INIT -> FAILSAFE if the inputs are not all valid this long after the first input frame")
     recovery_time: float = _p(0, 60, "s", "run of valid cycles needed to leave FAILSAFE")
     degraded_pressure_scale: float = _p(0, 1, "-", "pressure limit factor in DEGRADED")
 

@@ -15,7 +15,9 @@ Per cycle (:meth:`InputValidator.evaluate`):
    ``timeout_cycles`` of its own cycle time. Ages are measured in the ``now`` of the
    cycle in which a frame was received, never in hardware timestamps, so a lock-step
    run is deterministic. (Lost when the age exceeds (timeout_cycles - 0.5) cycle
-   times: with 3, the cycle in which the third frame in a row is missing.)
+   times: with 3, the cycle in which the third frame in a row is missing.) Only a
+   message that has been valid can be lost; until then the RCU waits in INIT
+   (supervisor.py: ``init_timeout``, counted from the first input frame).
 4. stuck signals: a value bit-identical for ``stuck_time`` while a witness says it
    must have moved (yaw rate vs a_y and the kinematic v delta / l; a_y vs yaw rate;
    steering angle vs the sensor's own SteerRate; a non-zero wheel speed vs |a_x|).
@@ -223,6 +225,7 @@ class Health:
     reasons: list[str]
     inputs: Inputs                 # the validated values (use each only if its message is valid)
     new_timeouts: list[str] = field(default_factory=list)   # messages lost in this cycle
+    heard: bool = True             # a frame of any consumed message has arrived (the inputs' network is up)
 
     @property
     def inputs_valid(self) -> bool:
@@ -266,6 +269,7 @@ class InputValidator:
         self._ref: tuple[float, float] | None = None     # open-loop steering model state
         self.sync_counter: int | None = None
         self.sync_jumps = 0
+        self.heard = False     # any frame (good or bad) of a consumed message so far
 
     # --- per frame -------------------------------------------------------------------
     def start_cycle(self) -> None:
@@ -279,6 +283,7 @@ class InputValidator:
         status = res.status
         if mon is None:
             return status.value
+        self.heard = True
         if status is not _OK:
             if status in _E2E_ERRORS:
                 mon.e2e.on_frame(False, now)
@@ -345,7 +350,9 @@ class InputValidator:
         for name, mon in self.monitors.items():
             st = mon.e2e.check(now)
             was = mon.timed_out
-            timed_out = mon.timed_out = st is _TIMEOUT or (st is _NODATA and mon.ever_valid)
+            # only an input that has been valid can be lost: before that (start-up, E2E not yet
+            # VALID) a late frame means the sender is still starting, and INIT still waits
+            timed_out = mon.timed_out = mon.ever_valid and (st is _TIMEOUT or st is _NODATA)
             status_fault = mon.status_fault
             ok = st is _VALID and not status_fault
             if ok:
@@ -396,7 +403,8 @@ class InputValidator:
                 faults |= F_ACTUATOR
                 degraded = True
                 reasons.append("brake unit reports command timeout/rejection")
-        return Health(valid, faults, critical, degraded, all_seen, reasons, self._snapshot(), new_timeouts)
+        return Health(valid, faults, critical, degraded, all_seen, reasons, self._snapshot(), new_timeouts,
+                      self.heard)
 
     def _snapshot(self) -> Inputs:
         mons = self.monitors

@@ -530,7 +530,7 @@ class Rcu:
         reasons = c.reasons
         decision = self._sup.step(c.now, c.dt, critical=c.critical, all_seen=c.health.all_seen,
                                   degraded=c.degraded, use_measured=c.use_measured, speed_ok=c.speed_ok,
-                                  reason="; ".join(reasons) if reasons else "")
+                                  reason="; ".join(reasons) if reasons else "", heard=c.health.heard)
         if decision.control and c.sensors_ok and c.brakes_ok:
             request = self._law.step(self._law_input(c, decision.use_measured), c.dt)
             self._demand = self._alloc.step(request, c.dt, decision.pressure_scale)

@@ -6,6 +6,11 @@
                             │
                             └── recovery_time of valid cycles in a row ──▶ STANDBY/ACTIVE/DEGRADED
 
+- INIT: waiting for the inputs (no control, no fault). ``init_timeout`` counts from the
+  first cycle in which a frame of any input has arrived, not from power-up: peers that
+  boot later than the RCU (a bench plant still importing, an ECU with a longer start-up)
+  are not a fault, an input that stays missing or invalid once the others talk is.
+
 - STANDBY: inputs valid, speed below the minimum (model singular): no control.
 - ACTIVE: inputs valid, speed above the minimum (with hysteresis): the law runs.
 - DEGRADED: inputs valid but a warning-level check failed (yaw rate disagrees with the
@@ -127,9 +132,13 @@ class Supervisor:
         self.valid_time = 0.0
 
     def step(self, now: float, dt: float, *, critical: bool, all_seen: bool, degraded: bool,
-             use_measured: bool, speed_ok: bool, reason: str = "") -> Decision:
+             use_measured: bool, speed_ok: bool, reason: str = "", heard: bool = True) -> Decision:
+        """This cycle's mode. ``heard``: a frame of any input has arrived so far (until then
+        INIT waits, and the init_timeout has not started)."""
         sp = self.cal.supervisor
         if self.t_start is None:
+            if not heard:
+                return _WAITING
             self.t_start = now
         healthy = all_seen and not critical
         if self.mode is _INIT:
@@ -164,3 +173,4 @@ class Supervisor:
 # the members as module constants: an attribute lookup on an Enum class is slow
 _INIT, _STANDBY, _ACTIVE, _DEGRADED, _FAILSAFE = Mode.INIT, Mode.STANDBY, Mode.ACTIVE, Mode.DEGRADED, Mode.FAILSAFE
 _CONTROL_MODES = (Mode.ACTIVE, Mode.DEGRADED)
+_WAITING = Decision(Mode.INIT, False, False, 1.0)    # INIT before any input frame

@@ -74,6 +74,17 @@ class PlantNode:
         self._cmd_for_tick = False
         self.truth: Truth = self.plant.truth()
         self.frames_sent = 0
+        self._warm = False
+
+    def warm_up(self) -> None:
+        """Pay the compiled plant's first-call cost (numba loads each entry point on its
+        first call: ~30 ms) now, on a throwaway plant, so that the first tick of a
+        real-clock run is not late. Leaves this node untouched; idempotent."""
+        if self._warm:
+            return
+        from .maneuvers import make_maneuver
+        Plant(self.plant.config, make_maneuver("step-steer"), physics_dt=self.plant.dt, fast=self.plant.fast).step()
+        self._warm = True
 
     # --------------------------------------------------------------- properties
     @property
@@ -222,6 +233,18 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
         raise ValueError(f"clock must be 'real' or 'lockstep', got {clock!r}")
     node = PlantNode(bus, vehicle, maneuver, seed=seed, control_period=control_period,
                      physics_dt=physics_dt, duration=duration, key=key, trip=trip)
+    return run_node(node, clock, lockstep_timeout, stop, on_wait)
+
+
+def run_node(node: PlantNode, clock: str = "real", lockstep_timeout: float = LOCKSTEP_TIMEOUT_S,
+             stop: Callable[[], bool] | Any | None = None,
+             on_wait: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """:func:`run_plant` on a node built beforehand: its start-up (imports, the compiled
+    plant, the vehicle) is then paid before the run, not at the start of a real-clock run
+    where a controller on the same bus is already counting time."""
+    if clock not in ("real", "lockstep"):
+        raise ValueError(f"clock must be 'real' or 'lockstep', got {clock!r}")
+    control_period = node.control_period
 
     def stopped() -> bool:
         if stop is None:
@@ -231,6 +254,8 @@ def run_plant(bus: can.BusABC, vehicle: VehicleConfig | str | Path | None = None
         return bool(stop())
 
     waits: list[float] = []
+    if clock == "real":
+        node.warm_up()
     wall0 = time.monotonic()
     if clock == "real":
         overruns = _run_real_clock(node, control_period, stopped)

@@ -51,3 +51,28 @@ def test_wallclock_no_drift_and_stall_counted_as_skipped():
     # no burst: the tick after the stall is a whole number of periods later (one unless
     # the machine stalled us again), never the skipped deadlines run back to back
     assert nxt > t_after and round((nxt - t_after) / 0.002) >= 1
+
+
+def test_the_first_tick_is_never_a_missed_deadline():
+    """Every real-clock run used to start with one deadline miss (the microseconds between
+    building the scheduler and the first wait_next), which put the RCU in DEGRADED for the
+    first second of every fault-free `trike hil --clock real`."""
+    clk = SimClock()
+    s = FixedRateScheduler(clk, 0.01, t0=0.0)
+    clk.advance(1e-6)                          # set-up after construction
+    assert s.wait_next() == 0.0 and s.deadline_misses == 0 and s.skipped == 0
+    clk.advance(0.002)
+    assert s.wait_next() == 0.01 and s.deadline_misses == 0
+    # a loop that starts whole periods after t0 starts on the current period, with no miss
+    clk = SimClock()
+    late = FixedRateScheduler(clk, 0.01, t0=0.0)
+    clk.advance(0.0255)
+    assert late.wait_next() == 0.02 and late.deadline_misses == 0 and late.skipped == 0
+    assert late.wait_next() == 0.03
+    # from the second tick on, an overrun is a miss as before
+    clk.advance(0.025)                         # the cycle took 25 ms: the 40 ms deadline is skipped
+    assert late.wait_next() == 0.05
+    assert late.deadline_misses == 1 and late.skipped == 1
+    wall = FixedRateScheduler(WallClock(), 0.002)
+    wall.wait_next()
+    assert wall.deadline_misses == 0

@@ -14,7 +14,7 @@ from firmware_py.input_validation import REQUIRED, TIMEOUT_BIT, Fault
 from firmware_py.rcu import Rcu
 from firmware_py.state_estimator import FilterState
 from firmware_py.supervisor import Mode
-from fw_helpers import CONTRACT, Bench, pressure_for_yaw_rate, virtual_pair
+from fw_helpers import CONTRACT, Bench, pressure_for_yaw_rate, secoc_sync, virtual_pair
 
 N_VALID = 3
 
@@ -259,3 +259,78 @@ def test_frames_rejected_counts_consumed_frames_not_used_only():
         b.step(extra=[bad])
         assert b.rcu.frames_rejected == 1 == frames_rejected(b.rcu.summary()["counters"])
         assert b.rcu.summary()["frames_rejected"] == 1
+
+
+class _RealClockBench:
+    """An RCU on the real-clock path (``Rcu.cycle(now)`` at 100 Hz, times given, so the
+    test is deterministic) and a sensor node that may start late, skip ticks or omit
+    messages: a bench whose plant boots after the controller."""
+
+    def __init__(self):
+        from firmware_py.calibration import load_calibration
+        from dbc.secoc import CommandVerifier, resolve_key
+        self.rcu_bus, self.node = virtual_pair()
+        key = resolve_key(None)
+        self.unit = CommandVerifier(key, CONTRACT)
+        self.rcu = Rcu(self.rcu_bus, load_calibration(), law="threshold", rate_hz=100.0, contract=CONTRACT, key=key)
+        self.enc, self.k, self.t = FrameEncoder(CONTRACT), 0, 0.0
+
+    def cycle(self, publish: bool = True, omit: tuple[str, ...] = ()) -> None:
+        """One 10 ms cycle; with ``publish`` the node's frames of one plant tick come first."""
+        if publish:
+            if self.k % 10 == 0:
+                self.node.send(secoc_sync(self.unit, self.t))
+            for name, vals in Bench.frames(_FakeBench(self.rcu, self.k)):
+                if name not in omit:
+                    self.node.send(self.enc.encode(name, vals, timestamp=self.t))
+            self.node.send(self.enc.encode("Sync", {"SyncCounter": self.k, "SimTime": self.k * 0.01}))
+            self.k += 1
+        self.rcu.cycle(self.t)
+        self.t = round(self.t + 0.01, 9)
+
+    def close(self) -> None:
+        self.rcu_bus.shutdown()
+        self.node.shutdown()
+
+
+def test_real_clock_rcu_waits_in_init_for_a_plant_that_boots_late():
+    """`trike hil --clock real` starts the RCU before the plant (a process that still
+    imports, or a thread that still compiles): 3 s of silence, then a first plant tick
+    that is 40 ms late. The RCU waits in INIT - no init_timeout FAILSAFE, no timeout,
+    no fault, no rejected frame - and goes straight to ACTIVE."""
+    b = _RealClockBench()
+    try:
+        for _ in range(300):                       # 3 s > init_timeout (1 s) with nothing on the bus
+            b.cycle(publish=False)
+        assert b.rcu.mode is Mode.INIT and b.rcu.fault_bits == 0 and b.rcu.transitions == []
+        b.cycle()                                  # the plant's first tick ...
+        for _ in range(4):                         # ... and a slow second one (first-call costs)
+            b.cycle(publish=False)
+        for _ in range(20):
+            b.cycle()
+        assert b.rcu.mode is Mode.ACTIVE, b.rcu.transitions
+        assert [t[1:3] for t in b.rcu.transitions] == [("INIT", "ACTIVE")]
+        assert b.rcu.frames_rejected == 0 and b.rcu.fault_bits == 0
+        assert not any("timeout" in per for per in b.rcu.counters.values()), b.rcu.counters
+    finally:
+        b.close()
+
+
+def test_init_timeout_counts_from_the_first_input_frame():
+    """A sensor that never comes is still a fault: init_timeout after the others first talk
+    (not after power-up), INIT -> FAILSAFE. An input that was never valid is not 'lost'."""
+    from firmware_py.calibration import load_calibration
+    init_timeout = load_calibration().supervisor.init_timeout
+    b = _RealClockBench()
+    try:
+        for _ in range(200):
+            b.cycle(publish=False)
+        t_first = b.t
+        while b.rcu.mode is Mode.INIT and b.t < t_first + 2 * init_timeout:
+            b.cycle(omit=("Steering",))
+        ((t, old, new, reason),) = b.rcu.transitions
+        assert (old, new) == ("INIT", "FAILSAFE") and "init_timeout" in reason
+        assert t_first + init_timeout - 1e-9 <= t <= t_first + init_timeout + 0.01
+        assert not b.rcu.fault_bits & TIMEOUT_BIT["Steering"]
+    finally:
+        b.close()

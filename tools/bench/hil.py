@@ -192,7 +192,7 @@ def wait_rcu_answered_last_sync(recorder: Recorder, rcu_alive, end: float) -> No
 def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dict:
     """Plant and controller as threads of this process on the virtual bus."""
     from firmware_py.rcu import run_controller
-    from plant_sim.node import run_plant
+    from plant_sim.node import run_node
 
     from tools.bench.closed_loop import PLANT_CONSUMES, RCU_CONSUMES, load_contract
     contract = load_contract()
@@ -216,26 +216,38 @@ def run_threads(cfg: SimConfig, channel: str, clock: str, timeout: float) -> dic
             stop.set()
 
     ct = threading.Thread(target=controller, name="controller", daemon=True)
-    ct.start()
-    time.sleep(0.05)
     try:
-        from plant_sim.maneuvers import make_maneuver
-        from plant_sim.params import load_vehicle
-        vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
-        man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
-        out["plant"] = run_plant(plant_bus, vehicle, man, seed=cfg.seed, clock=clock, duration=man.duration,
-                                 control_period=1.0 / cfg.rate_hz, stop=stop, key=cfg.key, trip=cfg.trip)
+        # the plant's start-up (imports, compiled plant, vehicle) before the RCU's loop starts:
+        # in one process it would hold the GIL in the RCU's first real-clock cycles
+        node = _plant_node(plant_bus, cfg)
+        ct.start()
+        time.sleep(0.05)
+        out["plant"] = run_node(node, clock=clock, stop=stop)
         if clock == "lockstep" and not errors:
             wait_rcu_answered_last_sync(recorder, ct.is_alive, time.monotonic() + timeout)
     finally:
         stop.set()
-        ct.join(timeout=5)
+        if ct.ident is not None:
+            ct.join(timeout=5)
         out["frames"] = recorder.stop()
         for b in (recorder.bus, plant_bus, rcu_bus):
             b.shutdown()
     if errors:
         raise ChildFailed("; ".join(errors))
     return out
+
+
+def _plant_node(bus: can.BusABC, cfg: SimConfig):
+    """The plant node of ``cfg`` on ``bus``, built (and its plant compiled) but not run."""
+    from plant_sim.maneuvers import make_maneuver
+    from plant_sim.node import PlantNode
+    from plant_sim.params import load_vehicle
+    vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
+    man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
+    node = PlantNode(bus, vehicle, man, seed=cfg.seed, control_period=1.0 / cfg.rate_hz, duration=man.duration,
+                     key=cfg.key, trip=cfg.trip)
+    node.warm_up()
+    return node
 
 
 class ChildFailed(RuntimeError):
