@@ -1,6 +1,6 @@
 """Benchmark: one sweep serial in one process against the same sweep on a LocalCluster.
 
-    .venv/bin/python benchmarks/sweep.py [--workers 2] [--duration S] [--json]
+    .venv/bin/python benchmarks/sweep.py [--workers 2] [--duration S] [--blocks 2] [--json]
 
 Goal (issue 12): >= 200 cases; LocalCluster(2 workers) at least 1.7x faster than serial
 on this 2-core machine.
@@ -9,10 +9,13 @@ The run: dlc and fishhook at 7 speeds (8-20 m/s) x 5 amplitudes x laws off, pape
 threshold = 210 closed-loop runs of the manoeuvres' default durations (the envelope's
 kind of case), grouped as ``trike sweep`` groups them (the laws of one manoeuvre/speed/
 amplitude in one task: 70 tasks). ``serial`` runs the same tasks (``run_group``) one
-after the other in this process; ``cluster`` is ``run_session`` on an embedded
-LocalCluster, results written to a store as in a real sweep. The two alternate block by
-block (a block = one speed, 30 cases), the first side swapped each block, so a change in
-the machine's load during the run falls on both alike. Reported: wall time of
+after the other in this process; ``cluster`` is ``trike sweep``'s engine (``run_sweep``) on
+an embedded LocalCluster, every case written to a store as in a real sweep; the outputs
+(figures, sweep.json) are timed apart (``cluster_outputs_s``), since the serial side makes none. The two alternate block by
+block (``--blocks``, default 2: the speeds in two halves, ~105 cases each), the first side
+swapped each block (A B B A), so a change in the machine's load during the run falls on
+both alike. Each block ends with a barrier on the cluster side (its last tasks run on one
+worker while the other idles), so more, smaller blocks understate the cluster. Reported: wall time of
 each, the ratio with and without the cluster's start-up, the per-case cost (the
 workers' own clock around each run), and Dask's own per-task overhead measured with
 200 empty tasks on the same cluster, and the share of a core each side actually got
@@ -68,18 +71,35 @@ def run_serial(spec) -> tuple[float, list[dict]]:
     return time.perf_counter() - t0, rows
 
 
-def run_on_cluster(spec, client, out: Path) -> tuple[float, list[dict]]:
-    """The same sweep through ``trike sweep``'s engine and store; (wall s, rows)."""
-    from tools.sweep.session import run_session
+def run_on_cluster(spec, client, out: Path) -> tuple[float, list[dict], float]:
+    """The same sweep through ``trike sweep``'s engine and store; (wall s of the cases, rows,
+    wall s of the outputs). The outputs (figures, sweep.json) are timed apart: the serial side
+    makes none, and matplotlib's figures cost seconds per call whatever runs the cases."""
+    from tools.progress import Progress
+    from tools.sweep.case import project_version
+    from tools.sweep.engine import run_sweep
+    from tools.sweep.session import write_outputs
     from tools.sweep.store import ResultStore
+    store, version = ResultStore(out), project_version()
+    store.create()
     t0 = time.perf_counter()
-    run_session(spec, ResultStore(out), client=client, quiet=True)
-    return time.perf_counter() - t0, ResultStore(out).read_rows()
+    with Progress("sweep", total=None, quiet=True) as bar:
+        sw = run_sweep(spec, client, store, version, bar)
+    t1 = time.perf_counter()
+    write_outputs(spec, sw, version, "benchmark")
+    return t1 - t0, ResultStore(out).read_rows(), time.perf_counter() - t1
 
 
-def bench(spec, workers: int, own_sessions: bool = False) -> dict:
-    """Serial and cluster, block by block (one block per speed), alternating which goes first,
-    so a change of the machine's load during the benchmark falls on both alike."""
+def speed_blocks(speeds: tuple[float, ...], n: int) -> list[tuple[float, ...]]:
+    """``speeds`` in ``n`` consecutive blocks of (nearly) equal size."""
+    n = max(1, min(n, len(speeds)))
+    edges = [round(i * len(speeds) / n) for i in range(n + 1)]
+    return [tuple(speeds[a:b]) for a, b in zip(edges, edges[1:])]
+
+
+def bench(spec, workers: int, own_sessions: bool = False, n_blocks: int = 2) -> dict:
+    """Serial and cluster, block by block (speeds in ``n_blocks`` blocks), alternating which
+    goes first, so a change of the machine's load during the benchmark falls on both alike."""
     from dataclasses import replace
 
     from distributed import Client
@@ -89,6 +109,7 @@ def bench(spec, workers: int, own_sessions: bool = False) -> dict:
     t = {"serial": 0.0, "cluster": 0.0}
     rows = {"serial": [], "cluster": []}
     blocks = []
+    outputs_s = 0.0
     try:
         t0 = time.perf_counter()
         with local_cluster(workers) as cl, Client(cl) as client:
@@ -96,21 +117,26 @@ def bench(spec, workers: int, own_sessions: bool = False) -> dict:
             if own_sessions:
                 client.run(_own_session)
             startup = time.perf_counter() - t0
-            for i, v in enumerate(spec.speeds):
-                block = replace(spec, speeds=(v,))
+            for i, v in enumerate(speed_blocks(spec.speeds, n_blocks)):
+                block = replace(spec, speeds=v)
                 sides = ("serial", "cluster") if i % 2 == 0 else ("cluster", "serial")
                 took = {}
                 for side in sides:
-                    dt, r = run_serial(block) if side == "serial" else run_on_cluster(block, client, tmp / f"v{v}")
+                    if side == "serial":
+                        dt, r = run_serial(block)
+                    else:
+                        dt, r, t_out = run_on_cluster(block, client, tmp / f"b{i}")
+                        outputs_s += t_out
                     took[side] = dt
                     t[side] += dt
                     rows[side] += r
-                blocks.append({"speed_mps": v, "serial_s": round(took["serial"], 2),
+                blocks.append({"speeds_mps": list(v), "serial_s": round(took["serial"], 2),
                                "cluster_s": round(took["cluster"], 2), "loadavg_1min": os.getloadavg()[0]})
             overhead = task_overhead(client)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return {"t": t, "rows": rows, "blocks": blocks, "startup_s": startup, "task_overhead_s": overhead}
+    return {"t": t, "rows": rows, "blocks": blocks, "startup_s": startup, "task_overhead_s": overhead,
+            "outputs_s": outputs_s}
 
 
 def _autogroup() -> str:
@@ -132,6 +158,7 @@ def main() -> int:
     ap.add_argument("--own-sessions", action="store_true",
                     help="each worker in a session of its own, like a worker on its own machine "
                          "(with kernel autogroup, one session's processes share one CPU share)")
+    ap.add_argument("--blocks", type=int, default=2, help="alternation blocks (A B B A ...; default 2)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     from tools.sweep.engine import grid_cases, group_by_twin
@@ -141,17 +168,18 @@ def main() -> int:
     load0 = os.getloadavg()
     if a.own_sessions:
         _own_session()     # the serial side too: every side one autogroup share of its own
-    b = bench(spec, a.workers, a.own_sessions)
+    b = bench(spec, a.workers, a.own_sessions, a.blocks)
     ser_s, par_s = b["t"]["serial"], b["t"]["cluster"]
     ser_rows, par_rows = b["rows"]["serial"], b["rows"]["cluster"]
     per_case = sorted(r["cpu_s"] for r in ser_rows)
     cpu_serial = sum(r["cpu_s"] for r in ser_rows)
     cpu_cluster = sum(r["cpu_s"] for r in par_rows)
     out = {
-        "cases": n_cases, "tasks": n_tasks, "workers": a.workers, "cores": os.cpu_count(),
+        "cases": n_cases, "tasks": n_tasks, "workers": a.workers, "cores": os.cpu_count(), "blocks_n": a.blocks,
         "own_sessions": a.own_sessions, "autogroup": _autogroup(),
         "serial_s": round(ser_s, 2), "cluster_s": round(par_s, 2), "cluster_startup_s": round(b["startup_s"], 2),
         "ratio": round(ser_s / par_s, 3), "ratio_incl_startup": round(ser_s / (par_s + b["startup_s"]), 3),
+        "cluster_outputs_s": round(b["outputs_s"], 2),   # figures + sweep.json, not in either side's time
         "case_cpu_s": {"median": per_case[len(per_case) // 2], "min": per_case[0], "max": per_case[-1],
                        "mean": round(cpu_serial / len(per_case), 4)},
         # the share of a core each side got for its cases (1.0 on an idle machine); the ratio is
