@@ -261,7 +261,8 @@ _MUL_23_67 = _U(1 + (10_000 << 32))
 class _Rows:
     """Lines of one length as a ``[n, L]`` block; for evenly spaced lines also where they
     sit in the chunk's text (``text[first + k * stride]`` starts line k), so that 8 bytes
-    at a column can be read as one ``uint64`` per line without a copy."""
+    at a column can be read as one ``uint64`` per line without a copy (an operation on
+    that view is one pass over the text; a copy of it first costs more, measured)."""
 
     block: np.ndarray
     text: np.ndarray | None = None
@@ -403,6 +404,36 @@ def _channel_check(block: np.ndarray, lay: _Layout, ok: np.ndarray) -> np.ndarra
     return same
 
 
+def _fixed_match(rows: _Rows, lay: _Layout) -> np.ndarray | None:
+    """Lines whose fixed characters -- the layout's constant columns and the interface name --
+    are those of the first line, compared as a few uint64 words per line (``(word & mask) ==
+    first's``: one pass over the text per 8 columns instead of one per column); None when
+    the words cannot be read in place or the first line itself does not fit the layout
+    (its constants, a blank-free name). All True: the column checks are not needed."""
+    block = rows.block
+    c0, c1 = lay.chan
+    first = block[0]
+    L = block.shape[1]
+    if (rows.text is None or L < 8 or not (first[lay.const_cols] == lay.template[lay.const_cols]).all()
+            or not _NONSPACE[first[c0:c1]].all()):
+        return None
+    cols = sorted(set(lay.const_cols.tolist()) | set(range(c0, c1)))
+    match = np.ones(block.shape[0], bool)
+    i = 0
+    while i < len(cols):
+        c = min(cols[i], L - 8)         # the word stays inside the line
+        mask = 0
+        while i < len(cols) and cols[i] < c + 8:
+            mask |= 0xFF << (8 * (cols[i] - c))
+            i += 1
+        word = rows.word(c)
+        if word is None:
+            return None
+        m = _U(mask)
+        match &= (word & m) == (np.frombuffer(bytes(first[c:c + 8]), "<u8")[0] & m)
+    return match
+
+
 def _parse_group(rows: _Rows, lay: _Layout):
     """Validate and convert a [n, L] block of lines with layout ``lay``.
 
@@ -411,8 +442,11 @@ def _parse_group(rows: _Rows, lay: _Layout):
     block = rows.block
     n = block.shape[0]
     ok = np.ones(n, bool)
-    for c in lay.const_cols:
-        ok &= block[:, c] == lay.template[c]
+    match = _fixed_match(rows, lay)
+    fixed = match is not None and bool(match.all())    # every line's fixed characters are the first's
+    if not fixed:
+        for c in lay.const_cols:
+            ok &= block[:, c] == lay.template[c]
     ts = _timestamps(rows, lay, ok)
     if ts is None:
         return np.zeros(n, bool), None
@@ -439,7 +473,7 @@ def _parse_group(rows: _Rows, lay: _Layout):
         dcol = block[:, lay.direction]
         ok &= _DIR_OK[dcol]
         flags |= np.where((dcol | 0x20) == ord("t"), FLAG_TX, 0).astype(np.uint8)
-    same = _channel_check(block, lay, ok)
+    same = np.ones(n, bool) if fixed else _channel_check(block, lay, ok)
     if not ok.all():
         if not ok.any():
             return ok, None
