@@ -84,7 +84,7 @@ class _Cycle:
     the verdict (fault bits, critical/degraded, reasons) that each step may add to."""
 
     __slots__ = ("now", "dt", "health", "speed", "speed_ok", "sensors_ok", "brakes_ok", "brake_moment", "dm",
-                 "faults", "critical", "degraded", "use_measured", "reasons", "values")
+                 "faults", "critical", "degraded", "use_measured", "reasons", "values", "ri_measured", "slips")
 
     def __init__(self, now: float, dt: float, health: Health) -> None:
         self.now, self.dt, self.health = now, dt, health
@@ -419,6 +419,10 @@ class Rcu:
         c.brake_moment = self._alloc.tyre_limited_moment(p_l, p_r, self._ri.from_accel(inp.accel_lat),
                                                          self._rear_load, self._tyre_friction)
         c.dm = self._model.zoh(v, dt) if (sensors_ok and speed_ok and dt > 0) else None
+        # eq. (26) from the measured accelerations and the rear wheel slips, once: for the
+        # redundancy check, the estimate and the law
+        c.ri_measured = self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0)
+        c.slips = rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right)
         p_max = p_l if p_l >= p_r else p_r   # max(p_l, p_r)
         self._check_plausibility(c, p_max)
         self._check_values(c, p_max)
@@ -464,14 +468,14 @@ class Rcu:
         # tyre-limited): that tyre is past its peak
         front = inp.wheel_front
         spin = abs(0.5 * (inp.wheel_rear_left + inp.wheel_rear_right) - front) / (front if front > 1.0 else 1.0)
-        slip = max(*rear_wheel_slips(front, inp.wheel_rear_left, inp.wheel_rear_right), spin)
+        slip = max(*c.slips, spin)
         unlimited = self._alloc.yaw_moment_of(inp.pressure_left, inp.pressure_right)
         if c.brakes_ok and abs(unlimited) > abs(c.brake_moment) + 1.0:
             slip = 1.0
         vf = c.values = self._redundancy.update(
             c.now, c.dt, c.sensors_ok and c.speed_ok, inp.imu_fresh, inp.steer_fresh, inp.yaw_rate, inp.accel_lat,
             inp.steer_angle, inp.wheel_rear_left, inp.wheel_rear_right, c.speed, pressure_max_bar, c.brake_moment,
-            self._ri.from_accel(inp.accel_lat, inp.accel_long if self._ri_ax else 0.0), slip)
+            c.ri_measured, slip)
         if not (vf.gyro or vf.accel_lat or vf.steer or vf.imu_inconsistent):
             return
         c.faults |= F_YAW
@@ -507,7 +511,7 @@ class Rcu:
             return
         ri = self._ri
         ax = inp.accel_long if self._ri_ax else 0.0
-        ri_meas = ri.from_accel(inp.accel_lat, ax)
+        ri_meas = c.ri_measured
         if state is _RUNNING:
             ri_mod = ri.from_accel(self._model.lateral_accel(est.beta, est.yaw_rate, inp.steer_angle, c.speed), ax)
         else:
@@ -544,7 +548,7 @@ class Rcu:
         """The law's view: the estimate, or the measurements when the supervisor says
         the estimate is suspect; the rear wheel slips for its slip limiter."""
         inp, e = c.health.inputs, self._estimate
-        slip_l, slip_r = rear_wheel_slips(inp.wheel_front, inp.wheel_rear_left, inp.wheel_rear_right)
+        slip_l, slip_r = c.slips
         meas = (inp.steer_angle, inp.steer_rate, inp.accel_lat, inp.accel_long, inp.pressure_left,
                 inp.pressure_right)
         if use_measured:
