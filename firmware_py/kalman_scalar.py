@@ -1,8 +1,9 @@
 """filterpy's ``KalmanFilter.predict`` and ``update`` for the RCU's filter (2 states,
 2 inputs, 2 measurements) as straight-line code on Python floats, generated from filterpy.
 
-Why: filterpy builds some 40 small numpy arrays per predict + update (about 50 us a
-cycle here); the same arithmetic on floats costs a few microseconds.
+Why: filterpy builds some 40 small numpy arrays per predict + update (18-29 us alone, 35 us
+in the RCU cycle on this machine); the same arithmetic on floats costs 3 us alone, 7 in the cycle
+(benchmarks/controller_step.py).
 
 How (the codec's precedent: a generated fast path, checked against its reference before
 use): :func:`_trace` runs filterpy's own ``predict`` and ``update`` on a ``KalmanFilter``
@@ -14,8 +15,9 @@ generated code would change with it. The inverse of S is the estimator's closed 
 :func:`inverse2` -- the function its filterpy instance is given as ``kf.inv`` -- called
 from the generated code, so both paths share it and its singularity guard.
 
-Check (:func:`self_check`, once per process before first use, and in the tests): on
-steps of the calibrated model the generated functions must give
+Check (:func:`self_check`, once per process before first use, about 28 ms, and in the tests):
+the generated code does not depend on the calibration (the matrices are its arguments); on
+steps of the first calibrated model it is built for, it must give
 
 - bit for bit what filterpy's ``predict``/``update`` give on ``object`` arrays of floats
   (the same operations in the same order: the trace is exact), and
