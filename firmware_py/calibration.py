@@ -48,6 +48,13 @@ class CalibratedVehicle:
     C_alpha_f: float = _p(1e3, 1e6, "N/rad", "front cornering stiffness C_alpha_f")
     C_alpha_r: float = _p(1e3, 1e6, "N/rad", "rear cornering stiffness C_alpha_r (both rear tyres)")
     g: float = _p(9.7, 9.9, "m/s^2", "gravitational acceleration g")
+    # not in the paper (its 2-DOF model has no roll): the body's roll on its tyres and the
+    # pitch compliance of the load transfer, which the predictive law's RI prediction uses
+    I_xx: float = _p(1, 5000, "kg m^2", "roll moment of inertia about the CoG", lo_open=True)
+    roll_stiffness: float = _p(1e3, 1e7, "N m/rad", "roll stiffness of the body on its rear tyres")
+    roll_damping: float = _p(0, 1e5, "N m s/rad", "roll damping of the body on its rear tyres")
+    pitch_freq: float = _p(0.2, 20, "Hz", "frequency of the longitudinal load-transfer (pitch) mode")
+    pitch_damping: float = _p(0.01, 2, "-", "damping ratio of the pitch mode")
 
     @property
     def l(self) -> float:
@@ -128,22 +135,25 @@ class ThresholdLaw:
 
 @dataclass(frozen=True)
 class PredictiveLaw:
-    """Our law (docs/control.md): predict a_y from the steering (bicycle steady state and
-    its first-order transient), act before the lift with a slip-limited outer-wheel pulse,
-    and in a held turn spend only the deceleration the RI margin allows (eq. 20)."""
+    """Our law (docs/control.md): predict the rollover index with the body's roll and pitch
+    modes (ri_prediction.py), and brake the outer rear wheel only with a pulse that the
+    prediction shows lowers the coming peak."""
 
-    lead_time: float = _p(0.05, 2, "s", "horizon of the a_y prediction: a pulse fires when the lift is predicted within it", lo_open=True)
-    ri_act: float = _p(0.3, 1.5, "-", "predicted |RI| at lead_time that fires a pulse")
-    ri_rearm: float = _p(0.0, 1.5, "-", "predicted and current |RI| below which a wheel may fire again")
-    ri_release: float = _p(0.05, 1.5, "-", "current |RI| that ends a pulse: beyond it the deceleration costs more margin than it buys")
-    ri_target: float = _p(0.0, 1.5, "-", "predicted |RI| a pulse aims at: its pressure is pulse_gain_bar times the excess")
-    pulse_gain_bar: float = _p(0, 1e4, "bar", "pulse pressure per unit of predicted |RI| above ri_target")
-    pulse_pressure_bar: float = _p(0, 200, "bar", "largest pulse pressure (before the tyre and slip limits)")
-    pulse_time_max: float = _p(0.01, 5, "s", "longest pulse")
-    hold_ri_on: float = _p(0.05, 1.5, "-", "current |RI| above which a held turn is braked within the margin (hold mode)")
-    hold_ri_limit: float = _p(0.05, 1.5, "-", "|RI| the hold mode's deceleration may raise the index to (eq. 20 with a_x)")
-    hold_pressure_max_bar: float = _p(0, 200, "bar", "cap of the hold mode's outer-wheel pressure")
-    tyre_friction: float = _p(0.05, 2, "-", "friction the wheel-load pressure cap assumes: P_i <= mu F_zi / brake_gain")
+    horizon: float = _p(0.1, 3, "s", "how far ahead the index is predicted")
+    prediction_step: float = _p(0.002, 0.1, "s", "integration step of the prediction", lo_open=True)
+    steer_rate_time: float = _p(0.01, 2, "s", "time over which the measured steering rate is extrapolated (fading)",
+                                lo_open=True)
+    brake_lag: float = _p(0.005, 1, "s", "the brakes' dead time and lag as one first-order lag", lo_open=True)
+    ri_screen: float = _p(0.0, 1.5, "-", "below this |RI| now and in the steering's steady state nothing is predicted")
+    pressure_on_bar: float = _p(0, 20, "bar", "a measured rear pressure above this counts as braking (the prediction then runs)")
+    ri_act: float = _p(0.3, 1.5, "-", "predicted peak |RI| without braking from which a pulse is considered")
+    min_gain: float = _p(0.0, 1.0, "-", "a pulse must lower the predicted peak |RI| by at least this")
+    pulse_pressure_bar: float = _p(0, 200, "bar", "largest pulse pressure considered (before the tyre and slip limits)")
+    pulse_levels: int = _p(1, 20, "-", "pulse pressures considered: pulse_pressure_bar k / pulse_levels, k = 1..", kind=int)
+    pulse_time_max: float = _p(0.01, 3, "s", "longest pulse considered")
+    pulse_durations: int = _p(1, 20, "-", "pulse durations considered: pulse_time_max k / pulse_durations", kind=int)
+    brake_cost: float = _p(0, 10, "1/(bar s)", "predicted |RI| a pulse's bar s are worth (prefers the gentler pulse)")
+    tyre_friction: float = _p(0.05, 2, "-", "friction the prediction and the wheel-load cap assume: P_i <= mu F_zi / brake_gain")
     slip_max: float = _p(0.01, 1, "-", "kinematically corrected wheel slip above which the wheel's pressure is cut")
     slip_release_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter cuts a slipping wheel's pressure")
     slip_recover_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter gives pressure back")
@@ -268,10 +278,12 @@ def _check_all(cal: Calibration, src: str) -> None:
         raise CalibrationError(f"{src}: control.threshold.pressure_max_bar = {th.pressure_max_bar:g} exceeds "
                                f"actuator.pressure_max_bar = {cal.actuator.pressure_max_bar:g}")
     pr = cal.control.predictive
-    for key, lo_key in (("ri_release", "ri_rearm"), ("ri_act", "ri_rearm"), ("ri_act", "ri_target")):
-        if not getattr(pr, lo_key) < getattr(pr, key):
-            raise CalibrationError(f"{src}: control.predictive.{lo_key} = {getattr(pr, lo_key):g} must be below "
-                                   f"control.predictive.{key} = {getattr(pr, key):g} (hysteresis)")
+    if not pr.ri_screen < pr.ri_act:
+        raise CalibrationError(f"{src}: control.predictive.ri_screen = {pr.ri_screen:g} must be below "
+                               f"control.predictive.ri_act = {pr.ri_act:g}")
+    if not pr.prediction_step < pr.horizon:
+        raise CalibrationError(f"{src}: control.predictive.prediction_step = {pr.prediction_step:g} must be below "
+                               f"control.predictive.horizon = {pr.horizon:g}")
     if cal.validation.steer_angle_max > 1.0:  # BrakeCmd/Steering DBC range
         raise CalibrationError(f"{src}: validation.steer_angle_max beyond the DBC range of SteerAngle")
 

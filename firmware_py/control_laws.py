@@ -11,13 +11,12 @@
   it yaws the vehicle out of the turn and slows it, lowering a_y. Optionally, if
   |RI| stays above ri_on for ``speed_reduction_delay``, both rear wheels get a
   symmetric pressure until release.
-- ``predictive`` (ours, derived in docs/control.md): predicts the a_y the current
-  steering will produce (bicycle steady state and its first-order transient at the
-  current speed), hence the RI ``lead_time`` ahead; fires a slip-limited pulse on the
-  OUTER rear wheel before the lift, while the index is still low (a delta trike's
-  deceleration lowers the lift threshold, eq. 20, so braking must end before the peak);
-  in a held turn it brakes the outer wheel only within the deceleration the RI margin
-  allows. Nothing on a straight road or in a gentle manoeuvre.
+- ``predictive`` (ours, derived in docs/control.md): predicts the rollover index a
+  horizon ahead from the steering (bicycle model), the body's roll on its tyres and the
+  pitch load transfer (:mod:`.ri_prediction`), and commands a slip-limited pulse on the
+  OUTER rear wheel only when the same prediction shows it lowers the coming peak (a
+  delta trike's deceleration lowers the lift threshold, eq. 20, and a pulse excites the
+  roll mode). Nothing on a straight road or in a gentle manoeuvre.
 - ``off``: never brakes (open loop, for comparison).
 
 The registry :data:`LAWS` is the one list of law names and their DBC codes
@@ -33,6 +32,7 @@ from typing import Callable, NamedTuple, Protocol
 
 from .brake_allocation import NO_BRAKING, BrakeRequest
 from .calibration import Calibration
+from .ri_prediction import NO_PLAN, Plan, RiPredictor
 
 
 class LawInput(NamedTuple):
@@ -217,189 +217,93 @@ class ThresholdLaw(_Registered):
 
 
 
-class AyPredictor:
-    """a_y a time T ahead from the steering now, the bicycle model at the current speed.
-
-    The model's a_y/delta transfer function G(s) = N(s)/Delta(s) (eqs. 28, 30) is
-    replaced by its steady-state gain and its mean delay, i.e. a first-order lag::
-
-        G0  = N(0)/Delta(0)                                   (m/s^2 per rad)
-        tau = Delta'(0)/Delta(0) - N'(0)/N(0)                 (s)
-
-    With the steering extrapolated, u(t) = G0 (delta + delta_dot t), the lag
-    tau y' = u - y from the measured a_y = y0 gives in closed form::
-
-        y(T) = u0 + u_dot (T - tau) + (y0 - u0 + u_dot tau) exp(-T/tau)
-    """
-
-    def __init__(self, cal: Calibration) -> None:
-        from .bicycle_model import BicycleModel   # numpy: imported when the law is built
-
-        self.model = BicycleModel(cal.vehicle)
-
-    def gain_and_lag(self, v: float) -> tuple[float, float]:
-        """(G0 in m/s^2 per rad, tau in s) at speed v (m/s)."""
-        a11, a12, a21, a22 = self.model.a_entries(v)
-        c = self.model.continuous(v)
-        c1, c2 = float(c.C[0]), float(c.C[1])
-        h1, h2, d = float(c.H[0]), float(c.H[1]), float(c.D)
-        tr, det = a11 + a22, a11 * a22 - a12 * a21
-        n1 = h1 * c1 + h2 * c2 - d * tr
-        n0 = -h1 * a22 * c1 + h1 * a12 * c2 + h2 * a21 * c1 - h2 * a11 * c2 + d * det
-        return n0 / det, max(-tr / det - n1 / n0, 1e-3)
-
-    def moment_gain(self, v: float) -> float:
-        """Steady-state a_y per yaw moment (m/s^2 per N m) at speed v: H x_M + 0, with
-        A x_M + B = 0 (eqs. 28, 30); negative: a moment out of the turn lowers a_y."""
-        a11, a12, a21, a22 = self.model.a_entries(v)
-        c = self.model.continuous(v)
-        det = a11 * a22 - a12 * a21
-        bj = float(c.B[1])
-        x1, x2 = a12 * bj / det, -a11 * bj / det      # -A^-1 [0, bj]
-        return float(c.H[0]) * x1 + float(c.H[1]) * x2
-
-    def predict(self, v: float, delta: float, delta_rate: float, a_y: float, horizon: float) -> float:
-        """a_y (m/s^2) ``horizon`` s ahead (class docstring)."""
-        g0, tau = self.gain_and_lag(v)
-        u0, du = g0 * delta, g0 * delta_rate
-        return u0 + du * (horizon - tau) + (a_y - u0 + du * tau) * math.exp(-horizon / tau)
-
-
 class PredictiveLaw(_Registered):
-    """Predict the RI, act before the lift on the outer rear wheel (docs/control.md).
+    """Predict the index with the body's roll and pitch modes; brake the outer rear wheel
+    only with a pulse the prediction shows lowers the coming peak (docs/control.md).
 
-    Each cycle, with RI(a_y, a_x) of eq. (26) with eq. (20)'s a_x term:
-
-    - ``RI_p = RI(a_y(t + lead_time), a_x')`` from :class:`AyPredictor`, with ``a_x'``
-      the measured a_x less the deceleration of the law's own brakes
-      (``brake_gain (P_l + P_r) / m``): a pulse ends before the turn's peak, and
-      counting its deceleration would make the law feed on itself;
-    - **pulse**: if ``|RI_p| >= ri_act`` while ``|RI| < ri_release``, the outer wheel of
-      the predicted turn (``RI_p < 0``: load on the right, brake right) gets
-      ``min(pulse_pressure_bar, pulse_gain_bar (max |RI_p| - ri_target))`` (the largest
-      prediction since the pulse began), times ``min(1, rho(v))``, until the index of the measured a_y or of the
-      steady state of the steering now (``G0 delta``) reaches ``ri_release``, or after
-      ``pulse_time_max``. Early in
-      the turn the rear is still evenly loaded, so the deceleration costs little lift
-      margin, while the yaw moment out of the turn and the speed taken off lower the peak
-      a_y. A wheel fires once per risk episode and re-arms when ``|RI_p|`` and ``|RI|``
-      fall below ``ri_rearm``.
-      ``rho(v) = accel_gain |da_y/dM_z| b m g l_f / h`` compares, per newton on the outer
-      wheel at |RI| = 1, the margin its yaw moment buys with the margin its deceleration
-      costs (eq. 20): 0.34 at 8 m/s, 1.0 at 13.9 m/s, 2.0 at 20 m/s for Table I. At low
-      speed a pulse still on at the peak does harm, so it is weaker.
-    - **hold**: in a turn above ``hold_ri_on`` the outer wheel is braked with the force the
-      RI margin allows: ``RI = S / (1 + h a_x/(g l_f))`` must stay below
-      ``hold_ri_limit``, so ``|a_x| <= (g l_f/h)(1 - |S|/hold_ri_limit)``, ``F = m |a_x|``.
-    - every wheel: ``P_i <= mu F_zi / brake_gain`` with ``F_zi`` from RI (eq. 19), and a
-      :class:`WheelSlipLimiter` on the slip corrected for the path of each rear wheel
-      (``slip_l - r b_l / v``, ``slip_r + r b_r / v``).
+    Each cycle :class:`~firmware_py.ri_prediction.LoadTransfer` follows the roll moment and
+    the load transfer on the measured a_y, a_x. While the index now or the steady state of
+    the (extrapolated) steering is above ``ri_screen``, or a brake is on, the predictor gives
+    the peak |RI| over ``horizon`` with the brakes released now. Below ``ri_act`` the law
+    releases. Above it, it predicts the peak for every pulse of the plan set -- the outer
+    wheel of the predicted peak (RI < 0: load on the right, brake right), pressures
+    ``pulse_pressure_bar k / pulse_levels``, durations ``pulse_time_max k / pulse_durations``
+    -- and commands the best (peak + ``brake_cost`` bar s) for this cycle if it lowers the
+    predicted peak by at least ``min_gain``; the next cycle plans again (receding horizon).
+    A pulse therefore never brakes where the model says its deceleration (eq. 20, through
+    the pitch mode), its excitation of the roll mode or the lateral force the braked tyre
+    loses would cost more than its yaw moment buys. Every wheel: ``P_i <= mu F_zi / gain``
+    (eq. 19) and a :class:`WheelSlipLimiter` on the slip corrected for each rear wheel's
+    path (``slip_l - r b_l / v``, ``slip_r + r b_r / v``). Never the inner wheel, never both.
     """
 
     name = "predictive"
 
     def __init__(self, cal: Calibration) -> None:
-        from .rollover_index import RolloverIndex
-
         self.p = cal.control.predictive
         v = cal.vehicle
-        self.b_l, self.b_r, self.m = v.b_l, v.b_r, v.m
+        self.b_l, self.b_r = v.b_l, v.b_r
         self.gain = cal.actuator.brake_gain
-        self.rear_load = v.m * v.g * v.l_f / (v.l_f + v.l_r)   # N, eq. (21)
-        self.ax_per_margin = v.g * v.l_f / v.h                   # m/s^2, eq. (20)
         self.use_ax = cal.control.ri_with_accel_long
-        self.index = RolloverIndex.from_vehicle(v)
-        self.predictor = AyPredictor(cal)
+        self.predictor = RiPredictor(cal)
         self.p_max = cal.actuator.pressure_max_bar
-        # rho(v) = lift margin the outer wheel's yaw moment buys / margin its deceleration
-        # costs, per newton at |RI| = 1: accel_gain |da_y/dM_z| b / (h / (m g l_f))
-        self._rho_k = self.index.accel_gain * min(v.b_l, v.b_r) * v.m * v.g * v.l_f / v.h
+        p = self.p
+        self.plans = [(k * p.pulse_pressure_bar / p.pulse_levels, j * p.pulse_time_max / p.pulse_durations)
+                      for k in range(1, p.pulse_levels + 1) for j in range(1, p.pulse_durations + 1)]
         self.reset()
-
-    def benefit_ratio(self, v: float) -> float:
-        """rho(v) (module docs): below 1 a brake force on at the turn's peak costs more
-        lift margin than its yaw moment buys; the pulse pressure is scaled by min(1, rho)."""
-        return self._rho_k * abs(self.predictor.moment_gain(v))
 
     def reset(self) -> None:
         self.slip = WheelSlipLimiter(self.p.slip_max, self.p.slip_release_bar_per_s,
                                      self.p.slip_recover_bar_per_s, self.p_max)
-        self.armed = [True, True]    # left, right
-        self.pulse_side = 0          # +1 left wheel, -1 right wheel, 0 none
-        self.pulse_time = 0.0
-        self.pulse_ri = 0.0          # largest |RI_p| of the pulse so far
-        self.ri_predicted = 0.0
+        self.predictor.load.reset()
+        self.ri_predicted = 0.0      # predicted peak without braking (last cycle it was computed)
+        self.plan = NO_PLAN
 
-    def _tyre_caps(self, ri: float) -> tuple[float, float]:
-        """mu F_zi / brake_gain (bar), F_zl,r = rear_load (1 +- RI)/2 (eq. 19)."""
-        r = min(max(ri, -1.0), 1.0)
-        k = self.p.tyre_friction * self.rear_load * 0.5 / self.gain
-        return k * (1.0 + r), k * (1.0 - r)
-
-    def _pulse(self, ri: float, ri_p: float, dt: float, rho: float) -> int:
-        """Side of the pulse (+1 left, -1 right, 0 none) after this cycle's decision.
-        Where rho > 1 the pulse's yaw moment outweighs its deceleration even at the peak,
-        so the release index is raised by that factor."""
-        p = self.p
-        release = p.ri_release * (rho if rho > 1.0 else 1.0)
-        if self.pulse_side:
-            self.pulse_time += dt
-            if abs(ri) >= release or self.pulse_time >= p.pulse_time_max:
-                self.pulse_side = 0
-        for i in (0, 1):
-            if not self.armed[i] and abs(ri_p) < p.ri_rearm and abs(ri) < p.ri_rearm:
-                self.armed[i] = True
-        if not self.pulse_side and abs(ri_p) >= p.ri_act and abs(ri) < release:
-            side = -1 if ri_p < 0 else 1      # RI_p < 0: load on the right: brake right
-            i = 0 if side > 0 else 1
-            if self.armed[i]:
-                self.armed[i] = False
-                self.pulse_side, self.pulse_time, self.pulse_ri = side, 0.0, 0.0
-        return self.pulse_side
-
-    def _hold_pressure(self, ri: float, a_x: float) -> float:
-        """Outer-wheel pressure (bar) the RI margin allows in a held turn."""
-        p = self.p
-        if abs(ri) < p.hold_ri_on or p.hold_pressure_max_bar <= 0:
-            return 0.0
-        f_now = 1.0 + a_x / self.ax_per_margin if self.use_ax else 1.0
-        s = abs(ri) * max(f_now, 0.1)      # |RI| the same a_y gives at a_x = 0
-        ax_budget = self.ax_per_margin * max(0.0, 1.0 - s / p.hold_ri_limit)
-        return min(self.m * ax_budget / self.gain, p.hold_pressure_max_bar)
+    def _choose(self, inp: LawInput, ri_now: float) -> Plan:
+        """The plan to command this cycle (class docstring)."""
+        p, pred = self.p, self.predictor
+        v = inp.speed
+        a_x = inp.accel_long if self.use_ax else 0.0
+        steer_final = inp.steer_angle + inp.steer_rate * p.steer_rate_time
+        ri_ss = pred.index.from_accel(pred.steady_gain(v) * steer_final)
+        braking = max(inp.pressure_left, inp.pressure_right) > p.pressure_on_bar or self.plan.side != 0
+        if not braking and max(abs(ri_now), abs(ri_ss)) < p.ri_screen:
+            self.ri_predicted = ri_now
+            return NO_PLAN
+        args = (v, inp.steer_angle, inp.steer_rate, inp.yaw_rate, inp.accel_lat, a_x,
+                (inp.pressure_left, inp.pressure_right))
+        base = pred.predict(*args).peak_ri
+        self.ri_predicted = base
+        if abs(base) < p.ri_act:
+            return NO_PLAN
+        side = -1 if base < 0 else 1          # RI < 0: load on the right: brake the right wheel
+        best, best_cost, best_peak = NO_PLAN, abs(base), abs(base)
+        for level, dur in self.plans:
+            plan = Plan(side, level, dur)
+            peak = abs(pred.predict(*args, plan=plan).peak_ri)
+            c = peak + p.brake_cost * level * dur
+            if c < best_cost:
+                best, best_cost, best_peak = plan, c, peak
+        return best if abs(base) - best_peak >= p.min_gain else NO_PLAN
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
-        if not (math.isfinite(inp.ri) and inp.speed > 0):
-            self.reset()
+        if not (inp.speed > 0 and all(map(math.isfinite, inp))):
+            self.reset()         # a signal with a value fault is nan: never brake on it
             return NO_BRAKING
-        p = self.p
         v, r = inp.speed, inp.yaw_rate
-        a_x = inp.accel_long if self.use_ax else 0.0
-        ay_p = self.predictor.predict(v, inp.steer_angle, inp.steer_rate, inp.accel_lat, p.lead_time)
-        # the prediction is for after the pulse: without the deceleration of our own brakes
-        own = self.gain * (max(inp.pressure_left, 0.0) + max(inp.pressure_right, 0.0)) / self.m
-        ax_p = min(a_x + own, max(a_x, 0.0))
-        ri_p = self.ri_predicted = self.index.from_accel(ay_p, ax_p)
+        pred = self.predictor
+        pred.load.observe(inp.accel_lat, inp.accel_long, dt)
         caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt,
                                 (inp.pressure_left, inp.pressure_right))
-        # the pulse ends once the measured a_y's index, or the steady state of the steering
-        # already applied, reaches ri_release: a step steer reaches its peak within the
-        # brakes' release time, and a pulse still on at the peak lowers the lift threshold
-        ri_now = self.index.from_accel(inp.accel_lat, a_x)
-        ri_ss = self.index.from_accel(self.predictor.gain_and_lag(v)[0] * inp.steer_angle)
-        rho = self.benefit_ratio(v)
-        side = self._pulse(ri_now if abs(ri_now) >= abs(ri_ss) else ri_ss, ri_p, dt, rho)
-        if side:    # pressure in proportion to the pulse's largest predicted excess over the target
-            self.pulse_ri = max(self.pulse_ri, abs(ri_p))
-            pressure = min(p.pulse_pressure_bar, p.pulse_gain_bar * max(self.pulse_ri - p.ri_target, 0.0))
-            pressure *= min(1.0, rho)
-        else:
-            pressure = self._hold_pressure(inp.ri, a_x)
-            side = (-1 if inp.ri < 0 else 1) if pressure > 0 else 0
-        if not side:
+        ri_now = pred.index_now()
+        self.plan = plan = self._choose(inp, ri_now)
+        if not plan.side:
             return NO_BRAKING
-        tl, tr = self._tyre_caps(inp.ri)
-        m_z = self.b_l * self.gain * pressure if side > 0 else -self.b_r * self.gain * pressure
-        return BrakeRequest(yaw_moment=m_z, cap_left_bar=min(tl, caps[0]), cap_right_bar=min(tr, caps[1]))
+        a_lt = pred.load.pitch[0] if self.use_ax else 0.0
+        fz_l, fz_r = pred.wheel_loads(ri_now, a_lt)
+        k = self.p.tyre_friction / self.gain
+        m_z = (self.b_l if plan.side > 0 else -self.b_r) * self.gain * plan.pressure_bar
+        return BrakeRequest(yaw_moment=m_z, cap_left_bar=min(k * fz_l, caps[0]), cap_right_bar=min(k * fz_r, caps[1]))
 
 
 def _make_paper(cal: Calibration) -> PaperLaw:

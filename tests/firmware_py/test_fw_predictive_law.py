@@ -1,60 +1,96 @@
-"""The predictive law: its a_y predictor against the bicycle model, its decisions against
-the design (docs/control.md), and the one registry of law names."""
+"""The predictive law: its RI predictor against analytic results and against the plant, its
+decisions against the design (docs/control.md), and the one registry of law names."""
 import math
 
 import numpy as np
 import pytest
+from scipy import signal
 
-from firmware_py.calibration import CalibrationError, load_calibration
-from firmware_py.brake_allocation import BrakeAllocator
 from firmware_py.bicycle_model import BicycleModel
-from firmware_py.control_laws import (LAW_CODES, LAW_NAMES, LAWS, AyPredictor, LawInput, PredictiveLaw,
-                                      WheelSlipLimiter, make_law)
+from firmware_py.brake_allocation import BrakeAllocator
+from firmware_py.calibration import CalibrationError, load_calibration
+from firmware_py.control_laws import LAW_CODES, LAW_NAMES, LAWS, LawInput, PredictiveLaw, WheelSlipLimiter, make_law
+from firmware_py.ri_prediction import NO_PLAN, LoadTransfer, Plan, RiPredictor
 from firmware_py.rollover_index import RolloverIndex
 
 CAL = load_calibration()
 DT = 0.01
 P = CAL.control.predictive
+V = CAL.vehicle
+INDEX = RolloverIndex.from_vehicle(V)
 
 
 @pytest.mark.parametrize("v", [5.0, 8.0, 13.9, 20.0, 30.0])
-def test_predictor_gain_is_the_models_steady_state(v):
-    cm = BicycleModel(CAL.vehicle).continuous(v)
-    x_ss = -np.linalg.solve(cm.A, cm.C)
-    ay_ss = float(cm.H @ x_ss + cm.D)
-    g0, tau = AyPredictor(CAL).gain_and_lag(v)
-    assert g0 == pytest.approx(ay_ss, rel=1e-9)
-    assert tau > 0
+def test_steady_gain_is_the_models_steady_state(v):
+    cm = BicycleModel(V).continuous(v)
+    x = -np.linalg.solve(cm.A, cm.C)
+    assert RiPredictor(CAL).steady_gain(v) == pytest.approx(float(cm.H @ x + cm.D), rel=1e-9)
 
 
-def test_predictor_mean_delay_matches_the_step_response():
-    """tau = integral of (1 - y(t)/y_ss) dt of the model's a_y step response (where the
-    model has a positive mean delay, i.e. at speed)."""
-    v = 20.0
-    model = BicycleModel(CAL.vehicle)
-    g0, tau = AyPredictor(CAL).gain_and_lag(v)
-    dm = model.discretize(v, 1e-4)
-    cm = model.continuous(v)
-    x = np.zeros(2)
-    area = 0.0
-    for _ in range(20000):          # 2 s: the modes decay within ~0.3 s at 20 m/s
-        ay = float(cm.H @ x + cm.D * 1.0)
-        area += (1.0 - ay / g0) * 1e-4
-        x = dm.Phi @ x + dm.Gamma[:, 0] * 1.0
-    assert tau == pytest.approx(area, rel=0.01)
+def test_roll_mode_static_transfer_is_raised_by_the_cog_shift():
+    """In a steady turn M_x = m h a_y K / (K - m g h): 5 % above eq. (26) for Table I."""
+    lt = LoadTransfer(CAL)
+    for _ in range(3000):
+        lt.observe(3.0, 0.0, DT)
+    k, mgh = V.roll_stiffness, V.m * V.g * V.h
+    assert lt.equivalent_ay(lt.roll) == pytest.approx(3.0 * k / (k - mgh), rel=1e-6)
 
 
-def test_prediction_closed_form_solves_the_first_order_lag():
-    pred = AyPredictor(CAL)
-    v, delta, rate, y0, T = 13.9, 0.01, 0.15, 0.4, 0.4
-    g0, tau = pred.gain_and_lag(v)
-    y, n = y0, 40000
-    for k in range(n):              # Euler on tau y' = g0 (delta + rate t) - y
-        t = k * T / n
-        y += (g0 * (delta + rate * t) - y) / tau * (T / n)
-    assert pred.predict(v, delta, rate, y0, T) == pytest.approx(y, rel=1e-3)
-    # steady input from its own steady state: nothing changes
-    assert pred.predict(v, delta, 0.0, g0 * delta, T) == pytest.approx(g0 * delta, rel=1e-12)
+def test_roll_mode_step_response_is_its_transfer_function_and_overshoots():
+    """a_eq / a_y = (C s + K) / (I s^2 + C s + K - m g h), I = I_xx + m h^2, against
+    scipy's step response: the exact ZOH of the observer is exact for a step."""
+    lt = LoadTransfer(CAL)
+    inertia = V.I_xx + V.m * V.h ** 2
+    sys_ = signal.lti([V.roll_damping, V.roll_stiffness], [inertia, V.roll_damping, V.roll_stiffness - V.m * V.g * V.h])
+    t = np.arange(0, 101) * DT
+    _, y = signal.step(sys_, T=t)
+    got = []
+    for _ in t[1:]:
+        lt.observe(1.0, 0.0, DT)
+        got.append(lt.equivalent_ay(lt.roll))
+    assert np.allclose(got, y[1:], rtol=1e-6, atol=1e-9)
+    assert max(got) > 1.5     # a lightly damped mode: a quick a_y overshoots the static transfer
+
+
+def test_pitch_mode_overshoot_is_the_second_order_one():
+    """a_lt / a_x = w^2 / (s^2 + 2 zeta w s + w^2): peak 1 + exp(-pi zeta / sqrt(1 - zeta^2))."""
+    lt = LoadTransfer(CAL)
+    peak = 0.0
+    for _ in range(100):
+        lt.observe(0.0, -1.0, DT)
+        peak = max(peak, -lt.pitch[0])
+    z = V.pitch_damping
+    assert peak == pytest.approx(1.0 + math.exp(-math.pi * z / math.sqrt(1 - z * z)), abs=2e-3)
+
+
+def test_observer_index_is_the_plants_with_all_wheels_down():
+    """Fed the plant's own a_y and a_x, the observer's index is the plant's load-based RI
+    (the two are coded apart); eq. (26) on a_y alone misses the roll mode by far more."""
+    from plant_sim.maneuvers import make_maneuver
+    from plant_sim.simulation import Plant
+
+    plant = Plant(None, make_maneuver("fishhook", amplitude_deg=1.3, speed=13.9), seed=0)
+    lt = RiPredictor(CAL)
+    err = quasi = peak = 0.0
+    for _ in range(400):
+        tr = plant.truth()
+        lt.load.observe(tr.ay, tr.ax, DT)
+        plant.step(DT)
+        tr = plant.truth()
+        err = max(err, abs(lt.index_now() - tr.ri))
+        quasi = max(quasi, abs(INDEX.from_accel(tr.ay, tr.ax) - tr.ri))
+        peak = max(peak, abs(tr.ri))
+    assert plant.stats["lift_count"] == 0 and peak > 0.7
+    assert err < 0.03 and quasi > 0.15
+
+
+def test_friction_ellipse_lateral_loss():
+    pred = RiPredictor(CAL)
+    mu, fz, fy = P.tyre_friction, 3000.0, 1500.0
+    assert pred._lateral_loss(0.0, fz, fy) == 0.0
+    assert pred._lateral_loss(0.6 * mu * fz, fz, fy) == pytest.approx(0.2 * fy, rel=1e-12)
+    assert pred._lateral_loss(mu * fz, fz, fy) == pytest.approx(fy)    # a locked wheel: no lateral force
+    assert pred.brake_forces(100.0, 0.0, fz, fz)[0] == pytest.approx(mu * fz)
 
 
 def _inp(**kw) -> LawInput:
@@ -69,65 +105,83 @@ def test_nothing_on_a_noisy_straight_road():
     s = CAL.sensors
     for _ in range(2000):           # 20 s at 100 Hz, noise at 3x the calibrated RMS
         ay = 3 * s.accel_lat * rng.standard_normal()
-        req = law.step(_inp(yaw_rate=3 * s.yaw_rate * rng.standard_normal(),
-                            ri=RolloverIndex.from_vehicle(CAL.vehicle).from_accel(ay),
+        req = law.step(_inp(yaw_rate=3 * s.yaw_rate * rng.standard_normal(), ri=INDEX.from_accel(ay),
                             steer_angle=3 * s.steer_angle * rng.standard_normal(),
-                            steer_rate=0.003 * rng.standard_normal(), accel_lat=ay), DT)
+                            steer_rate=0.003 * rng.standard_normal(), accel_lat=ay,
+                            accel_long=3 * s.accel_lat * rng.standard_normal()), DT)
         assert req.yaw_moment == 0.0 and req.symmetric_bar == 0.0
 
 
+def _steady(law: PredictiveLaw, a_y: float, n: int = 400, v: float = 13.9) -> list:
+    g0 = law.predictor.steady_gain(v)
+    delta = a_y / g0
+    return [law.step(_inp(yaw_rate=a_y / v, ri=INDEX.from_accel(a_y), steer_angle=delta, accel_lat=a_y, speed=v), DT)
+            for _ in range(n)]
+
+
 def test_gentle_steady_turn_brakes_nothing():
-    """A steady 0.3 g turn (RI ~ 0.57): no pulse, no hold."""
-    law = make_law("predictive", CAL)
-    g0, _ = AyPredictor(CAL).gain_and_lag(13.9)
-    delta = 0.3 * 9.81 / g0
-    ri = RolloverIndex.from_vehicle(CAL.vehicle).from_accel(g0 * delta)
-    for _ in range(300):
-        req = law.step(_inp(yaw_rate=g0 * delta / 13.9, ri=ri, steer_angle=delta, accel_lat=g0 * delta), DT)
-        assert req.yaw_moment == 0.0
+    """A steady 0.3 g turn (RI ~ 0.6 with the body's roll): nothing."""
+    assert all(r.yaw_moment == 0.0 for r in _steady(make_law("predictive", CAL), 0.3 * 9.81))
 
 
-def test_fast_steer_left_fires_the_right_wheel_before_the_lift_and_releases():
-    """A left steer at 0.2 rad/s from straight running: predicted RI < 0 (load on the
-    right) -> the RIGHT (outer) wheel at once, while the index is still ~0; the pulse ends
-    when the measured a_y's index reaches ri_release (times rho where rho > 1); the wheel
-    does not fire again in the same episode."""
+def test_no_braking_in_a_held_turn_at_the_edge():
+    """Held at |RI| ~ 0.95, nothing more to come: a pulse would only add deceleration (eq. 20)."""
     law = make_law("predictive", CAL)
-    index = RolloverIndex.from_vehicle(CAL.vehicle)
-    req = law.step(_inp(steer_angle=0.002, steer_rate=0.2, accel_lat=0.0), DT)
+    k, mgh = V.roll_stiffness, V.m * V.g * V.h
+    a_y = 0.95 / INDEX.accel_gain * (k - mgh) / k
+    reqs = _steady(law, a_y)
+    assert abs(law.ri_predicted) >= P.ri_act            # the prediction did run, and saw the risk
+    assert all(r.yaw_moment == 0.0 for r in reqs[-100:])
+
+
+def test_fast_steer_left_brakes_the_right_wheel_only_where_the_prediction_says_it_helps():
+    """A quick left steer from straight running: predicted RI < 0 (load on the right) ->
+    the RIGHT (outer) wheel at once, while the index is still ~0, with a pulse whose
+    predicted peak is lower than without it by min_gain; released when the risk is gone."""
+    law = make_law("predictive", CAL)
+    inp = _inp(steer_angle=0.005, steer_rate=0.4)
+    req = law.step(inp, DT)
     assert req.yaw_moment < 0               # eq. (10): braking the right wheel gives -b_r F
-    assert law.ri_predicted <= -P.ri_act
-    alloc = BrakeAllocator(CAL.vehicle, CAL.actuator)
-    left, right = alloc.pressures_for(req.yaw_moment)
+    assert law.ri_predicted <= -P.ri_act and law.plan.side == -1
+    pred = law.predictor
+    args = (13.9, inp.steer_angle, inp.steer_rate, 0.0, 0.0, 0.0, (0.0, 0.0))
+    with_pulse = pred.predict(*args, plan=law.plan).peak_ri
+    assert abs(with_pulse) <= abs(pred.predict(*args, plan=NO_PLAN).peak_ri) - P.min_gain
+    left, right = BrakeAllocator(CAL.vehicle, CAL.actuator).pressures_for(req.yaw_moment)
     assert left == 0 and 0 < right <= P.pulse_pressure_bar
-    release = P.ri_release * max(1.0, law.benefit_ratio(13.9))   # raised where rho > 1
-    ay_release = (release + 0.01) / index.accel_gain             # measured index past it
-    req = law.step(_inp(steer_angle=0.03, steer_rate=0.2, accel_lat=ay_release, ri=-release), DT)
-    assert req.yaw_moment == 0.0 and law.pulse_side == 0
-    for _ in range(10):                      # still a risky prediction, same episode: no new pulse
-        req = law.step(_inp(steer_angle=0.03, steer_rate=0.2, accel_lat=0.3, ri=-0.06), DT)
-        assert req.yaw_moment == 0.0
-    for _ in range(3):                       # calm again: re-armed, and a new episode fires
-        law.step(_inp(), DT)
-    assert law.step(_inp(steer_angle=0.002, steer_rate=0.2), DT).yaw_moment < 0
+    assert law.step(_inp(pressure_right=right), DT).yaw_moment == 0.0    # the steer is gone: release
 
 
-def test_pulse_ends_after_pulse_time_max():
-    law = make_law("predictive", CAL)
-    n_on = 0
-    for _ in range(int(2 * P.pulse_time_max / DT)):
-        if law.step(_inp(steer_angle=0.002, steer_rate=0.2), DT).yaw_moment < 0:
-            n_on += 1
-    assert n_on == pytest.approx(P.pulse_time_max / DT, abs=1)
+def test_a_brake_plan_acts_through_yaw_deceleration_and_lateral_force():
+    """In a steady left turn, braking the outer (right) wheel lowers a_y (its yaw moment
+    and the lateral force the tyre loses), and braking it in a straight line loads nothing
+    sideways but its deceleration raises the static index of an offset CoG (eq. 20)."""
+    pred = RiPredictor(CAL)
+    a_y = 3.0
+    for _ in range(400):
+        pred.load.observe(a_y, 0.0, DT)
+    g0 = pred.steady_gain(13.9)
+    args = (13.9, a_y / g0, 0.0, a_y / 13.9, a_y, 0.0, (0.0, 0.0))
+    none = pred.predict(*args).peak_ri
+    braked = pred.predict(*args, plan=Plan(-1, 8.0, 0.6))
+    assert none < 0 and abs(none) == pytest.approx(abs(pred.index_now()), abs=0.02)   # a steady turn stays put
+    offset = load_calibration("loaded_offset_cog")
+    po = RiPredictor(offset)
+    for _ in range(400):
+        po.load.observe(0.0, 0.0, DT)
+    static = po.index_now()
+    assert static == pytest.approx(RolloverIndex.from_vehicle(offset.vehicle).static_term, rel=1e-9)
+    straight = po.predict(13.9, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0), Plan(1, 8.0, 0.6)).peak_ri
+    assert abs(straight) > abs(static) * 1.05
+    assert braked.t_peak >= 0.0
 
 
 def test_pressure_capped_by_the_wheel_load():
     """Early in the turn (RI ~ 0) the outer wheel may get no more than mu F_z / gain."""
     law = make_law("predictive", CAL)
-    req = law.step(_inp(steer_angle=0.002, steer_rate=0.3), DT)
-    v = CAL.vehicle
-    cap = P.tyre_friction * v.m * v.g * v.l_f / (v.l_f + v.l_r) / 2 / CAL.actuator.brake_gain
-    assert req.cap_right_bar == pytest.approx(cap, rel=1e-9)
+    req = law.step(_inp(steer_angle=0.005, steer_rate=0.4), DT)
+    cap = P.tyre_friction * V.m * V.g * V.l_f / (V.l_f + V.l_r) / 2 / CAL.actuator.brake_gain
+    assert req.yaw_moment < 0 and req.cap_right_bar == pytest.approx(cap, rel=1e-9)
 
 
 def test_slip_limiter_cuts_from_the_applied_pressure():
@@ -148,10 +202,12 @@ def test_kinematic_slip_correction_keeps_a_free_rolling_outer_wheel_unlimited():
     assert law.slip.cap[0] == CAL.actuator.pressure_max_bar
 
 
-def test_invalid_index_resets():
+def test_invalid_input_resets_and_never_brakes():
     law = make_law("predictive", CAL)
-    law.step(_inp(steer_angle=0.002, steer_rate=0.2), DT)
-    assert law.step(_inp(ri=math.nan), DT).yaw_moment == 0.0 and law.pulse_side == 0
+    assert law.step(_inp(steer_angle=0.005, steer_rate=0.4), DT).yaw_moment < 0
+    for bad in ("accel_lat", "steer_angle", "yaw_rate", "steer_rate"):
+        assert law.step(_inp(steer_angle=0.005, steer_rate=0.4, **{bad: math.nan}), DT).yaw_moment == 0.0
+        assert law.plan == NO_PLAN and law.predictor.load.roll == (0.0, 0.0)
 
 
 def test_one_registry_of_laws():
@@ -178,39 +234,12 @@ def test_cli_choices_come_from_the_registry():
 
 def test_calibration_rejects_bad_predictive_keys(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text('base = "paper_table1.toml"\n[control.predictive]\nlead_time = 5.0\n')
-    with pytest.raises(CalibrationError, match="control.predictive.lead_time"):
+    f.write_text('base = "paper_table1.toml"\n[control.predictive]\nhorizon = 5.0\n')
+    with pytest.raises(CalibrationError, match="control.predictive.horizon"):
         load_calibration(f)
-    f.write_text('base = "paper_table1.toml"\n[control.predictive]\nri_rearm = 0.9\n')
-    with pytest.raises(CalibrationError, match="ri_rearm"):
+    f.write_text('base = "paper_table1.toml"\n[control.predictive]\nri_screen = 0.95\n')
+    with pytest.raises(CalibrationError, match="ri_screen"):
         load_calibration(f)
-
-
-def test_hold_mode_spends_only_the_margin():
-    """Hold mode (off by default): in a held turn at |RI| = 0.9 the outer wheel gets the
-    force whose deceleration raises |RI| to hold_ri_limit (eq. 26 with a_x), no more."""
-    import dataclasses
-
-    pr = dataclasses.replace(P, hold_pressure_max_bar=50.0, hold_ri_on=0.85, hold_ri_limit=0.95)
-    cal = CAL.replace(control=dataclasses.replace(CAL.control, predictive=pr))
-    law = make_law("predictive", cal)
-    v = CAL.vehicle
-    req = law.step(_inp(ri=-0.9, accel_lat=0.9 / RolloverIndex.from_vehicle(v).accel_gain), DT)
-    pressure = -req.yaw_moment / (v.b_r * CAL.actuator.brake_gain)
-    a_x = -pressure * CAL.actuator.brake_gain / v.m
-    ri_after = RolloverIndex.from_vehicle(v).from_accel(0.9 / RolloverIndex.from_vehicle(v).accel_gain, a_x)
-    assert ri_after == pytest.approx(-0.95, abs=1e-9)
-    assert make_law("predictive", CAL).step(_inp(ri=-0.9), DT).yaw_moment == 0.0   # default: off
-
-
-def test_benefit_ratio_from_the_model():
-    """rho(v): yaw-moment benefit over deceleration cost per newton at |RI| = 1 (docs)."""
-    law = make_law("predictive", CAL)
-    v = CAL.vehicle
-    for speed in (8.0, 13.9, 20.0):
-        cm = BicycleModel(v).continuous(speed)
-        x_m = -np.linalg.solve(cm.A, cm.B)
-        benefit = RolloverIndex.from_vehicle(v).accel_gain * abs(float(cm.H @ x_m)) * v.b_r
-        cost = v.h / (v.m * v.g * v.l_f)
-        assert law.benefit_ratio(speed) == pytest.approx(benefit / cost, rel=1e-9)
-    assert law.benefit_ratio(8.0) < 1.0 < law.benefit_ratio(20.0)
+    f.write_text('base = "paper_table1.toml"\n[vehicle]\nroll_stiffness = 0.0\n')
+    with pytest.raises(CalibrationError, match="vehicle.roll_stiffness"):
+        load_calibration(f)

@@ -19,11 +19,11 @@ def _severity(m: dict) -> int:
 
 
 def test_dlc_better_than_open_loop_keeps_speed_at_a_fraction_of_the_paper_laws_brake_work(dlc_runs):
-    """Outcome no worse than open loop's (no lift on the rigid plant; the compliant plant
-    rolls over open loop at 3.5 deg and the law turns it into a lift), speed loss <= 3 m/s,
-    at most a quarter of the paper law's brake work."""
+    """Open loop rolls over at 3.5 deg (compliant plant); the law keeps it on its wheels
+    (the causal limit cannot avoid a short lift there), speed loss <= 3 m/s, at most a
+    quarter of the paper law's brake work."""
     m, off = dlc_runs["predictive"], dlc_runs["off"]
-    assert _severity(m) <= _severity(off) and not m["rolled_over"]
+    assert off["rolled_over"] and not m["rolled_over"]
     assert m["min_speed_mps"] >= 10.9                       # speed loss <= 3 m/s
     assert m["brake_work_bar_s"] <= 0.25 * dlc_runs["paper"]["brake_work_bar_s"]
     assert m["brake_work_bar_s"] > 0.0                      # it did act
@@ -39,3 +39,14 @@ def test_gentle_lane_change_brakes_nothing():
     """A 1.5 deg dlc at 13.9 m/s (peak |RI| about 0.45 open loop): no pulse."""
     m = run_closed_loop(replace(DLC, amplitude_deg=1.5)).metrics
     assert m["brake_work_bar_s"] == 0.0
+
+
+@pytest.mark.parametrize("speed,amplitude", [(13.9, 1.43), (20.0, 1.06)])
+def test_sub_onset_fishhook_stays_on_its_wheels(speed, amplitude):
+    """Fishhooks just below the open-loop lift onset (0.95 x): open loop keeps every wheel
+    down, so must the law -- a pulse there plus the roll mode in the counter-steer lifted a
+    wheel at a_y of 1-2 m/s^2 before the prediction knew the roll mode."""
+    cfg = replace(DLC, maneuver="fishhook", speed=speed, amplitude_deg=amplitude)
+    off = run_closed_loop(replace(cfg, law="off")).metrics
+    m = run_closed_loop(cfg).metrics
+    assert _severity(off) == 0 and _severity(m) == 0
