@@ -147,6 +147,7 @@ class PredictiveLaw:
     ri_screen: float = _p(0.0, 1.5, "-", "below this |RI| now and in the steering's steady state nothing is predicted")
     pressure_on_bar: float = _p(0, 20, "bar", "a measured rear pressure above this counts as braking (the prediction then runs)")
     ri_act: float = _p(0.3, 1.5, "-", "predicted peak |RI| without braking from which a pulse is considered")
+    ri_safe: float = _p(0.0, 1.5, "-", "a pulse may raise no future's predicted peak |RI| above max(its unbraked peak, this)")
     min_gain: float = _p(0.0, 1.0, "-", "a pulse must lower the predicted peak |RI| by at least this")
     pulse_pressure_bar: float = _p(0, 200, "bar", "largest pulse pressure considered (before the tyre and slip limits)")
     pulse_levels: int = _p(1, 20, "-", "pulse pressures considered: pulse_pressure_bar k / pulse_levels, k = 1..", kind=int)

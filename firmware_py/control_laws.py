@@ -270,21 +270,27 @@ class PredictiveLaw(_Registered):
         if not braking and max(abs(ri_now), abs(ri_ss)) < p.ri_screen:
             self.ri_predicted = ri_now
             return NO_PLAN
-        args = (v, inp.steer_angle, inp.steer_rate, inp.yaw_rate, inp.accel_lat, a_x,
-                (inp.pressure_left, inp.pressure_right))
-        base = pred.predict(*args).peak_ri
-        self.ri_predicted = base
-        if abs(base) < p.ri_act:
+        # two futures of the steering: its measured rate goes on (fading), or it stops now
+        futures = [(v, inp.steer_angle, rate, inp.yaw_rate, inp.accel_lat, a_x,
+                    (inp.pressure_left, inp.pressure_right)) for rate in (inp.steer_rate, 0.0)]
+        base = [pred.predict(*f).peak_ri for f in futures]
+        worst = max(base, key=abs)
+        self.ri_predicted = worst
+        if abs(worst) < p.ri_act:
             return NO_PLAN
-        side = -1 if base < 0 else 1          # RI < 0: load on the right: brake the right wheel
-        best, best_cost, best_peak = NO_PLAN, abs(base), abs(base)
+        side = -1 if worst < 0 else 1          # RI < 0: load on the right: brake the right wheel
+        # a plan may not raise either future's peak above max(its peak unbraked, ri_safe)
+        limits = [max(abs(b), p.ri_safe) for b in base]
+        best, best_cost, best_peak = NO_PLAN, abs(worst), abs(worst)
         for level, dur in self.plans:
             plan = Plan(side, level, dur)
-            peak = abs(pred.predict(*args, plan=plan).peak_ri)
-            c = peak + p.brake_cost * level * dur
+            peaks = [abs(pred.predict(*f, plan=plan).peak_ri) for f in futures]
+            if any(pk > lim for pk, lim in zip(peaks, limits)):
+                continue
+            c = max(peaks) + p.brake_cost * level * dur
             if c < best_cost:
-                best, best_cost, best_peak = plan, c, peak
-        return best if abs(base) - best_peak >= p.min_gain else NO_PLAN
+                best, best_cost, best_peak = plan, c, max(peaks)
+        return best if abs(worst) - best_peak >= p.min_gain else NO_PLAN
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
         if not (inp.speed > 0 and all(map(math.isfinite, inp))):

@@ -92,6 +92,7 @@ class LoadTransfer:
     def reset(self) -> None:
         self.roll: tuple[float, float] = (0.0, 0.0)     # phi (rad), phi' (rad/s)
         self.pitch: tuple[float, float] = (0.0, 0.0)    # a_lt (m/s^2), a_lt'
+        self._last: tuple[float, float] | None = None    # the previous (a_y, a_x) sample
 
     def discrete(self, T: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """(roll, pitch) ZOH coefficients over T (cached: the RCU's period is fixed)."""
@@ -101,12 +102,18 @@ class LoadTransfer:
         return d
 
     def observe(self, a_y: float, a_x: float, dt: float) -> None:
-        """Advance both modes over ``dt`` with the measured a_y, a_x (m/s^2)."""
+        """Advance both modes over the last ``dt`` to the measured a_y, a_x (m/s^2) now,
+        with the mean of the previous and the new sample held over the interval (a held
+        old sample would lag the plant by half a period)."""
+        if self._last is None:
+            self._last = (a_y, a_x)
         if dt <= 0.0:
             return
         dr, dp = self.discrete(dt)
-        self.roll = _advance(self.roll, dr, a_y)
-        self.pitch = _advance(self.pitch, dp, a_x if self.use_ax else 0.0)
+        ay_m, ax_m = 0.5 * (a_y + self._last[0]), 0.5 * (a_x + self._last[1])
+        self._last = (a_y, a_x)
+        self.roll = _advance(self.roll, dr, ay_m)
+        self.pitch = _advance(self.pitch, dp, ax_m if self.use_ax else 0.0)
 
     def equivalent_ay(self, roll: tuple[float, float]) -> float:
         """M_x / (m h) (m/s^2): the a_y a rigid body would need for the same transfer."""

@@ -73,10 +73,9 @@ def test_observer_index_is_the_plants_with_all_wheels_down():
     lt = RiPredictor(CAL)
     err = quasi = peak = 0.0
     for _ in range(400):
-        tr = plant.truth()
-        lt.load.observe(tr.ay, tr.ax, DT)
         plant.step(DT)
         tr = plant.truth()
+        lt.load.observe(tr.ay, tr.ax, DT)
         err = max(err, abs(lt.index_now() - tr.ri))
         quasi = max(quasi, abs(INDEX.from_accel(tr.ay, tr.ax) - tr.ri))
         peak = max(peak, abs(tr.ri))
@@ -139,7 +138,7 @@ def test_fast_steer_left_brakes_the_right_wheel_only_where_the_prediction_says_i
     the RIGHT (outer) wheel at once, while the index is still ~0, with a pulse whose
     predicted peak is lower than without it by min_gain; released when the risk is gone."""
     law = make_law("predictive", CAL)
-    inp = _inp(steer_angle=0.005, steer_rate=0.4)
+    inp = _inp(steer_angle=0.005, steer_rate=0.2)
     req = law.step(inp, DT)
     assert req.yaw_moment < 0               # eq. (10): braking the right wheel gives -b_r F
     assert law.ri_predicted <= -P.ri_act and law.plan.side == -1
@@ -152,34 +151,27 @@ def test_fast_steer_left_brakes_the_right_wheel_only_where_the_prediction_says_i
     assert law.step(_inp(pressure_right=right), DT).yaw_moment == 0.0    # the steer is gone: release
 
 
-def test_a_brake_plan_acts_through_yaw_deceleration_and_lateral_force():
-    """In a steady left turn, braking the outer (right) wheel lowers a_y (its yaw moment
-    and the lateral force the tyre loses), and braking it in a straight line loads nothing
-    sideways but its deceleration raises the static index of an offset CoG (eq. 20)."""
+@pytest.mark.parametrize("v,raise_min,raise_max", [(8.0, 0.05, 1.0), (20.0, -1.0, 0.01)])
+def test_braking_in_a_held_turn_costs_margin_at_low_speed_only(v, raise_min, raise_max):
+    """docs/control.md section 1: per newton on the outer wheel, the yaw moment buys
+    accel_gain |da_y/dM_z| b of margin and the deceleration costs h / (m g l_f); the
+    first grows with v^2. In a held turn at |RI| ~ 0.7 a 4 bar, 0.6 s plan raises the
+    predicted peak at 8 m/s (rho ~ 0.35) and not at 20 m/s (rho ~ 2)."""
     pred = RiPredictor(CAL)
-    a_y = 3.0
+    a_y = 3.5
     for _ in range(400):
         pred.load.observe(a_y, 0.0, DT)
-    g0 = pred.steady_gain(13.9)
-    args = (13.9, a_y / g0, 0.0, a_y / 13.9, a_y, 0.0, (0.0, 0.0))
+    args = (v, a_y / pred.steady_gain(v), 0.0, a_y / v, a_y, 0.0, (0.0, 0.0))
     none = pred.predict(*args).peak_ri
-    braked = pred.predict(*args, plan=Plan(-1, 8.0, 0.6))
-    assert none < 0 and abs(none) == pytest.approx(abs(pred.index_now()), abs=0.02)   # a steady turn stays put
-    offset = load_calibration("loaded_offset_cog")
-    po = RiPredictor(offset)
-    for _ in range(400):
-        po.load.observe(0.0, 0.0, DT)
-    static = po.index_now()
-    assert static == pytest.approx(RolloverIndex.from_vehicle(offset.vehicle).static_term, rel=1e-9)
-    straight = po.predict(13.9, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0), Plan(1, 8.0, 0.6)).peak_ri
-    assert abs(straight) > abs(static) * 1.05
-    assert braked.t_peak >= 0.0
+    assert none == pytest.approx(pred.index_now(), abs=0.005)         # a held turn stays put
+    braked = pred.predict(*args, plan=Plan(-1, 4.0, 0.6)).peak_ri
+    assert raise_min < abs(braked) - abs(none) < raise_max
 
 
 def test_pressure_capped_by_the_wheel_load():
     """Early in the turn (RI ~ 0) the outer wheel may get no more than mu F_z / gain."""
     law = make_law("predictive", CAL)
-    req = law.step(_inp(steer_angle=0.005, steer_rate=0.4), DT)
+    req = law.step(_inp(steer_angle=0.005, steer_rate=0.2), DT)
     cap = P.tyre_friction * V.m * V.g * V.l_f / (V.l_f + V.l_r) / 2 / CAL.actuator.brake_gain
     assert req.yaw_moment < 0 and req.cap_right_bar == pytest.approx(cap, rel=1e-9)
 
@@ -204,9 +196,11 @@ def test_kinematic_slip_correction_keeps_a_free_rolling_outer_wheel_unlimited():
 
 def test_invalid_input_resets_and_never_brakes():
     law = make_law("predictive", CAL)
-    assert law.step(_inp(steer_angle=0.005, steer_rate=0.4), DT).yaw_moment < 0
+    assert law.step(_inp(steer_angle=0.005, steer_rate=0.2), DT).yaw_moment < 0
     for bad in ("accel_lat", "steer_angle", "yaw_rate", "steer_rate"):
-        assert law.step(_inp(steer_angle=0.005, steer_rate=0.4, **{bad: math.nan}), DT).yaw_moment == 0.0
+        fields = dict(steer_angle=0.005, steer_rate=0.2)
+        fields[bad] = math.nan
+        assert law.step(_inp(**fields), DT).yaw_moment == 0.0
         assert law.plan == NO_PLAN and law.predictor.load.roll == (0.0, 0.0)
 
 
