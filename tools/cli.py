@@ -11,7 +11,7 @@ import importlib
 import os
 import sys
 
-from tools.cli_args import exit_code_for
+from tools.cli_args import exit_code_for, take_notices
 
 # name -> (module, summary). Order = order in `trike --help`.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -68,9 +68,13 @@ def main(argv: list[str] | None = None) -> int:
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
+    take_notices()             # none left over from an earlier in-process call
     try:
         rc = int(module.run(args) or 0)
         sys.stdout.flush()     # a closed pipe shows here, not at interpreter exit
+        for line in take_notices():
+            if rc == 0:
+                print(line, file=sys.stderr)
         return rc
     except KeyboardInterrupt:
         print(f"trike {name}: interrupted", file=sys.stderr)

@@ -139,6 +139,24 @@ def atomic_output(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+# -------------------------------------------------------- notices after success
+_NOTICES: list[str] = []
+
+
+def notice_after_success(line: str) -> None:
+    """A line for stderr once the command has succeeded (``tools.cli.main`` prints it at
+    the end): a command that fails prints its one error line and nothing else."""
+    if line not in _NOTICES:
+        _NOTICES.append(line)
+
+
+def take_notices() -> list[str]:
+    """The pending notices, cleared."""
+    out = list(_NOTICES)
+    _NOTICES.clear()
+    return out
+
+
 # -------------------------------------------------------- exception -> exit
 _BUS_ERRNOS = {errno.EAFNOSUPPORT, errno.ENODEV, errno.ENXIO, errno.ENETDOWN, errno.EPROTONOSUPPORT}
 

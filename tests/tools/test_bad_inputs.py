@@ -214,6 +214,36 @@ def test_bad_input_is_one_clear_line(row, code, culprit, area, capsys, monkeypat
     assert _listing(area["root"]) == before, "partial output left behind"
 
 
+# The same checks for a user without a SecOC key (the default on a fresh clone): the
+# commands that then run with a random key say so only once they have succeeded, so a bad
+# input is still one line.
+NO_KEY_ROWS = [
+    ("sim --vehicle {binary}", 2, "binary"),
+    ("sim --duration 0.05 --log {dir}", 2, "--log"),
+    ("sim --maneuver csv:{csv60}", 2, "45 deg"),
+    ("demo --out {file}", 2, "--out"),
+    ("hil --vehicle {missing}", 2, "missing"),
+    ("timing --duration 0.2 --plot {dir}", 2, "--plot"),
+    ("faults --vehicle {binary} --quick", 2, "binary"),
+]
+
+
+@pytest.mark.parametrize("row,code,culprit", NO_KEY_ROWS, ids=[r[0] for r in NO_KEY_ROWS])
+def test_bad_input_without_a_key_is_still_one_line(row, code, culprit, area, capsys, monkeypatch):
+    monkeypatch.delenv("TRIKE_SECOC_KEY", raising=False)
+    test_bad_input_is_one_clear_line(row, code, culprit, area, capsys, monkeypatch)
+
+
+def test_the_random_key_notice_comes_once_after_a_successful_run(area, capsys, monkeypatch):
+    monkeypatch.delenv("TRIKE_SECOC_KEY", raising=False)
+    monkeypatch.chdir(area["root"])
+    assert main(["sim", "--duration", "0.05", "--json"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "random key for this run" in err[0], err
+    assert main(["sim", "--duration", "0.05", "--json", "--key", str(REF.with_name("secoc_TEST_KEY_not_secret.key"))]) == 0
+    assert capsys.readouterr().err == ""
+
+
 def test_every_subcommand_has_rows():
     covered = {r[0].split()[0] for r in ROWS}
     assert set(SUBCOMMANDS) <= covered, set(SUBCOMMANDS) - covered

@@ -55,12 +55,14 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
 
 def sim_key(args: argparse.Namespace, prog: str):
     """The run's SecOC key: ``--key``, ``$TRIKE_SECOC_KEY``, else a random one for this run
-    (said on stderr: its frames' MAC bytes are then not reproducible)."""
+    (said on stderr when the command has succeeded: its frames' MAC bytes are then not
+    reproducible; a command that fails on a bad input says only that)."""
     from dbc.secoc import RANDOM_KEY_NOTE, run_key
 
+    from tools.cli_args import notice_after_success
     key, random_key = run_key(getattr(args, "key", None))
     if random_key:
-        print(f"{prog}: {RANDOM_KEY_NOTE}", file=sys.stderr)
+        notice_after_success(f"{prog}: {RANDOM_KEY_NOTE}")
     return key
 
 
