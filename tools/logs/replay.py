@@ -601,6 +601,10 @@ before its BrakeCmd but was used one cycle later, and its deadline misses came f
 machine. The replay feeds each cycle the inputs logged before the cycle's BrakeCmd and
 the DeadlineMisses the log's RcuStatus reports: it reproduces a free-running log exactly
 only where no input frame raced a cycle; elsewhere expect differences (see the report).
+A lock-step log (trike sim, trike hil --clock lockstep) is replayed with --clock sync, the
+default: its cycle times are the Syncs' SimTime, and a hil recorder's timestamps are only
+the wall clock of a machine that waited for each answer (--clock log would put the cycles
+on that clock's grid, and the filter then sees other time steps).
 
 Exit status: 0 = outputs within tolerance, frame counts equal and at least --min-cycles
 cycles compared; 1 = a difference, or nothing (or too little) to compare: the reasons
