@@ -22,6 +22,7 @@ datagram to every member socket on the host, the sender's included).
 from __future__ import annotations
 
 import argparse
+import errno
 import itertools
 import os
 import socket
@@ -170,7 +171,7 @@ def open_bus(interface: str | None = None, channel: str | None = None,
         raise BusConfigError(f"cannot open the bus {choice.describe()}: {exc}" + _cause(exc)) from None
     except (can.CanError, OSError, ImportError, TypeError, ValueError) as exc:
         raise BusUnavailable(f"cannot open the bus {choice.describe()}: {type(exc).__name__}: {exc}"
-                             + _cause(exc)) from None
+                             + _cause(exc) + _hint(choice, exc)) from None
     bus.trike_bus = choice
     return bus
 
@@ -189,6 +190,14 @@ def _enlarge_receive_buffer(sock: socket.socket, size: int = SOCKETCAN_RECEIVE_B
         sock.setsockopt(socket.SOL_SOCKET, force, size)
     except OSError:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+
+
+def _hint(choice: BusChoice, exc: BaseException) -> str:
+    """What to do when the kernel has no SocketCAN at all (containers, CI, WSL)."""
+    if choice.interface == "socketcan" and getattr(exc, "errno", None) == errno.EAFNOSUPPORT:
+        return ("; this kernel has no SocketCAN: run the command inside `trike vcan-vm -- ...`, "
+                "or use --interface udp_multicast")
+    return ""
 
 
 def _cause(exc: BaseException) -> str:

@@ -13,3 +13,23 @@ def test_receive_buffer_is_enlarged_or_capped_at_the_system_limit():
     assert after > before
     if os.geteuid() == 0:      # SO_RCVBUFFORCE: the kernel doubles the value it is given
         assert after >= SOCKETCAN_RECEIVE_BUFFER
+
+
+def test_a_kernel_without_socketcan_is_one_line_with_what_to_do(monkeypatch):
+    """`trike controller -i socketcan` in a container without CAN: python-can's OSError
+    (errno 97) becomes BusUnavailable, one line that says how to run it anyway."""
+    import errno
+
+    import can
+    import pytest
+
+    from dbc.bus import BusUnavailable, open_bus
+
+    def no_can(**cfg):
+        raise OSError(errno.EAFNOSUPPORT, "Address family not supported by protocol")
+    monkeypatch.setattr(can, "Bus", no_can)
+    with pytest.raises(BusUnavailable) as e:
+        open_bus("socketcan", "vcan0")
+    text = str(e.value)
+    assert "\n" not in text and "vcan0" in text and "Errno 97" in text
+    assert "trike vcan-vm" in text and "udp_multicast" in text
