@@ -492,7 +492,7 @@ def _parse_group(rows: _Rows, lay: _Layout):
     return ok, (ts, can_id, dlc, data, flags, codes, names)
 
 
-def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) -> LogChunk:
+def parse_candump_bytes(buf: bytes | bytearray, first_line: int = 1, max_issues: int = 100) -> LogChunk:
     """Parse complete ``candump -L`` lines in ``buf`` (line ``first_line`` first).
 
     The last line need not end with a newline. Returns a :class:`LogChunk` whose
@@ -520,7 +520,7 @@ def parse_candump_bytes(buf: bytes, first_line: int = 1, max_issues: int = 100) 
     return LogChunk(fa, fbchunk.n_unparsed, fbchunk.unparsed, n_lines)
 
 
-def _uniform_bounds(buf: bytes, a: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+def _uniform_bounds(buf: bytes | bytearray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Start and end of every line when ``buf`` (``a``: its bytes) looks like lines of one
     length, each ending in LF -- judged from the first line and the LF at the end of every
     line's slot, without a search of the whole text: an LF elsewhere fails the layout check
@@ -536,7 +536,7 @@ def _uniform_bounds(buf: bytes, a: np.ndarray) -> tuple[np.ndarray, np.ndarray] 
     return starts, starts + (step - 1)
 
 
-def _holds_lf(buf: bytes, bounds, fallback: list[np.ndarray]) -> bool:
+def _holds_lf(buf: bytes | bytearray, bounds, fallback: list[np.ndarray]) -> bool:
     """Whether a slot no layout fitted holds an LF (then the slots were not the lines)."""
     if not fallback:
         return False
@@ -674,24 +674,30 @@ def _assemble(pieces, fbf: FrameArrays, fb_lines: list[int], n_lines: int, first
 
 def iter_candump_chunks(path: str | os.PathLike, chunk_bytes: int = 4 << 20,
                         max_issues: int = 100) -> Iterator[LogChunk]:
-    """Parse a ``candump -L`` file (gzip or plain) in chunks of about ``chunk_bytes``."""
+    """Parse a ``candump -L`` file (gzip or plain) in chunks of about ``chunk_bytes``.
+
+    Each chunk is read into a fresh buffer behind the partial line the previous one left
+    (``readinto``: the text is copied once, from the file), cut after its last LF."""
     line_no = 1
     carry = b""
     with open_binary(path) as f:
         while True:
-            block = f.read(chunk_bytes)
-            if not block:
+            buf = bytearray(len(carry) + chunk_bytes)
+            buf[:len(carry)] = carry
+            with memoryview(buf) as view:
+                n = f.readinto(view[len(carry):])     # (the slice is released when the call returns)
+            if not n:
                 if carry:
-                    ch = parse_candump_bytes(carry, line_no, max_issues)
-                    yield ch
+                    yield parse_candump_bytes(carry, line_no, max_issues)
                 return
-            buf = carry + block if carry else block
+            del buf[len(carry) + n:]
             cut = buf.rfind(b"\n")
             if cut < 0:
-                carry = buf
+                carry = bytes(buf)
                 continue
-            carry = buf[cut + 1:]
-            ch = parse_candump_bytes(buf[:cut + 1], line_no, max_issues)
+            carry = bytes(buf[cut + 1:])
+            del buf[cut + 1:]
+            ch = parse_candump_bytes(buf, line_no, max_issues)
             line_no += ch.lines
             yield ch
 
