@@ -442,17 +442,12 @@ class Rcu:
         self._pending.clear()
 
     def _check_plausibility(self, c: _Cycle, pressure_max_bar: float) -> None:
-        """Yaw rate against a_y / v (an IMU that disagrees with itself: critical) and
-        against the steering model (DEGRADED, and the law uses the measurements)."""
+        """Yaw rate against the open-loop steering model (DEGRADED, and the law uses the
+        measurements). The gyro against a_y / v is the redundancy's W2 (_check_values)."""
         if not c.sensors_ok:
             self._val.plausibility(c.now, c.dt, False, None, 0.0, 0.0)   # resets the residuals
             return
-        bad_a, bad_s = self._val.plausibility(c.now, c.dt, c.speed_ok, c.dm, c.brake_moment, pressure_max_bar)
-        if bad_a:
-            c.faults |= F_YAW
-            c.critical = True
-            c.reasons.append("yaw rate disagrees with a_y / v")
-        if bad_s:
+        if self._val.plausibility(c.now, c.dt, c.speed_ok, c.dm, c.brake_moment, pressure_max_bar):
             c.faults |= F_YAW
             c.degraded = c.use_measured = True
             c.reasons.append("yaw rate disagrees with the steering model")
@@ -467,7 +462,11 @@ class Rcu:
         # measured pressure asks more of a tyre than its friction (the brake moment was
         # tyre-limited): that tyre is past its peak
         front = inp.wheel_front
-        spin = abs(0.5 * (inp.wheel_rear_left + inp.wheel_rear_right) - front) / (front if front > 1.0 else 1.0)
+        # a rear wheel faster than the front one spins (in a turn the inner is slower, the
+        # outer faster only by r b/2: well below the slip limit)
+        ahead = max(abs(0.5 * (inp.wheel_rear_left + inp.wheel_rear_right) - front),
+                    inp.wheel_rear_left - front, inp.wheel_rear_right - front)
+        spin = ahead / (front if front > 1.0 else 1.0)
         slip = max(*c.slips, spin)
         unlimited = self._alloc.yaw_moment_of(inp.pressure_left, inp.pressure_right)
         if c.brakes_ok and abs(unlimited) > abs(c.brake_moment) + 1.0:
@@ -475,7 +474,7 @@ class Rcu:
         vf = c.values = self._redundancy.update(
             c.now, c.dt, c.sensors_ok and c.speed_ok, inp.imu_fresh, inp.steer_fresh, inp.yaw_rate, inp.accel_lat,
             inp.steer_angle, inp.wheel_rear_left, inp.wheel_rear_right, c.speed, pressure_max_bar, c.brake_moment,
-            c.ri_measured, slip)
+            c.ri_measured, slip, inp.accel_long, inp.wheel_front)
         if not (vf.gyro or vf.accel_lat or vf.steer or vf.imu_inconsistent):
             return
         c.faults |= F_YAW
