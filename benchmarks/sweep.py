@@ -9,7 +9,7 @@ The run: dlc and fishhook at 7 speeds (8-20 m/s) x 5 amplitudes x laws off, pape
 threshold = 210 closed-loop runs of the manoeuvres' default durations (the envelope's
 kind of case), grouped as ``trike sweep`` groups them (the laws of one manoeuvre/speed/
 amplitude in one task: 70 tasks). ``serial`` runs the same tasks (``run_group``) one
-after the other in this process; ``cluster`` is ``trike sweep``'s engine (``run_sweep``) on
+after the other in one process of their own (spawned, like a worker); ``cluster`` is ``trike sweep``'s engine (``run_sweep``) on
 an embedded LocalCluster, every case written to a store as in a real sweep; the outputs
 (figures, sweep.json) are timed apart (``cluster_outputs_s``), since the serial side makes none. The two alternate block by
 block (``--blocks``, default 2: the speeds in two halves, ~105 cases each), the first side
@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import shutil
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
@@ -112,7 +114,12 @@ def bench(spec, workers: int, own_sessions: bool = False, n_blocks: int = 2) -> 
     outputs_s = 0.0
     try:
         t0 = time.perf_counter()
-        with local_cluster(workers) as cl, Client(cl) as client:
+        # the serial side runs in a process of its own (spawned, warmed once), as the cluster's
+        # workers do: the benchmark's own process also hosts the LocalCluster's scheduler and
+        # the client's threads, whose GIL share would otherwise be charged to the serial side
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as serial, \
+                local_cluster(workers) as cl, Client(cl) as client:
+            serial.submit(_noop, 0).result()
             client.wait_for_workers(workers)
             if own_sessions:
                 client.run(_own_session)
@@ -123,7 +130,7 @@ def bench(spec, workers: int, own_sessions: bool = False, n_blocks: int = 2) -> 
                 took = {}
                 for side in sides:
                     if side == "serial":
-                        dt, r = run_serial(block)
+                        dt, r = serial.submit(run_serial, block).result()
                     else:
                         dt, r, t_out = run_on_cluster(block, client, tmp / f"b{i}")
                         outputs_s += t_out

@@ -11,6 +11,11 @@ import importlib
 import os
 import sys
 
+# trike's numerics are 2x2 filters, vectorised decoding and one-thread Dask workers: OpenBLAS's
+# thread pool buys nothing here, and at numpy's import its threads spin ~80 ms of CPU on this
+# 2-core machine (`import numpy`: 0.15 s CPU, 0.07 s with one thread); a user's setting wins
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from tools.cli_args import exit_code_for, take_notices
 
 # name -> (module, summary). Order = order in `trike --help`.

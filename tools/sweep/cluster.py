@@ -15,6 +15,11 @@ import warnings
 from typing import Iterator
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
+# The worker's statistical profiler samples every task thread's stack every 10 ms from the
+# worker's event-loop thread: for pure-Python cases that is GIL time taken from the case.
+# The embedded cluster turns it off; workers of an external cluster take the same setting
+# from their environment (DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 def machine_cores() -> int:
@@ -26,8 +31,9 @@ def machine_cores() -> int:
 
 def local_cluster(n_workers: int, processes: bool = True):
     """The embedded cluster: ``n_workers`` x 1 thread, no dashboard."""
+    import dask
     from distributed import LocalCluster
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), dask.config.set(WORKER_CONFIG):
         # the scheduler's HTTP endpoint (health checks) moves off :8787 when another cluster
         # on the machine has it; that is fine, and not worth a warning
         warnings.filterwarnings("ignore", message="Port .* is already in use")
