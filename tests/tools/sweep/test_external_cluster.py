@@ -15,9 +15,12 @@ import pyarrow.parquet as pq
 import pytest
 
 BIN = Path(sys.executable).parent
-GRID = ["--maneuvers", "dlc,step-steer", "--speeds", "10,13.9", "--amplitudes", "2.5,3.0,3.5",
-        "--laws", "off,threshold", "--duration", "1.5"]
-N_CASES = 2 * 2 * 3 * 2
+# big enough that the sweep cannot finish between two of the test's steps on a fast idle machine
+# (24 cases once finished in a 2 s burst of results, before the test's Ctrl-C: the workers start
+# on submission, the client writes its first part seconds later)
+GRID = ["--maneuvers", "dlc,step-steer", "--speeds", "8,10,12,13.9", "--amplitudes", "2.5,2.75,3.0,3.25,3.5,3.75",
+        "--laws", "off,threshold", "--duration", "2.5"]
+N_CASES = 2 * 4 * 6 * 2
 
 
 def _free_port() -> int:
