@@ -1,7 +1,7 @@
 """A real cluster: `dask scheduler` and two `dask worker` processes on localhost, and
-`trike sweep --scheduler` as a separate process. A worker is killed mid-sweep, the
-client is interrupted (Ctrl-C) and later killed outright; `--resume` then completes
-the sweep with every case exactly once."""
+`trike sweep --scheduler` as a separate process. The client is interrupted (Ctrl-C), then
+killed outright, and in the last `--resume` a worker is killed mid-sweep; that run
+completes the sweep with every case exactly once."""
 import json
 import os
 import signal
@@ -86,25 +86,27 @@ def test_kill_worker_interrupt_and_kill_client_then_resume(cluster, tmp_path):
     out = tmp_path / "out"
     first = _spawn(_sweep(address, out))
     _wait_for(lambda: _parts(out) >= 2, 120, "the first finished cases")
-    _kill(workers[0])                                   # a worker dies mid-sweep
-    n_before = _parts(out)
-    _wait_for(lambda: _parts(out) >= n_before + 2, 120, "cases after the worker died")
     os.killpg(first.pid, signal.SIGINT)                 # Ctrl-C
     _, err = first.communicate(timeout=60)
     assert first.returncode == 130, err.decode()
     assert "--resume" in err.decode()
     after_ctrl_c = _parts(out)
-    assert 4 <= after_ctrl_c < N_CASES
+    assert 2 <= after_ctrl_c < N_CASES
 
     second = _spawn(_sweep(address, out, "--resume"))
     _wait_for(lambda: _parts(out) >= after_ctrl_c + 1, 120, "a resumed case")
     _kill(second)                                       # the client is killed outright
     after_kill = _parts(out)
 
-    third = subprocess.run(_sweep(address, out, "--resume", "--json", "--quiet"), capture_output=True,
-                           timeout=300, stdin=subprocess.DEVNULL)
-    assert third.returncode == 0, third.stderr.decode()
-    res = json.loads(third.stdout)
+    # a worker dies mid-sweep, last: after a worker's death the client may wait seconds for
+    # its lost result and then take the rest in one burst, so no step may follow it
+    third = _spawn(_sweep(address, out, "--resume", "--json", "--quiet"))
+    _wait_for(lambda: _parts(out) >= after_kill + 1, 120, "a case of the third run")
+    assert third.poll() is None, "the third run ended before a worker could die in it"
+    _kill(workers[0])
+    stdout, err = third.communicate(timeout=300)
+    assert third.returncode == 0, err.decode()
+    res = json.loads(stdout)
     assert res["cases"] == N_CASES and res["complete"] and res["errors"] == []
     assert res["cases_reused"] >= after_kill            # nothing finished before was run again
     assert res["cluster"].startswith(f"scheduler {address}")
