@@ -1,7 +1,7 @@
 """A real cluster: `dask scheduler` and two `dask worker` processes on localhost, and
-`trike sweep --scheduler` as a separate process. The client is interrupted (Ctrl-C), then
-killed outright, and in the last `--resume` a worker is killed mid-sweep; that run
-completes the sweep with every case exactly once."""
+`trike sweep --scheduler` as a separate process. A worker is killed mid-sweep, the
+client is interrupted (Ctrl-C) and later killed outright; `--resume` then completes
+the sweep with every case exactly once."""
 import json
 import os
 import signal
@@ -15,12 +15,9 @@ import pyarrow.parquet as pq
 import pytest
 
 BIN = Path(sys.executable).parent
-# big enough that the sweep cannot finish between two of the test's steps on a fast idle machine
-# (24 cases once finished in a 2 s burst of results, before the test's Ctrl-C: the workers start
-# on submission, the client writes its first part seconds later)
-GRID = ["--maneuvers", "dlc,step-steer", "--speeds", "8,10,12,13.9", "--amplitudes", "2.5,2.75,3.0,3.25,3.5,3.75",
-        "--laws", "off,threshold", "--duration", "2.5"]
-N_CASES = 2 * 4 * 6 * 2
+GRID = ["--maneuvers", "dlc,step-steer", "--speeds", "10,13.9", "--amplitudes", "2.5,3.0,3.5",
+        "--laws", "off,threshold", "--duration", "1.5"]
+N_CASES = 2 * 2 * 3 * 2
 
 
 def _free_port() -> int:
@@ -29,9 +26,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _default_sigint() -> None:
+    # a command started in the background of a non-interactive shell (`make test &`, a CI
+    # runner's `... &`) inherits SIGINT ignored, and a Python started so never installs its
+    # KeyboardInterrupt handler: the test's Ctrl-C would be lost. The user at a terminal has it.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _spawn(args, **kw) -> subprocess.Popen:
     return subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True, **kw)
+                            start_new_session=True, preexec_fn=_default_sigint, **kw)
 
 
 def _wait_for(cond, timeout: float, what: str) -> None:
@@ -86,27 +90,25 @@ def test_kill_worker_interrupt_and_kill_client_then_resume(cluster, tmp_path):
     out = tmp_path / "out"
     first = _spawn(_sweep(address, out))
     _wait_for(lambda: _parts(out) >= 2, 120, "the first finished cases")
+    _kill(workers[0])                                   # a worker dies mid-sweep
+    n_before = _parts(out)
+    _wait_for(lambda: _parts(out) >= n_before + 2, 120, "cases after the worker died")
     os.killpg(first.pid, signal.SIGINT)                 # Ctrl-C
     _, err = first.communicate(timeout=60)
     assert first.returncode == 130, err.decode()
     assert "--resume" in err.decode()
     after_ctrl_c = _parts(out)
-    assert 2 <= after_ctrl_c < N_CASES
+    assert 4 <= after_ctrl_c < N_CASES
 
     second = _spawn(_sweep(address, out, "--resume"))
     _wait_for(lambda: _parts(out) >= after_ctrl_c + 1, 120, "a resumed case")
     _kill(second)                                       # the client is killed outright
     after_kill = _parts(out)
 
-    # a worker dies mid-sweep, last: after a worker's death the client may wait seconds for
-    # its lost result and then take the rest in one burst, so no step may follow it
-    third = _spawn(_sweep(address, out, "--resume", "--json", "--quiet"))
-    _wait_for(lambda: _parts(out) >= after_kill + 1, 120, "a case of the third run")
-    assert third.poll() is None, "the third run ended before a worker could die in it"
-    _kill(workers[0])
-    stdout, err = third.communicate(timeout=300)
-    assert third.returncode == 0, err.decode()
-    res = json.loads(stdout)
+    third = subprocess.run(_sweep(address, out, "--resume", "--json", "--quiet"), capture_output=True,
+                           timeout=300, stdin=subprocess.DEVNULL)
+    assert third.returncode == 0, third.stderr.decode()
+    res = json.loads(third.stdout)
     assert res["cases"] == N_CASES and res["complete"] and res["errors"] == []
     assert res["cases_reused"] >= after_kill            # nothing finished before was run again
     assert res["cluster"].startswith(f"scheduler {address}")
