@@ -17,7 +17,8 @@ silent fall-back.
 ``udp_multicast`` (python-can's CAN between processes over UDP multicast, needs
 ``msgpack``) is opened as :class:`UdpMulticastNode`: the same python-can interface,
 but a node does not receive its own frames back (multicast loopback delivers every
-datagram to every member socket on the host, the sender's included).
+datagram to every member socket on the host, the sender's included), and its
+``consumed_ids`` become a kernel filter as on SocketCAN (:mod:`dbc.udp_filter`).
 """
 from __future__ import annotations
 
@@ -136,7 +137,8 @@ def open_bus(interface: str | None = None, channel: str | None = None,
     """Open a bus for a node that consumes ``consumed_ids`` (None = everything).
 
     On ``socketcan`` the IDs become kernel receive filters and error frames are
-    received (a node must see bus errors); other interfaces get no filter (see below). ``kwargs`` go to ``can.Bus`` (e.g.
+    received (a node must see bus errors); on ``udp_multicast`` a kernel filter too
+    (:class:`UdpMulticastNode`); other interfaces get no filter (see below). ``kwargs`` go to ``can.Bus`` (e.g.
     ``preserve_timestamps=True`` for the virtual bus in simulated time). The bus's
     ``trike_bus`` attribute is the :class:`BusChoice` it was opened from.
     """
@@ -160,7 +162,13 @@ def open_bus(interface: str | None = None, channel: str | None = None,
             cfg.pop("interface")
             cfg.pop("receive_own_messages", None)   # never received back: see UdpMulticastNode
             cfg.pop("preserve_timestamps", None)    # a virtual-bus option
-            bus = UdpMulticastNode(**cfg)
+            bus = UdpMulticastNode(**cfg, can_filters=filters)
+        elif cfg["interface"] == "virtual":
+            # python-can's virtual bus with a cheaper copy per receiver (dbc.virtual_bus); no
+            # software filters, as below
+            from dbc.virtual_bus import VirtualNode
+            cfg.pop("interface")
+            bus = VirtualNode(**cfg)
         else:
             # No software filters elsewhere: python-can's BusABC.recv(timeout=0) returns None at
             # the first frame a software filter rejects, even with wanted frames still queued,
@@ -228,17 +236,24 @@ class UdpMulticastNode(can.BusABC):
     enlarged to ``UDP_RECEIVE_BUFFER`` (UDP drops datagrams when it is full). Received
     timestamps are the kernel's receive time (``SO_TIMESTAMPNS``), as python-can's.
 
+    ``can_filters`` (11-bit IDs and masks) become a kernel filter, as ``CAN_RAW_FILTER``
+    on SocketCAN (:mod:`dbc.udp_filter`): a datagram with another ID never wakes the
+    node. What the kernel cannot read is checked here, after it (never a frame lost,
+    never one let through that the filters reject). ``kernel_filter`` says which.
+
     What it does not model: arbitration, bus load and error frames -- every frame is
     delivered at once, whatever the bit rate (see the README).
     """
 
     def __init__(self, channel: str = UDP_MULTICAST_GROUP, port: int = 43113, hop_limit: int = 1,
-                 fd: bool = False, **kwargs: Any) -> None:
+                 fd: bool = False, can_filters: can.typechecking.CanFilters | None = None, **kwargs: Any) -> None:
         from can.interfaces.udp_multicast import UdpMulticastBus
         from can.interfaces.udp_multicast.utils import is_msgpack_installed
 
         is_msgpack_installed()
         kwargs.pop("bitrate", None)   # no bit timing on UDP
+        self.kernel_filter = "none (every frame received)"
+        self._sock = None
         super().__init__(channel, **kwargs)
         self._inner = UdpMulticastBus(channel=channel, port=int(port), hop_limit=int(hop_limit), fd=fd)
         self._sock = self._inner._multicast._socket
@@ -252,6 +267,30 @@ class UdpMulticastNode(can.BusABC):
         self.port = int(port)
         self.channel_info = f"udp_multicast {channel} port {port}"
         self.own_skipped = 0
+        self.filtered_here = 0     # frames the filters rejected after the kernel let them through
+        if can_filters is not None:
+            self.set_filters(can_filters)
+
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        """The filters as a kernel filter where the frames' layout allows (else here only)."""
+        from dbc import udp_filter
+
+        if self._sock is None:
+            return
+        if not filters:
+            self.kernel_filter = "none (every frame received)"
+            return
+        pairs = [(int(f["can_id"]), int(f["can_mask"])) for f in filters if not f.get("extended")]
+        if len(pairs) != len(filters):
+            self.kernel_filter = "none: extended-ID filters are checked here"
+        elif not udp_filter.layout_holds():
+            self.kernel_filter = "none: this python-can packs frames in another layout; checked here"
+        else:
+            try:
+                n = udp_filter.attach(self._sock, pairs)
+                self.kernel_filter = f"applied ({len(pairs)} IDs, {n} BPF instructions)"
+            except OSError as exc:
+                self.kernel_filter = f"refused: {exc}; checked here"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         own = msg.channel
@@ -262,17 +301,22 @@ class UdpMulticastNode(can.BusABC):
             msg.channel = own
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        # filtered here, in the loop (python-can's BusABC.recv(timeout=0) would give up at
+        # the first rejected frame with wanted ones still queued)
         end = None if timeout is None else time.monotonic() + timeout
         recv = self._inner._recv_internal
         while True:
             left = None if end is None else max(0.0, end - time.monotonic())
             msg, _ = recv(left)
             if msg is None:
-                return None, False
-            if msg.channel != self.token:
+                return None, True
+            if msg.channel == self.token:
+                self.own_skipped += 1   # our own frame: look for the next one in the time left
+            elif self._filters is None or self._matches_filters(msg):
                 msg.channel = self.channel
-                return msg, False
-            self.own_skipped += 1   # our own frame: look for the next one in the time left
+                return msg, True
+            else:
+                self.filtered_here += 1
 
     def fileno(self) -> int:
         return self._sock.fileno()

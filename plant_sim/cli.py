@@ -100,6 +100,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGINT, old)
         bus.shutdown()
+    if hasattr(bus, "kernel_filter"):
+        res["receive_filter"] = bus.kernel_filter
     if args.json:
         json.dump(res, sys.stdout, default=str)
         sys.stdout.write("\n")

@@ -151,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     key = node_key(args.key, None, "timing node")
     contract = load_contract()
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]))
-    out: dict = {"pid": os.getpid(), "bus": bus.trike_bus.describe(), "error": ""}
+    out: dict = {"pid": os.getpid(), "bus": bus.trike_bus.describe(),
+                 "receive_filter": getattr(bus, "kernel_filter", "kernel (SocketCAN)" if bus.trike_bus.interface ==
+                                           "socketcan" else "none"), "error": ""}
     try:
         rcu = Rcu(bus, load_calibration(), law=args.law, rate_hz=args.rate, contract=contract, key=key)
         out["options"] = apply_realtime(opts)     # start-up done: now the process becomes real-time
