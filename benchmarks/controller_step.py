@@ -14,8 +14,10 @@ them; wall time is shown beside.
 Variants, run side by side in one process (interleaved in rounds, so a change of
 machine load hits all of them alike):
 
-- bus: ``virtual`` (python-can's, as deployed in the sim/HIL; its send deep-copies each
-  frame) and ``memory`` (a zero-cost driver: the RCU's own CPU time);
+- bus: ``virtual`` (python-can's virtual channel, as in the sim/HIL; the RCU's end opened
+  the way trike opens it, ``dbc.bus.open_bus`` -> ``dbc.virtual_bus.VirtualNode``, whose
+  sends copy each frame without ``copy.deepcopy``; the sensor node is python-can's own
+  ``VirtualBus``) and ``memory`` (a zero-cost driver: the RCU's own CPU time);
 - codec: ``fast`` (dbc.codec's generated shift-and-mask path, the default) and
   ``cantools`` (``fast=False``: the cantools reference path the codec had before).
 
@@ -45,6 +47,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import can  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dbc.bus import open_bus  # noqa: E402
 from dbc.secoc import CommandSigner, CommandVerifier, Key  # noqa: E402
 from dbc.codec import FrameDecoder, FrameEncoder, load_contract  # noqa: E402
 from firmware_py.bicycle_model import BicycleModel  # noqa: E402
@@ -107,7 +110,7 @@ class Bench:
         self.cal = cal = load_calibration()
         if driver == "virtual":
             ch = f"bench-step-{driver}-{codec}-{time.monotonic_ns()}"
-            self.rcu_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+            self.rcu_bus = open_bus("virtual", ch, receive_own_messages=False)   # trike's rule: VirtualNode
             self.node = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
         else:
             self.rcu_bus = _MemoryBus()
@@ -369,6 +372,14 @@ def stages() -> list[tuple[str, float]]:
         b.recv(timeout=0)
 
     rows.append(("virtual bus send + recv, 1 frame (python-can)", stage(send_recv)))
+    fast_a = open_bus("virtual", ch, receive_own_messages=False)
+
+    def node_send_recv():
+        fast_a.send(imu)
+        b.recv(timeout=0)
+        a.recv(timeout=0)      # the plain bus hears it too: keep its queue empty
+
+    rows.append(("virtual bus send + recv, 1 frame (VirtualNode send, 2 receivers)", stage(node_send_recv)))
     rows.append(("virtual bus recv of an empty queue", stage(lambda: b.recv(timeout=0))))
 
     dm = model.discretize(13.9, 0.01)
@@ -401,8 +412,8 @@ def stages() -> list[tuple[str, float]]:
         ("the same on filterpy (fast=False, the reference)",
          stage(lambda: ref.step(0.01, 13.9, 0.01, 0.0, (0.1, 1.4), active=True))),
     ]
-    a.shutdown()
-    b.shutdown()
+    for bus in (a, b, fast_a):
+        bus.shutdown()
     return rows
 
 
