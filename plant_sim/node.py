@@ -4,7 +4,9 @@ Protocol, once per control period k (the lead's closed-loop runner and HIL rely 
 
     publish()   SecOcSync (every 100 ms: the brake unit starts a new SecOC epoch),
                 Steering, Imu, WheelSpeeds, BrakeStatus, PlantTruthA, PlantTruthB,
-                PlantTruthC, then Sync LAST (SyncCounter = k mod 2^16, SimTime = t_k);
+                PlantTruthC, each on the ticks its DBC cycle time puts it on
+                (:func:`ticks_per_frame`: every tick at 100 Hz, every 10th at 1 kHz),
+                then Sync LAST, every tick (SyncCounter = k mod 2^16, SimTime = t_k);
                 every frame is timestamped with the simulated time t_k
     receive()   drain the bus without blocking; every frame goes to the brake unit;
                 True once an authentic BrakeCmd with SyncEcho == this tick's SyncCounter
@@ -34,6 +36,23 @@ from .simulation import Plant, Truth
 
 PUBLISH_ORDER = ("SecOcSync", "Steering", "Imu", "WheelSpeeds", "BrakeStatus", "PlantTruthA", "PlantTruthB",
                  "PlantTruthC", "Sync")
+
+
+EVERY_TICK = ("Sync",)   # the bench's time base: one per control period, whatever its DBC cycle time
+
+
+def ticks_per_frame(contract, control_period: float) -> dict[str, int]:
+    """Every how many ticks each published message goes out: its DBC cycle time in whole
+    control periods, rounded down (never less often than the DBC says; at least 1: no
+    message goes out twice in a tick), Sync every tick
+    (trike.dbc: "one frame per control period"). A sensor whose cycle time is 10 ms
+    samples and sends at 100 Hz whatever the bench's rate, as the DBC says and as its
+    noise figures (per sample) assume; the RCU holds its last value between frames."""
+    out = {}
+    for name in PUBLISH_ORDER:
+        ct = contract[name].cycle_time
+        out[name] = 1 if name in EVERY_TICK or not ct else max(1, int(ct / control_period + 1e-9))
+    return out
 
 
 LOCKSTEP_TIMEOUT_S = 60.0   # wall seconds without the RCU's answer: the controller is gone, not slow
@@ -67,9 +86,8 @@ class PlantNode:
         self.encoder = FrameEncoder(self.contract)
         self.brake_unit = BrakeUnit(cfg.brake, self.plant.brakes,
                                     FrameDecoder(self.contract, consumed={BRAKE_CMD}), key=key, trip=trip)
-        sync = self.contract["SecOcSync"]
-        self._secoc_sync_id = sync.frame_id
-        self._secoc_every = max(1, int(round(sync.cycle_time / control_period)))   # ticks per SecOC epoch
+        self._secoc_sync_id = self.contract["SecOcSync"].frame_id
+        self.every = ticks_per_frame(self.contract, control_period)
         self.tick = 0
         self._cmd_for_tick = False
         self.truth: Truth = self.plant.truth()
@@ -108,46 +126,62 @@ class PlantNode:
         return self.plant.stats
 
     # ------------------------------------------------------------------ frames
+    def due(self, name: str) -> bool:
+        """Whether ``name`` goes out on this tick (:func:`ticks_per_frame`)."""
+        return self.tick % self.every[name] == 0
+
     def frames(self) -> list[can.Message]:
         """This tick's frames, in publish order (Sync last), timestamped t."""
         t = self.t
         pl = self.plant
         tr = pl.truth()
         self.truth = tr
-        s = pl.sample_sensors(tr)
         enc = self.encoder.encode
-        bs = self.brake_unit.status_signals(t)
+        due = self.due
         out = []
-        if self.tick % self._secoc_every == 0 or self.brake_unit.sync_pending:
+        if due("SecOcSync") or self.brake_unit.sync_pending:
             payload = self.brake_unit.sync_payload()
             if payload is not None:
                 out.append(can.Message(arbitration_id=self._secoc_sync_id, data=payload, dlc=len(payload),
                                        is_extended_id=False, timestamp=t))
-        return out + [
-            enc("Steering", {"SteerAngle": s["SteerAngle"], "SteerRate": s["SteerRate"], "SasStatus": 0},
-                timestamp=t),
-            enc("Imu", {"YawRate": s["YawRate"], "AccelLat": s["AccelLat"], "AccelLong": s["AccelLong"],
-                        "ImuStatus": 0}, timestamp=t),
-            enc("WheelSpeeds", {"WheelSpeedFront": s["WheelSpeedFront"],
-                                "WheelSpeedRearLeft": s["WheelSpeedRearLeft"],
-                                "WheelSpeedRearRight": s["WheelSpeedRearRight"], "WssStatus": 0}, timestamp=t),
-            enc("BrakeStatus", bs, timestamp=t),
-            enc("PlantTruthA", {"RiTrue": tr.ri, "BetaTrue": tr.beta, "FzRearLeftNorm": tr.fz_rl_norm,
-                                "FzRearRightNorm": tr.fz_rr_norm}, timestamp=t),
-            enc("PlantTruthB", {"WheelLiftLeft": int(tr.lift_left), "WheelLiftRight": int(tr.lift_right),
-                                "RolledOver": int(tr.rolled_over), "RollAngle": tr.roll,
-                                "SpeedTrue": tr.speed, "YawRateTrue": tr.yaw_rate,
-                                "FzFrontNorm": tr.fz_f_norm}, timestamp=t),
-            enc("PlantTruthC", {"PosX": tr.x, "PosY": tr.y, "AccelLatTrue": tr.ay}, timestamp=t),
-            enc("Sync", {"SyncCounter": self.sync_counter, "SimTime": t}, timestamp=t),
-        ]
+        if due("Steering") or due("Imu") or due("WheelSpeeds"):
+            s = pl.sample_sensors(tr)      # one sample of every sensor (sensors.SensorModel)
+            if due("Steering"):
+                out.append(enc("Steering", {"SteerAngle": s["SteerAngle"], "SteerRate": s["SteerRate"],
+                                            "SasStatus": 0}, timestamp=t))
+            if due("Imu"):
+                out.append(enc("Imu", {"YawRate": s["YawRate"], "AccelLat": s["AccelLat"],
+                                       "AccelLong": s["AccelLong"], "ImuStatus": 0}, timestamp=t))
+            if due("WheelSpeeds"):
+                out.append(enc("WheelSpeeds", {"WheelSpeedFront": s["WheelSpeedFront"],
+                                               "WheelSpeedRearLeft": s["WheelSpeedRearLeft"],
+                                               "WheelSpeedRearRight": s["WheelSpeedRearRight"], "WssStatus": 0},
+                               timestamp=t))
+        if due("BrakeStatus"):
+            out.append(enc("BrakeStatus", self.brake_unit.status_signals(t), timestamp=t))
+        if due("PlantTruthA"):
+            out.append(enc("PlantTruthA", {"RiTrue": tr.ri, "BetaTrue": tr.beta, "FzRearLeftNorm": tr.fz_rl_norm,
+                                           "FzRearRightNorm": tr.fz_rr_norm}, timestamp=t))
+        if due("PlantTruthB"):
+            out.append(enc("PlantTruthB", {"WheelLiftLeft": int(tr.lift_left), "WheelLiftRight": int(tr.lift_right),
+                                           "RolledOver": int(tr.rolled_over), "RollAngle": tr.roll,
+                                           "SpeedTrue": tr.speed, "YawRateTrue": tr.yaw_rate,
+                                           "FzFrontNorm": tr.fz_f_norm}, timestamp=t))
+        if due("PlantTruthC"):
+            out.append(enc("PlantTruthC", {"PosX": tr.x, "PosY": tr.y, "AccelLatTrue": tr.ay}, timestamp=t))
+        out.append(enc("Sync", {"SyncCounter": self.sync_counter, "SimTime": t}, timestamp=t))
+        return out
 
     def publish(self) -> list[can.Message]:
         """Send this tick's frames (Sync last); returns them."""
-        msgs = self.frames()
+        return self.send(self.frames())
+
+    def send(self, msgs: list[can.Message]) -> list[can.Message]:
+        """Put ``msgs`` (a tick's :meth:`frames`, in their order) on the bus; returns them."""
         if self.bus is not None:
+            send = self.bus.send
             for m in msgs:
-                self.bus.send(m)
+                send(m)
         self.frames_sent += len(msgs)
         return msgs
 
@@ -277,29 +311,42 @@ def run_node(node: PlantNode, clock: str = "real", lockstep_timeout: float = LOC
     return out
 
 
+SPIN_SHARE = 0.05   # of a period: the most a tick spins before its start (dbc.clock.WallClock)
+
+
 def _run_real_clock(node: PlantNode, period: float, stopped: Callable[[], bool]) -> int:
-    """Ticks on the wall-clock grid ``base + k * period``; returns the overrun count."""
+    """Ticks on the wall-clock grid ``base + k * period``; returns the overrun count.
+
+    One wake-up a tick, at its start t_{k+1}: take the RCU's answer to Sync k off the
+    bus, integrate period k with it, then send tick k+1's frames (Sync last) -- the same
+    order as lock-step (publish k, command k, advance k, publish k+1), so the command
+    answering a Sync acts on the period after it if it arrives within that period. A
+    wake-up is what an ordinary process pays most for beside CPU hogs (it waits for the
+    CPU), so the tick has one. The wait spins at most ``SPIN_SHARE`` of the period (the
+    default 200 us would be a fifth of a core at 1 kHz)."""
     from dbc.clock import WallClock
 
-    wc = WallClock()
+    wc = WallClock(spin=min(WallClock().spin, SPIN_SHARE * period))
     base = wc.now()
     k = 0                                    # wall-clock grid slot of this tick: base + k * period
     overruns = 0
-    while not node.done and not stopped():
-        node.publish()
-        # let the RCU answer this Sync, then integrate, then start the next tick
-        wc.sleep_until(base + (k + 0.8) * period)
+    if node.done or stopped():
+        return 0
+    node.publish()
+    while True:
+        k += 1
+        wc.sleep_until(base + k * period)
         node.receive()
         node.advance()
-        k += 1
+        if node.done or stopped():
+            return overruns
+        node.publish()
         now = wc.now()
-        if now > base + k * period:
+        if now > base + (k + 1) * period:
             overruns += 1
             # no catch-up burst: the next tick takes the next slot still ahead, so the
             # phase of the grid (which a free-running RCU is aligned to) stays put
-            k = int((now - base) // period) + 1
-        wc.sleep_until(base + k * period)
-    return overruns
+            k = int((now - base) // period)
 
 
 def _run_lockstep(node: PlantNode, lockstep_timeout: float, stopped: Callable[[], bool],

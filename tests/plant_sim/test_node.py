@@ -12,7 +12,7 @@ from dbc.codec import FrameDecoder, FrameEncoder, load_contract
 from dbc.secoc import CommandSigner, resolve_key
 from plant_sim.brake_unit import FAULT_CMD_REJECTED, FAULT_CMD_TIMEOUT
 from plant_sim.maneuvers import make_maneuver
-from plant_sim.node import PUBLISH_ORDER, LockstepStalled, PlantNode, run_plant
+from plant_sim.node import PUBLISH_ORDER, LockstepStalled, PlantNode, run_plant, ticks_per_frame
 
 C = load_contract()
 KEY = resolve_key(None)   # the test key (tests/conftest.py)
@@ -92,6 +92,31 @@ def test_publish_order_sync_last_timestamps_are_sim_time(buses):
     assert [s.signals["SimTime"] for s in syncs] == pytest.approx([0.0, 0.01, 0.02])
     assert [r.timestamp for r in rcu.seen[9:17]] == [0.01] * 8
     assert node.tick == 3 and node.t == pytest.approx(0.03)
+
+
+@pytest.mark.parametrize("period", [0.01, 0.008, 0.002, 0.001])   # 125 Hz: 10 ms sensors every tick
+def test_the_plant_honours_the_dbc_cycle_times_and_sends_sync_every_tick(buses, period):
+    """Each message goes out every (its GenMsgCycleTime / control period) ticks -- the
+    10 ms sensors and PlantTruth once in ten ticks at 1 kHz, SecOcSync every 100 ms --
+    and Sync, the bench's time base, every tick."""
+    pb, rb = buses
+    node = PlantNode(pb, None, make_maneuver("dlc"), seed=0, control_period=period, physics_dt=0.001, key=KEY)
+    rcu = FakeRcu(rb)
+    ticks = int(round(0.2 / period))
+    for _ in range(ticks):
+        node.publish()
+        rcu.service()
+        node.receive()
+        node.advance()
+    counts = {n: sum(r.name == n for r in rcu.seen) for n in PUBLISH_ORDER}
+    for n in PUBLISH_ORDER:
+        every = 1 if n == "Sync" else max(1, int(C[n].cycle_time / period + 1e-9))   # never rarer than the DBC
+        assert counts[n] == -(-ticks // every), n      # ticks 0, every, 2 every, ...
+    assert ticks_per_frame(C, period)["Imu"] == int(0.01 / period + 1e-9) and counts["Sync"] == ticks
+    assert all(r.ok for r in rcu.seen)                 # E2E counters count frames sent, not ticks
+    imu = [r.timestamp for r in rcu.seen if r.name == "Imu"]
+    step = ticks_per_frame(C, period)["Imu"] * period
+    assert imu == pytest.approx([step * j for j in range(len(imu))]) and step <= 0.01 + 1e-12
 
 
 def test_receive_false_without_matching_sync_echo(buses):
