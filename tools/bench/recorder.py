@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable
+from array import array
+from typing import Callable, Iterator
 
 import can
 
@@ -57,3 +58,34 @@ class Recorder:
         self._stop.set()
         self._thread.join(timeout=5)
         return self.frames
+
+
+class FrameStore:
+    """Frames kept compactly (timestamp, ID, flags, data: ~20 bytes a frame, against
+    ~0.5 KiB for a ``can.Message``), appended in the recorder's thread at the cost of
+    four appends; read back as ``can.Message`` after the run. The recorder then spends
+    next to no CPU per frame while the nodes run (on two cores at 1 kHz it would
+    compete with them), and its analysis runs once the measurement is over."""
+
+    def __init__(self) -> None:
+        self.t = array("d")
+        self.ids = array("I")
+        self.flags = array("B")     # bit 0 extended ID, bit 1 error frame, bit 2 remote frame; bits 4-7 DLC
+        self.data = bytearray()     # 8 bytes a frame (classic CAN; zero-padded)
+
+    def append(self, m: can.Message) -> None:
+        self.t.append(m.timestamp)
+        self.ids.append(m.arbitration_id)
+        self.flags.append(m.is_extended_id | m.is_error_frame << 1 | m.is_remote_frame << 2 | (m.dlc & 0xF) << 4)
+        self.data += bytes(m.data[:8]).ljust(8, b"\0")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def __iter__(self) -> Iterator[can.Message]:
+        d = self.data
+        for i, (t, fid, f) in enumerate(zip(self.t, self.ids, self.flags)):
+            dlc = f >> 4
+            yield can.Message(timestamp=t, arbitration_id=fid, is_extended_id=bool(f & 1), is_error_frame=bool(f & 2),
+                              is_remote_frame=bool(f & 4), dlc=dlc, data=d[8 * i:8 * i + min(dlc, 8)],
+                              check=False)

@@ -36,7 +36,7 @@ from dbc.codec import FrameDecoder, load_contract
 from firmware_py.control_laws import LAW_NAMES
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args, options_to_argv
 
-from tools.bench.recorder import Recorder
+from tools.bench.recorder import FrameStore, Recorder
 
 PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
 RSS_EVERY = 1.0         # s between RSS samples of each process
@@ -131,7 +131,7 @@ class BusTiming:
         self.stamps: dict[str, list[float]] = {n: [] for n in TX_MESSAGES}
         self.e2e: dict[str, dict[str, int]] = {}
         self.lost: dict[str, int] = {}
-        self._sensor_at: dict[str, float] = {}
+        self._sensor_at: dict[str, float] = {}   # sensor frames since the last Sync (a tick's new data)
         self._tick_sensors: dict[int, dict[str, float]] = {}
         self._used: set[int] = set()
         self._cmd: list[tuple[float, dict[str, float]]] = []   # (BrakeCmd time, its tick's sensor times)
@@ -153,7 +153,9 @@ class BusTiming:
             self._sensor_at[spec.name] = ts
         elif spec.name == "Sync" and r.signals:
             tick = int(r.signals["SyncCounter"]) & 0xFF   # BrakeCmd echoes SyncCounter mod 256 (256 entries at most)
-            self._tick_sensors[tick] = dict(self._sensor_at)
+            # the sensor frames new in this tick (at 1 kHz a 10 ms sensor is new in one tick of ten)
+            self._tick_sensors[tick] = self._sensor_at
+            self._sensor_at = {}
             self._used.discard(tick)
         elif spec.name == "BrakeCmd" and r.signals:
             echo = int(r.signals["SyncEcho"])
@@ -248,6 +250,7 @@ class RunSpec:
     phase_us: float = 500.0      # processes: RCU cycle k starts this long after the plant's Sync k
     key: Any = None              # dbc.secoc.Key of both nodes
     key_path: str | None = None  # its file, for a plant process
+    plant_priority: Any = None   # processes: tools.bench.plant_priority.PlantPriority (None: the default set)
 
 
 def measure(spec: RunSpec) -> dict[str, Any]:
@@ -391,28 +394,22 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     from dbc.bus import open_bus, resolve_bus_config
 
     from tools.bench.hil import bus_argv_env, private_bus, _json_of
+    from tools.bench.plant_priority import PlantPriority, apply_plant_priority
     from tools.bench.process_group import ProcessGroup, python_module_argv
 
     period = 1.0 / spec.rate_hz
     choice = private_bus(resolve_bus_config(spec.interface, spec.channel))
     bus_args, env = bus_argv_env(choice)
     extra = {k: v for k, v in choice.config.items() if k not in ("interface", "channel")}
-    bt = BusTiming(period)
-    imu_id = contract_id("Imu")
-    imu: list[float] = []
-
-    def sink(m: can.Message) -> None:
-        bt.add(m)
-        if m.arbitration_id == imu_id:
-            imu.append(float(m.timestamp))
-
+    store = FrameStore()   # the frames are analysed after the run: the recorder costs ~nothing meanwhile
     rss = RssSampler()
     with CpuHogs(spec.load):
         group = ProcessGroup()
         samples_path, ready = group.workdir / "rcu.npz", group.workdir / "rcu.ready"
-        recorder = Recorder(open_bus(choice.interface, choice.channel, **extra), sink=sink).start()
+        recorder = Recorder(open_bus(choice.interface, choice.channel, **extra), sink=store.append).start()
         t0 = time.monotonic()
         error = ""
+        plant_options: dict[str, str] = {}
         try:
             rcu = group.start("rcu", _node_argv(spec, bus_args, samples_path, ready), env=env)
             _wait_ready(rcu, ready, timeout=120.0)
@@ -420,6 +417,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
                 "tools.cli", "plant", *bus_args, "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz),
                 "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json",
                 *(["--key", spec.key_path] if spec.key_path else [])), env=env)
+            plant_options = apply_plant_priority(plant.proc.pid, spec.plant_priority or PlantPriority())
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
             _supervise(group, pids, rss, spec.duration + 150.0)
         except RuntimeError as exc:
@@ -432,6 +430,10 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     node = _json_of(group.children["rcu"].stdout()) if "rcu" in group.children else {}
     plant_rep = _json_of(group.children["plant"].stdout()) if "plant" in group.children else {}
     error = error or node.get("error", "") or ("" if "ticks" in node else "the RCU process printed no summary")
+    bt, imu_id = BusTiming(period), contract_id("Imu")
+    for m in store:
+        bt.add(m)
+    imu = [t for t, i in zip(store.t, store.ids) if i == imu_id]
     data = dict(np.load(samples_path)) if samples_path.exists() else {}
     samples = {k: data.get(k, np.array([])) for k in ("lateness", "cpu", "wall", "starts")}
     loop = {**{k: node.get(k, 0) for k in ("deadline_misses", "skipped", "ticks")},
@@ -444,9 +446,10 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     out["processes"] = {
         "bus": choice.describe(),
         "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
+                "receive_filter": node.get("receive_filter"),
                 "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
                 else None},
-        "plant": {"options": "ordinary process (SCHED_OTHER, any CPU)",
+        "plant": {"options": plant_options, "receive_filter": plant_rep.get("receive_filter"),
                   "brake_unit": plant_rep.get("brake_unit"), "stopped_early": plant_rep.get("stopped_early")},
         "rss": {n: rss_summary(ts, vs, spec.duration) for n, (ts, vs) in series.items()},
     }
@@ -651,6 +654,10 @@ pass/fail: the machine decides the numbers."""
                         "no rollover to end the run early)")
     r.add_argument("--phase-us", type=float, default=500.0,
                    help="--processes: the RCU's cycle k starts this long after the plant's Sync k (default 500)")
+    r.add_argument("--plant-priority", choices=("bench", "none"), default="bench",
+                   help="--processes: how the plant process (SCHED_OTHER) competes with the hogs: bench = nice -10, "
+                        "a 100 us EEVDF slice, 1 ns timer slack, each reported (tools/bench/plant_priority.py); "
+                        "none = as started (default bench)")
     add_realtime_arguments(parser, "the controller (its thread, or its process with --processes)")
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -671,6 +678,12 @@ def _check(args: argparse.Namespace) -> None:
     if not 0 <= args.phase_us < 1e6 / args.rate:
         raise ValueError(f"--phase-us {args.phase_us}: must be in [0, one period)")
     make_maneuver(args.maneuver, duration=args.duration + PLANT_MARGIN)   # a bad name fails here, not in a child
+
+
+def _plant_priority(args: argparse.Namespace):
+    from tools.bench.plant_priority import PlantPriority
+
+    return PlantPriority.none() if getattr(args, "plant_priority", "bench") == "none" else PlantPriority()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -700,7 +713,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)"
                   f"{' (RCU and plant as processes)' if args.processes else ''}...", file=sys.stderr)
         spec = RunSpec(interface, channel, args.rate, args.duration, load, opts, maneuver=args.maneuver,
-                       law=args.law, processes=args.processes, phase_us=args.phase_us, key=key, key_path=key_path)
+                       law=args.law, processes=args.processes, phase_us=args.phase_us, key=key, key_path=key_path,
+                       plant_priority=_plant_priority(args))
         rep["runs"].append(measure_processes(spec) if args.processes else measure(spec))
     if args.plot:
         plot(rep, args.plot)

@@ -60,6 +60,21 @@ def test_bus_timing_jitter_and_latency_from_synthetic_frames():
     assert lat["cycle_start_to_brakecmd"]["p50"] == pytest.approx(2000.0, abs=1.0)
 
 
+def test_a_sensor_frame_counts_once_when_it_is_new_in_one_tick_of_ten():
+    """1 kHz with 10 ms sensors (the DBC's cycle time): only the tick whose Sync follows
+    a new Imu frame measures its latency; the nine ticks after it have no new data."""
+    enc = FrameEncoder(C)
+    frames = []
+    for k in range(100):
+        t = k * 0.001
+        if k % 10 == 0:
+            frames.append(enc.encode("Imu", {}, timestamp=t))
+        frames.append(enc.encode("Sync", {"SyncCounter": k}, timestamp=t))
+        frames.append(enc.encode("BrakeCmd", {"SyncEcho": k}, timestamp=t + 0.0004))
+    lat = bus_timing(frames, 0.001, starts=[k * 0.001 + 0.0001 for k in range(100)])["latency_us"]
+    assert lat["Imu"]["n"] == 10 and lat["Imu"]["max"] == pytest.approx(400.0, abs=1.0)
+
+
 def _in_thread(fn):
     out = {}
     t = threading.Thread(target=lambda: out.setdefault("r", fn()))
@@ -143,7 +158,14 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     assert c["options"]["sched_fifo"].startswith(("applied", "refused"))
     assert c["options"]["mlockall"].startswith(("applied", "refused"))
     assert c["options"]["cpu_affinity"].startswith("not requested")
-    assert p["plant"]["options"].startswith("ordinary")
+    po = p["plant"]["options"]
+    assert po["policy"].startswith("SCHED_OTHER") and set(po) == {"policy", "nice", "slice", "timer_slack"}
+    assert all(po[k].startswith(("applied", "refused")) for k in ("nice", "slice", "timer_slack"))
+    # the kernel filters: the RCU never received the truth channel, the plant only BrakeCmd
+    assert p["rcu"]["receive_filter"].startswith("applied (6 IDs") and p["plant"]["receive_filter"].startswith(
+        "applied (1 IDs")
+    seen = p["rcu"]["counters"]["counters"]
+    assert not {"PlantTruthA", "PlantTruthB", "PlantTruthC", "unknown"} & set(seen) and seen["Imu"]["accepted"] > 100
     assert {"rcu", "plant", "recorder"} <= set(p["rss"]) and all(v["samples"] > 0 for v in p["rss"].values())
     assert r["e2e"]["statuses"]["Sync"]["ok"] > 100 and r["plant"]["ticks"] > 100
     assert png.stat().st_size > 10_000
