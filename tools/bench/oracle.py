@@ -15,9 +15,12 @@ Two questions, at a speed v0:
   most ``speed_loss_max`` (3 m/s): minimise ``J = peak |RI| + lift time (s) +
   10 max(0, v0 - v_min - speed_loss_max)`` (a lifted run has peak |RI| = 1; its lift
   time orders such runs);
-- **best lift-onset amplitude**: the largest amplitude at which some schedule within
-  that speed loss keeps every wheel down, by bisection on the amplitude with the same
-  search inside.
+- **best onset amplitude**, for a *target*: ``lift`` -- the largest amplitude at which
+  some schedule within that speed loss keeps every wheel down; ``rollover`` -- the
+  largest at which some schedule within that speed loss prevents the rollover (a lift
+  allowed). By bisection on the amplitude with the same search inside; the search at
+  one amplitude stops at the first schedule that holds (the question is only whether
+  one exists), which makes the bisection a few times cheaper than the peak search.
 
 The search is Nelder-Mead (``scipy.optimize.minimize``, bounded) from starts placed from
 the open-loop run (each wheel's pulse ends where its side's |RI| first peaks); it is
@@ -26,6 +29,7 @@ bounds of the true limit (a better schedule may exist), upper bounds of what a c
 controller can reach only in the causal form.
 
     python -m tools.bench.oracle --speeds 8,13.9,20 --json
+    python -m tools.bench.oracle --maneuver fishhook --forms causal --targets lift,rollover --no-peak
 """
 from __future__ import annotations
 
@@ -38,6 +42,7 @@ from pathlib import Path
 from typing import Sequence
 
 FORMS = ("preview", "causal")
+TARGETS = ("lift", "rollover")  # what a schedule must prevent for an amplitude to be held
 CONTROL_PERIOD = 0.01          # s, the demand is updated at the RCU's default rate
 PARAMS_PER_WHEEL = 3           # onset s, level bar, duration s
 
@@ -116,6 +121,18 @@ def evaluate(case: Case, schedule: Schedule) -> Outcome:
     return Outcome(st["max_abs_ri"], st["lift_time_total"], plant.rolled_over, v_min, work)
 
 
+def holds(case: Case, out: Outcome, target: str) -> bool:
+    """The run meets ``target`` (no lift | no rollover) within the speed loss."""
+    if target not in TARGETS:
+        raise ValueError(f"target {target!r}: choose {', '.join(TARGETS)}")
+    failed = out.lifted if target == "lift" else out.rolled_over
+    return not failed and case.speed - out.min_speed_mps <= case.speed_loss_max + 1e-9
+
+
+class _Held(Exception):
+    """Raised inside the search to stop it at the first schedule that holds."""
+
+
 def cost(case: Case, out: Outcome) -> float:
     """J of the module docstring (lower is better)."""
     excess = max(0.0, case.speed - out.min_speed_mps - case.speed_loss_max)
@@ -177,8 +194,9 @@ class Best:
     evaluations: int = 0
 
 
-def optimise(case: Case, form: str, max_evaluations: int = 150) -> Best:
-    """Best schedule for ``case`` in ``form`` (preview | causal): Nelder-Mead from each start."""
+def optimise(case: Case, form: str, max_evaluations: int = 150, stop_at: str | None = None) -> Best:
+    """Best schedule for ``case`` in ``form`` (preview | causal): Nelder-Mead from each start.
+    ``stop_at`` (a target): stop at the first schedule that holds it."""
     from scipy.optimize import minimize
 
     if form not in FORMS:
@@ -189,6 +207,8 @@ def optimise(case: Case, form: str, max_evaluations: int = 150) -> Best:
     none = Schedule()
     out0 = evaluate(case, none)
     best = Best(none, out0, cost(case, out0), 1)
+    if stop_at and holds(case, out0, stop_at):
+        return best
 
     def f(x) -> float:
         s = Schedule.from_vector(x)
@@ -197,13 +217,19 @@ def optimise(case: Case, form: str, max_evaluations: int = 150) -> Best:
         c = cost(case, o)
         if c < best.cost:
             best.schedule, best.outcome, best.cost = s, o, c
+        if stop_at and holds(case, o, stop_at):
+            best.schedule, best.outcome, best.cost = s, o, c
+            raise _Held
         return c
 
-    for x0 in _starts(case, form, t0):
-        x0 = [min(max(v, lo), hi) for v, (lo, hi) in zip(x0, bounds)]
-        minimize(f, x0, method="Nelder-Mead", bounds=bounds,
-                 options={"maxfev": max_evaluations // 2, "xatol": 0.005, "fatol": 1e-4,
-                          "initial_simplex": _simplex(x0, bounds)})
+    try:
+        for x0 in _starts(case, form, t0):
+            x0 = [min(max(v, lo), hi) for v, (lo, hi) in zip(x0, bounds)]
+            minimize(f, x0, method="Nelder-Mead", bounds=bounds,
+                     options={"maxfev": max_evaluations // 2, "xatol": 0.005, "fatol": 1e-4,
+                              "initial_simplex": _simplex(x0, bounds)})
+    except _Held:
+        pass
     return best
 
 
@@ -220,27 +246,36 @@ def _simplex(x0: list[float], bounds: list[tuple[float, float]]) -> list[list[fl
     return pts
 
 
-def open_loop_onset(case: Case, lo: float = 0.5, hi: float = 30.0, tol: float = 0.02) -> float:
-    """Smallest amplitude (deg) at which the uncontrolled plant lifts a wheel."""
-    def lifts(a: float) -> bool:
-        return evaluate(_with(case, amplitude_deg=a), Schedule()).lifted
-    return _bisect(lifts, lo, hi, tol)
+def open_loop_onset(case: Case, lo: float = 0.5, hi: float = 30.0, tol: float = 0.02,
+                    target: str = "lift") -> float:
+    """Smallest amplitude (deg) at which the uncontrolled plant lifts a wheel (``target``
+    lift) or rolls over (rollover)."""
+    def fails(a: float) -> bool:
+        return not holds(_with(case, amplitude_deg=a), evaluate(_with(case, amplitude_deg=a), Schedule()), target)
+    return _bisect(fails, lo, hi, tol)
+
+
+def limit_onset(case: Case, form: str, lo: float, hi: float, tol: float = 0.05,
+                max_evaluations: int = 80, target: str = "lift") -> tuple[float, Best | None]:
+    """Smallest amplitude (deg) at which no schedule found holds ``target``: the limit's
+    onset (bisection; at ``lo`` some schedule must hold, e.g. the open-loop onset)."""
+    found: dict[float, Best] = {}
+
+    def fails(a: float) -> bool:
+        c = _with(case, amplitude_deg=a)
+        b = optimise(c, form, max_evaluations, stop_at=target)
+        found[a] = b
+        return not holds(c, b.outcome, target)
+    a = _bisect(fails, lo, hi, tol)
+    held = [x for x, b in found.items() if x < a and holds(_with(case, amplitude_deg=x), b.outcome, target)]
+    return a, (found[max(held)] if held else None)
 
 
 def lift_onset(case: Case, form: str, lo: float, hi: float, tol: float = 0.05,
                max_evaluations: int = 80) -> tuple[float, Best | None]:
-    """Largest amplitude (deg) some schedule keeps every wheel down at (bisection; at
-    ``lo`` it must hold, e.g. the open-loop onset minus a little)."""
-    found: dict[float, Best] = {}
-
-    def lifts(a: float) -> bool:
-        b = optimise(_with(case, amplitude_deg=a), form, max_evaluations)
-        found[a] = b
-        ok = not b.outcome.lifted and case.speed - b.outcome.min_speed_mps <= case.speed_loss_max + 1e-9
-        return not ok
-    a = _bisect(lifts, lo, hi, tol)
-    held = [x for x, b in found.items() if x < a and not b.outcome.lifted]
-    return a, (found[max(held)] if held else None)
+    """Largest amplitude (deg) some schedule keeps every wheel down at: ``limit_onset``
+    for the lift."""
+    return limit_onset(case, form, lo, hi, tol, max_evaluations, "lift")
 
 
 def _with(case: Case, **kw) -> Case:
@@ -267,35 +302,62 @@ class SpeedReport:
     open_loop_onset_deg: float
     open_loop: dict
     forms: dict = field(default_factory=dict)
+    open_loop_rollover_onset_deg: float | None = None
+
+
+def _peak_row(case: Case, form: str, max_evaluations: int) -> dict:
+    b = optimise(case, form, max_evaluations)
+    return {"peak_abs_ri": b.outcome.peak_abs_ri, "lifted": b.outcome.lifted,
+            "min_speed_mps": b.outcome.min_speed_mps, "brake_work_bar_s": b.outcome.brake_work_bar_s,
+            "schedule": {"left": list(b.schedule.left), "right": list(b.schedule.right)},
+            "evaluations": b.evaluations}
+
+
+def _onset_row(base: Case, form: str, target: str, a_off: float, max_evaluations: int) -> dict:
+    """The limit's onset for ``target`` in [a_off, 2 a_off], with the schedule that held
+    at the largest amplitude below it."""
+    a, held = limit_onset(base, form, a_off, 2.0 * a_off, max_evaluations=max_evaluations, target=target)
+    row: dict = {f"{target}_onset_deg": a}
+    if held is not None:
+        row[f"{target}_held_schedule"] = {"left": list(held.schedule.left), "right": list(held.schedule.right),
+                                          "min_speed_mps": held.outcome.min_speed_mps,
+                                          "peak_abs_ri": held.outcome.peak_abs_ri}
+    return row
 
 
 def run_report(maneuver: str, speeds: Sequence[float], amplitude_ratio: float, vehicle: str | None,
-               onset: bool, max_evaluations: int, progress=None) -> list[SpeedReport]:
+               onset: bool, max_evaluations: int, progress=None, forms: Sequence[str] = FORMS,
+               targets: Sequence[str] = ("lift",), peak: bool = True) -> list[SpeedReport]:
     """For each speed: the amplitude ``amplitude_ratio`` x the open-loop onset (3.5/3.19
-    at 13.9 m/s, the paper's demo), its lowest peak |RI| per form, and (``onset``) the
-    best lift-onset amplitude per form."""
+    at 13.9 m/s, the paper's demo), its lowest peak |RI| per form (``peak``), and
+    (``onset``) the limit's onset amplitude per form and target."""
     reports = []
     for v in speeds:
         base = Case(maneuver, v, 1.0, vehicle)
         a_off = open_loop_onset(base)
+        a_roll = open_loop_onset(base, target="rollover") if onset and "rollover" in targets else None
         amp = 3.5 if (maneuver == "dlc" and abs(v - 13.9) < 1e-9) else round(amplitude_ratio * a_off, 2)
         case = _with(base, amplitude_deg=amp)
-        rep = SpeedReport(v, amp, a_off, asdict(evaluate(case, Schedule())))
-        for form in FORMS:
-            b = optimise(case, form, max_evaluations)
-            row = {"peak_abs_ri": b.outcome.peak_abs_ri, "lifted": b.outcome.lifted,
-                   "min_speed_mps": b.outcome.min_speed_mps, "brake_work_bar_s": b.outcome.brake_work_bar_s,
-                   "schedule": {"left": list(b.schedule.left), "right": list(b.schedule.right)},
-                   "evaluations": b.evaluations}
-            if onset:
-                a, _ = lift_onset(base, form, a_off, 2.0 * a_off, max_evaluations=max_evaluations // 2)
-                row["lift_onset_deg"] = a
+        rep = SpeedReport(v, amp, a_off, asdict(evaluate(case, Schedule())), open_loop_rollover_onset_deg=a_roll)
+        for form in forms:
+            row = _peak_row(case, form, max_evaluations) if peak else {}
+            for target in (targets if onset else ()):
+                lo = a_off if target == "lift" else a_roll
+                row.update(_onset_row(base, form, target, lo, max_evaluations // 2))
             rep.forms[form] = row
             if progress:
-                progress(f"{maneuver} {v:g} m/s {form}: peak |RI| {b.outcome.peak_abs_ri:.3f}"
-                         + (f", lift onset {row['lift_onset_deg']:.2f} deg" if onset else ""))
+                progress(f"{maneuver} {v:g} m/s {form}: " + ", ".join(
+                    f"{k} {val:.3f}" for k, val in row.items() if isinstance(val, float)))
         reports.append(rep)
     return reports
+
+
+def _choices(text: str, allowed: Sequence[str], flag: str) -> list[str]:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in items if x not in allowed]
+    if not items or bad:
+        raise ValueError(f"oracle: {flag} {text!r}: choose from {', '.join(allowed)}")
+    return items
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -308,6 +370,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--vehicle", default=None, help="plant vehicle TOML (default paper_table1)")
     ap.add_argument("--no-onset", action="store_true", help="skip the lift-onset bisection (faster)")
     ap.add_argument("--evaluations", type=int, default=150, help="plant runs per optimisation (default 150)")
+    ap.add_argument("--forms", default=",".join(FORMS), help="comma-separated: preview,causal (default both)")
+    ap.add_argument("--targets", default="lift", help="onsets to search: lift,rollover (default lift)")
+    ap.add_argument("--no-peak", action="store_true", help="skip the lowest-peak search at the amplitude")
     ap.add_argument("--json", action="store_true", help="print the report as one JSON object")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON report to this file")
     args = ap.parse_args(argv)
@@ -319,10 +384,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not speeds or any(not (math.isfinite(v) and 3.0 <= v <= 40.0) for v in speeds):
         print(f"oracle: --speeds {args.speeds!r}: each speed must be in [3, 40] m/s", file=sys.stderr)
         return 2
+    try:
+        forms = _choices(args.forms, FORMS, "--forms")
+        targets = _choices(args.targets, TARGETS, "--targets")
+    except ValueError as e:
+        print(e, file=sys.stderr)
+        return 2
     say = (lambda msg: print(msg, file=sys.stderr, flush=True))
     reps = run_report(args.maneuver, speeds, args.amplitude_ratio, args.vehicle, not args.no_onset,
-                      args.evaluations, progress=say)
-    obj = {"maneuver": args.maneuver, "speeds": [asdict(r) for r in reps]}
+                      args.evaluations, progress=say, forms=forms, targets=targets, peak=not args.no_peak)
+    obj = {"maneuver": args.maneuver, "forms": forms, "targets": targets if not args.no_onset else [],
+           "speed_loss_max_mps": Case().speed_loss_max, "speeds": [asdict(r) for r in reps]}
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(obj, indent=2) + "\n")
@@ -334,9 +406,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{args.maneuver} {r.speed:g} m/s, {r.amplitude_deg:.2f} deg (open-loop onset {r.open_loop_onset_deg:.2f}):"
                   f" open loop peak |RI| {r.open_loop['peak_abs_ri']:.3f}")
             for form, row in r.forms.items():
-                extra = f", lift onset {row['lift_onset_deg']:.2f} deg" if "lift_onset_deg" in row else ""
-                print(f"  {form:<8} peak |RI| {row['peak_abs_ri']:.3f}, min speed {row['min_speed_mps']:.2f} m/s,"
-                      f" brake work {row['brake_work_bar_s']:.1f} bar s{extra}")
+                extra = "".join(f", {t} onset {row[t + '_onset_deg']:.2f} deg" for t in TARGETS
+                                if t + "_onset_deg" in row)
+                peak = (f" peak |RI| {row['peak_abs_ri']:.3f}, min speed {row['min_speed_mps']:.2f} m/s,"
+                        f" brake work {row['brake_work_bar_s']:.1f} bar s" if "peak_abs_ri" in row else "")
+                print(f"  {form:<8}{peak}{extra}")
     return 0
 
 

@@ -46,3 +46,37 @@ def test_bad_speeds_is_a_usage_error():
     r = subprocess.run([sys.executable, "-m", "tools.bench.oracle", "--speeds", "fast"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--speeds" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_targets_judge_lift_and_rollover_apart_and_both_the_speed_loss():
+    lifted = o.Outcome(1.0, 0.3, False, 13.0, 2.0)
+    rolled = o.Outcome(1.0, 1.2, True, 13.0, 2.0)
+    slow = o.Outcome(0.8, 0.0, False, CASE.speed - CASE.speed_loss_max - 0.1, 30.0)
+    assert not o.holds(CASE, lifted, "lift") and o.holds(CASE, lifted, "rollover")
+    assert not o.holds(CASE, rolled, "lift") and not o.holds(CASE, rolled, "rollover")
+    assert not o.holds(CASE, slow, "lift") and not o.holds(CASE, slow, "rollover")
+    with pytest.raises(ValueError, match="target"):
+        o.holds(CASE, lifted, "tip")
+
+
+def test_search_stops_at_the_first_schedule_that_holds():
+    """Below the open-loop lift onset no braking already holds: one run, no brake."""
+    gentle = o.Case("dlc", 13.9, 2.0)
+    best = o.optimise(gentle, "causal", max_evaluations=40, stop_at="lift")
+    assert best.evaluations == 1 and best.schedule == o.Schedule() and not best.outcome.lifted
+    # 3.5 deg rolls over open loop; the first schedule found that prevents it ends the search
+    best = o.optimise(CASE, "causal", max_evaluations=60, stop_at="rollover")
+    assert not best.outcome.rolled_over and best.outcome.brake_work_bar_s > 0
+    assert o.holds(CASE, best.outcome, "rollover")
+
+
+def test_open_loop_rollover_onset_is_above_the_lift_onset():
+    a_lift = o.open_loop_onset(CASE, lo=2.0, hi=5.0, tol=0.05)
+    a_roll = o.open_loop_onset(CASE, lo=2.0, hi=5.0, tol=0.05, target="rollover")
+    assert 2.7 < a_lift < 3.0 and a_lift < a_roll < 3.55     # compliant plant (plant_sim.maneuvers)
+
+
+def test_bad_targets_is_a_usage_error():
+    r = subprocess.run([sys.executable, "-m", "tools.bench.oracle", "--targets", "lift,tip"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--targets" in r.stderr and "Traceback" not in r.stderr
