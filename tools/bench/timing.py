@@ -124,8 +124,13 @@ class BusTiming:
     jump on the bus is a frame lost somewhere between sender and this recorder."""
 
     def __init__(self, period: float, contract=None) -> None:
+        from plant_sim.node import ticks_per_frame
+
         self.period = period
         self.contract = contract or load_contract()
+        # each message's own period: the plant's at its DBC cycle time in whole ticks, the RCU's every cycle
+        plant = ticks_per_frame(self.contract, period)
+        self.periods = {n: plant.get(n, 1) * period for n in TX_MESSAGES}
         # a 4-bit counter: a jump of up to 14 frames is told apart (and counted lost)
         self._dec = FrameDecoder(self.contract, consumed=None, max_counter_jump=15)
         self.stamps: dict[str, list[float]] = {n: [] for n in TX_MESSAGES}
@@ -179,7 +184,8 @@ class BusTiming:
         for n, ts_ in self.stamps.items():
             d = np.diff(np.asarray(ts_))
             jitter[n] = {"frames": len(ts_), "mean_period_ms": round(float(d.mean()) * 1e3, 4) if d.size else None,
-                         "abs_deviation_us": percentiles(np.abs(d - self.period)) if d.size else percentiles([])}
+                         "period_ms": round(self.periods[n] * 1e3, 4),
+                         "abs_deviation_us": percentiles(np.abs(d - self.periods[n])) if d.size else percentiles([])}
         all_lat = [x for v in latency.values() for x in v]
         return {"jitter": jitter, "latency_us": {"all_sensors": percentiles(all_lat),
                                                  **{n: percentiles(v) for n, v in latency.items()},
@@ -356,22 +362,40 @@ def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -
 
 
 class RssSampler:
-    """RSS of named processes every ``RSS_EVERY`` s (from /proc)."""
+    """RSS and CPU time of named processes every ``RSS_EVERY`` s (from /proc)."""
 
     def __init__(self) -> None:
         self.t0 = time.monotonic()
         self.series: dict[str, tuple[list[float], list[float]]] = {}
+        self.cpu: dict[str, tuple[list[float], list[float]]] = {}   # name -> (t, CPU s so far)
 
     def sample(self, pids: dict[str, int]) -> None:
-        from tools.bench.process_group import rss_bytes
+        from tools.bench.process_group import cpu_seconds, rss_bytes
 
         t = time.monotonic() - self.t0
         for name, pid in pids.items():
-            v = rss_bytes(pid)
+            v, c = rss_bytes(pid), cpu_seconds(pid)
             if v is not None:
                 ts, vs = self.series.setdefault(name, ([], []))
                 ts.append(t)
                 vs.append(v / 2**20)
+            if c is not None:
+                ts, cs = self.cpu.setdefault(name, ([], []))
+                ts.append(t)
+                cs.append(c)
+
+    def cpu_share(self, duration: float) -> dict[str, dict[str, float]]:
+        """Each process's CPU time after the warm-up (a quarter of the run, at most
+        ``RSS_WARMUP``: start-up and imports excluded) to its last sample, as a share of
+        one core (the profile of who spends the machine's two cores)."""
+        out = {}
+        skip = min(RSS_WARMUP, duration / 4)
+        for name, (ts, cs) in self.cpu.items():
+            i = next((j for j, t in enumerate(ts) if t >= ts[0] + skip), len(ts) - 1)
+            if ts[-1] > ts[i]:
+                out[name] = {"cpu_s": round(cs[-1] - cs[i], 2), "over_s": round(ts[-1] - ts[i], 1),
+                             "share_of_a_core": round((cs[-1] - cs[i]) / (ts[-1] - ts[i]), 3)}
+        return out
 
 
 def rss_summary(t, mib, duration: float) -> dict[str, Any]:
@@ -452,6 +476,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         "plant": {"options": plant_options, "receive_filter": plant_rep.get("receive_filter"),
                   "brake_unit": plant_rep.get("brake_unit"), "stopped_early": plant_rep.get("stopped_early")},
         "rss": {n: rss_summary(ts, vs, spec.duration) for n, (ts, vs) in series.items()},
+        "cpu": rss.cpu_share(spec.duration),   # the recorder's frame analysis comes after the run
     }
     out["_samples"]["rss"] = series
     return out
@@ -552,6 +577,10 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
               f"load average after {run.get('loadavg_after')}", file=out)
+        cpu = run.get("processes", {}).get("cpu", {})
+        if cpu:
+            print("  CPU, share of one core while the nodes ran: " + ", ".join(
+                f"{n} {v['share_of_a_core']:.2f}" for n, v in cpu.items()), file=out)
         for name, r in run.get("processes", {}).get("rss", {}).items():
             if r.get("samples"):
                 print(f"  RSS {name:<14} {r['first_mib']:.1f} -> {r['last_mib']:.1f} MiB (max {r['max_mib']:.1f}); "

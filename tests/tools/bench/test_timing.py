@@ -71,8 +71,12 @@ def test_a_sensor_frame_counts_once_when_it_is_new_in_one_tick_of_ten():
             frames.append(enc.encode("Imu", {}, timestamp=t))
         frames.append(enc.encode("Sync", {"SyncCounter": k}, timestamp=t))
         frames.append(enc.encode("BrakeCmd", {"SyncEcho": k}, timestamp=t + 0.0004))
-    lat = bus_timing(frames, 0.001, starts=[k * 0.001 + 0.0001 for k in range(100)])["latency_us"]
+    bt = bus_timing(frames, 0.001, starts=[k * 0.001 + 0.0001 for k in range(100)])
+    lat = bt["latency_us"]
     assert lat["Imu"]["n"] == 10 and lat["Imu"]["max"] == pytest.approx(400.0, abs=1.0)
+    # each message's period deviation against its own period (Imu 10 ms, Sync 1 ms)
+    assert bt["jitter"]["Imu"]["period_ms"] == 10.0 and bt["jitter"]["Imu"]["abs_deviation_us"]["max"] < 1.0
+    assert bt["jitter"]["Sync"]["period_ms"] == 1.0 and bt["jitter"]["Sync"]["abs_deviation_us"]["max"] < 1.0
 
 
 def _in_thread(fn):
@@ -167,6 +171,8 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     seen = p["rcu"]["counters"]["counters"]
     assert not {"PlantTruthA", "PlantTruthB", "PlantTruthC", "unknown"} & set(seen) and seen["Imu"]["accepted"] > 100
     assert {"rcu", "plant", "recorder"} <= set(p["rss"]) and all(v["samples"] > 0 for v in p["rss"].values())
+    assert {"rcu", "plant", "recorder"} <= set(p["cpu"]) and all(0 <= v["share_of_a_core"] <= 2.5
+                                                                  for v in p["cpu"].values())
     assert r["e2e"]["statuses"]["Sync"]["ok"] > 100 and r["plant"]["ticks"] > 100
     assert png.stat().st_size > 10_000
 
