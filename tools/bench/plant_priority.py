@@ -42,12 +42,19 @@ class PlantPriority:
         return cls(None, None, None)
 
 
+def _nice_of(pid: int) -> int | None:
+    try:
+        return os.getpriority(os.PRIO_PROCESS, pid)
+    except OSError:
+        return None
+
+
 def _apply_nice(pid: int, nice: int | None) -> str:
     if nice is None:
-        return f"not requested (nice {os.getpriority(os.PRIO_PROCESS, pid)})"
+        return f"not requested (nice {_nice_of(pid)})"
     try:
         os.setpriority(os.PRIO_PROCESS, pid, nice)
-        return f"applied (nice {os.getpriority(os.PRIO_PROCESS, pid)})"
+        return f"applied (nice {_nice_of(pid)})"
     except OSError as exc:
         return f"refused: {exc}"
 
@@ -82,6 +89,6 @@ def _apply_timer_slack(pid: int, ns: int | None) -> str:
 def apply_plant_priority(pid: int, prio: PlantPriority) -> dict[str, str]:
     """Apply ``prio`` to process ``pid`` (its main thread, inherited by any it starts)."""
     nice = _apply_nice(pid, prio.nice)
-    current = os.getpriority(os.PRIO_PROCESS, pid)
+    current = _nice_of(pid) or 0
     return {"policy": "SCHED_OTHER (an ordinary process, any CPU)", "nice": nice,
             "slice": _apply_slice(pid, prio.slice_us, current), "timer_slack": _apply_timer_slack(pid, prio.timer_slack_ns)}
