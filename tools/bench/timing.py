@@ -657,7 +657,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 Without --processes the controller loop is a FixedRateScheduler around Rcu.cycle(now) in this
 process and the plant runs on its wall clock beside it (a thread on virtual, a `trike plant`
 process on socketcan). With --processes the RCU is its own OS process (tools/bench/timing_node.py;
-the real-time options apply to it alone), the plant another (an ordinary process), and this
+the real-time options apply to it alone), the plant another (an ordinary process, given nice -10, a
+100 us EEVDF slice and 1 ns timer slack unless --plant-priority none), and this
 process records the bus (udp_multicast unless --interface says otherwise: a private port, TTL 0)
 and samples each process's RSS every second. Figures: wake-up lateness, CPU and wall time per
 cycle, period jitter of each message on the bus, sensor frame -> BrakeCmd latency (matched by
