@@ -45,14 +45,22 @@ def _sync_arrivals(bus, sync_id: int, n: int, timeout: float) -> list[float]:
 
 
 def plant_grid(arrivals: list[float], period: float) -> float:
-    """A time on the plant's tick grid, from Sync arrivals: the earliest arrival modulo the
-    period. A Sync is never early, only late (the plant was pre-empted, or its first tick
-    paid first-call costs), so the least late one marks the grid best; locking on the
-    first alone kept its lateness as a standing phase error (measured: 2.2 ms of data age
-    at p50 with a 0.5 ms phase)."""
+    """A time on the plant's tick grid, from Sync arrivals: the least late one. A Sync is
+    never early, only late (the plant was pre-empted, or its first tick paid first-call
+    costs), so the least late one marks the grid best; locking on the first alone kept
+    its lateness as a standing phase error (measured: 2.2 ms of data age at p50 with a
+    0.5 ms phase).
+
+    Which one is least late is read on the circle of phases (arrival modulo the period):
+    the grid is where the lateness begins, just after the widest empty arc. Taking the
+    smallest phase in [-period/2, period/2) instead mistook a Sync more than half a period
+    late for an early one (beside two CPU hogs the plant's wake-ups are up to a few ms
+    late: measured 6.4 ms of standing data age at 100 Hz)."""
     t0 = arrivals[0]
-    offsets = [((t - t0 + period / 2) % period) - period / 2 for t in arrivals]
-    return t0 + min(offsets)
+    phases = sorted((t - t0) % period for t in arrivals)
+    gaps = [(phases[0] + period - phases[-1], phases[0])]          # the arc across the wrap
+    gaps += [(b - a, b) for a, b in zip(phases, phases[1:])]
+    return t0 + max(gaps)[1]
 
 
 def wait_plant_grid(bus, sync_id: int, period: float, n: int, timeout: float) -> float:

@@ -210,3 +210,7 @@ def test_plant_grid_is_marked_by_the_least_late_sync():
     # lateness just under half a period still counts as lateness, not as an early Sync
     t = plant_grid([1.0 + 0.0049, 1.01], period)
     assert ((t - 1.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
+    # beside CPU hogs: wake-ups up to 7 ms late (beyond half the period), most of them soon
+    late = [0.0064, 0.0001, 0.0003, 0.0071, 0.0, 0.0002, 0.0055, 0.0004, 0.0038, 0.0012]
+    t = plant_grid([2.0 + k * period + d for k, d in enumerate(late)], period)
+    assert ((t - 2.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
