@@ -55,7 +55,14 @@ Attribution (signatures): a gyro fault moves W1, W2 and W3; a steering offset on
 an a_y offset only W2. Gyro: W1 out, or W2 and W3 out with the same sign. Steering: W3
 out while W2 (or W1) agrees with the gyro; a_y: W2 out while W3 (or W1) agrees. A
 disagreement nothing attributes is ``imu_inconsistent`` (the RCU goes FAILSAFE). A
-detected value fault is held until ``value_fault_recovery_time`` of clean cycles.
+detected value fault is held until ``value_fault_recovery_time`` of cycles in a row in
+which a witness judged the signal clean (a paused witness vouches for nothing).
+
+A rear wheel past its peak (locked, or spinning) leaves the axle's side force on the
+other one, whose load is its share of the rear axle's, b_r/b + RI/2 for the left one
+(:meth:`AnalyticRedundancy.carrier_share`): a locked outer wheel in a turn leaves it on
+the unloaded inner wheel, whose friction on mu_min the gate checks; beyond it, W2 and W3
+pause for the settle time (the slip angle comes back only as the wheel spins up).
 See docs/safety.md for the numbers.
 """
 from __future__ import annotations
@@ -153,16 +160,20 @@ class _Residual:
 
 
 class _Latch:
-    """A value fault held until ``recovery`` s of clean cycles."""
+    """A value fault held until ``recovery`` s of clean cycles in a row, clean meaning a
+    witness judged the signal and found it in band: a paused witness vouches for nothing
+    (a fault found on the straight must not expire while the manoeuvre pauses W2 and W3)."""
 
     __slots__ = ("on", "clean_since")
 
     def __init__(self) -> None:
         self.on, self.clean_since = False, None
 
-    def update(self, bad: bool, now: float, recovery: float) -> bool:
+    def update(self, bad: bool, now: float, recovery: float, judged: bool = True) -> bool:
         if bad:
             self.on, self.clean_since = True, None
+        elif self.on and not judged:
+            self.clean_since = None
         elif self.on:
             if self.clean_since is None:
                 self.clean_since = now
@@ -259,10 +270,16 @@ class AnalyticRedundancy:
         self._was_sliding = False
         self._unbraked_since: float | None = None
         self._latch = {k: _Latch() for k in ("gyro", "accel_lat", "steer", "imu")}
+        self._judged = (False, False, False)      # W1, W2, W3 judged this cycle (valid)
         self._rep = {k: _Repeats() for k in self.bands.repeats}
         self.gyro_bias = math.nan
 
     # --- bands -----------------------------------------------------------------------
+    def left_share(self, ri: float) -> float:
+        """The left rear wheel's share of the rear axle's load, b_r/b + RI/2 (eq. 19 and
+        the offset CoG), kept within [0.05, 0.95]."""
+        return min(0.95, max(0.05, self.p.b_r / self.track + 0.5 * (ri if math.isfinite(ri) else 0.0)))
+
     def wheel_yaw_band(self, v: float, ri: float, drive_slip: float = 0.0) -> float:
         """W1's band (rad/s): noise, the named allowances, and the unequal drive slip of
         the two rear wheels. Both carry the same drive force on unequal loads (shares
@@ -271,7 +288,7 @@ class AnalyticRedundancy:
         slip at equal loads) their slips differ by kappa |1/s_l - 1/s_r| / 2: a speed
         difference of that times v, over the track."""
         vc = self.vc
-        s_l = min(0.95, max(0.05, self.p.b_r / self.track + 0.5 * (ri if math.isfinite(ri) else 0.0)))
+        s_l = self.left_share(ri)
         unequal = abs(drive_slip) * 0.5 * abs(1.0 / s_l - 1.0 / (1.0 - s_l)) * v / self.track
         return self.bands.wheel_yaw + unequal + vc.wheel_yaw_allowance_ri * abs(ri)
 
@@ -342,6 +359,14 @@ class AnalyticRedundancy:
             self._slide_until = now + self.vc.wheel_yaw_settle_time
         return now < self._slide_until
 
+    def carrier_share(self, ri: float, v_rl: float, v_rr: float, v_front: float) -> float:
+        """The share of the rear axle's load on the wheel that carries its lateral force
+        while the other one slides (the one further from the front wheel's speed): the
+        lateral load transfer moves the left share to s_l = b_r/b + RI/2 (eq. 19), so a
+        locked outer wheel leaves the axle's side force on the unloaded inner one."""
+        s_l = self.left_share(ri)
+        return 1.0 - s_l if abs(v_rl - v_front) > abs(v_rr - v_front) else s_l
+
     def frozen(self) -> bool:
         """A signal is frozen now (repeat count at or above its limit)."""
         return any(self._rep[k].n >= n for k, n in self.bands.repeats.items())
@@ -350,8 +375,10 @@ class AnalyticRedundancy:
         return 0.0 if prev is None else (x - prev) / dt
 
     def _kinematics(self, r: float, ay: float, delta: float, v: float, dt: float, brake_moment: float,
-                    sliding: bool, ri: float) -> Kinematics:
-        """This cycle's W2 and W3 residual samples and allowances (module docstring)."""
+                    sliding: bool, carrier: float) -> Kinematics:
+        """This cycle's W2 and W3 residual samples and allowances (module docstring).
+        ``carrier``: while a rear wheel slides, the share of the rear axle's load on the
+        other one (:meth:`carrier_share`)."""
         p, vc, a = self.p, self.vc, self.a
         sigma = vc.tyre_relaxation_length
         a_s = 1.0 if sigma <= 0.0 else min(1.0, dt * v / sigma)
@@ -360,14 +387,16 @@ class AnalyticRedundancy:
         ly = self._lag_y.step(ay / (v * math.cos(delta)), a_s)
         rdot = self._rate(r, self._r_prev, dt)
         self._r_prev = r
-        # a rear tyre past its peak carries no lateral force: the other one carries the axle's
-        # (at its static half of the load and stiffness; its load shift is in the allowance)
+        # a rear tyre past its peak carries no lateral force: the other one carries the axle's,
+        # modelled at its static half of the stiffness (a model that does not jump when the
+        # sliding wheel changes sides: beta_dot would see the jump), on its own load: the
+        # friction it has (the gate) and the stiffness error (the allowance) follow that load
         share = 0.5 if sliding else 1.0
         c_r = share * p.C_alpha_r
         # axle loads with the longitudinal load transfer m a_x h / l (braking loads the front)
         shift = p.m * self._ax * p.h / p.l
         fz_f = max(self.fz_f - shift, 0.1 * self.fz_f)
-        fz_r = max(self.fz_r + shift, 0.1 * self.fz_r) * share
+        fz_r = max(self.fz_r + shift, 0.1 * self.fz_r) * (carrier if sliding else 1.0)
         if sliding != self._was_sliding:      # the model switched: no rate across the switch
             self._beta_prev = self._excess_prev = self._brake_beta_prev = None
             self._was_sliding = sliding
@@ -437,6 +466,7 @@ class AnalyticRedundancy:
         stuck = self._repeats(imu_fresh, steer_fresh, yaw_rate, accel_lat, delta, reasons)
         gyro_bad, ay_bad, steer_bad = stuck["YawRate"], stuck["AccelLat"], stuck["SteerAngle"]
         inconsistent = False
+        self._judged = (False, False, False)
         if active and dt > 0:
             g, a_bad, s_bad, inconsistent = self._residuals(now, dt, yaw_rate, accel_lat, delta, wheel_rl, wheel_rr,
                                                             v, pressure_max_bar, brake_moment, ri, rear_slip, reasons)
@@ -444,9 +474,11 @@ class AnalyticRedundancy:
         else:
             self.reset()
         rec = self.vc.value_fault_recovery_time
-        latch = self._latch
-        return ValueFaults(latch["gyro"].update(gyro_bad, now, rec), latch["accel_lat"].update(ay_bad, now, rec),
-                           latch["steer"].update(steer_bad, now, rec), latch["imu"].update(inconsistent, now, rec),
+        latch, (j1, j2, j3) = self._latch, self._judged
+        return ValueFaults(latch["gyro"].update(gyro_bad, now, rec, j1 or j2 or j3),
+                           latch["accel_lat"].update(ay_bad, now, rec, j2),
+                           latch["steer"].update(steer_bad, now, rec, j3),
+                           latch["imu"].update(inconsistent, now, rec, j2 or j3),
                            self.gyro_bias, tuple(reasons))
 
     def _repeats(self, imu_fresh: bool, steer_fresh: bool, yaw_rate: float, accel_lat: float, delta: float,
@@ -473,9 +505,9 @@ class AnalyticRedundancy:
                    reasons: list[str]) -> tuple[bool, bool, bool, bool]:
         vc = self.vc
         sliding = self._sliding(now, rear_slip)
-        k = self._kinematics(r, ay, delta, v, dt, brake_moment, sliding, ri)
-        w1_ok = self.wheel_yaw_valid(now, pressure_max_bar, ri, rear_slip)
         vf = v if math.isnan(self._v_front) else self._v_front
+        k = self._kinematics(r, ay, delta, v, dt, brake_moment, sliding, self.carrier_share(ri, v_rl, v_rr, vf))
+        w1_ok = self.wheel_yaw_valid(now, pressure_max_bar, ri, rear_slip)
         self._drive_slip += self.a * ((0.5 * (v_rl + v_rr) - vf) / vf - self._drive_slip)
         b1 = self._judge(self._w1, r - (v_rr - v_rl) / self.track, w1_ok, self.wheel_yaw_band(v, ri, self._drive_slip), now)
         self.gyro_bias = self._w1.value if w1_ok else math.nan
@@ -489,12 +521,16 @@ class AnalyticRedundancy:
         # |RI| above W1's limit: on a straight road the rear carries next to no side force)
         both = ((v_rl - vf > lim and vf - v_rr > lim) or (v_rr - vf > lim and vf - v_rl > lim)
                 or (min(abs(v_rl - vf), abs(v_rr - vf)) > lim and abs(ri) > vc.wheel_yaw_ri_max))
-        if both or not abs(ri) <= vc.accel_yaw_ri_max:
+        # (and beyond the linear range: the low-passed loads the gate sees lag the tyres by tau)
+        # (and a sliding rear axle beyond the linear range: its slip angle comes back only as the
+        # locked wheel spins up and the tyre relaxes, while the gate's low-passed loads lag by tau)
+        if both or not abs(ri) <= vc.accel_yaw_ri_max or (sliding and not k.valid):
             self._lift_until = now + vc.wheel_yaw_settle_time
         settled = now >= self._lift_until
         b2 = self._judge(self._w2, k.w2, k.valid and settled,
                          self.sideslip_band_quiet(v) + k.allow2 + tilt, now)
         b3 = self._judge(self._w3, k.w3, k.valid and settled, self.kinematic_band_quiet(v) + k.allow3, now)
+        self._judged = (b1 is not None, b2 is not None, b3 is not None)
         return self._attribute(b1, b2, b3, v, now, k.front_linear, reasons)
 
     def _attribute(self, b1: bool | None, b2: bool | None, b3: bool | None, v: float, now: float, front_linear: bool,

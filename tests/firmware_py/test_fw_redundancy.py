@@ -300,3 +300,51 @@ def test_sideslip_witness_replaces_the_old_yaw_vs_accel_check():
     outs = [m.update(k * T, T, True, True, True, 0.5, 0.0, 0.0, 10.0, 10.0, 10.0, 5.0, 0.0, 0.0, 0.0)
             for k in range(50)]
     assert first(outs, "gyro") is not None and first(outs, "gyro") <= 0.1
+
+
+def test_a_found_gyro_fault_is_held_while_no_witness_judges():
+    """The latch clears after recovery_time of cycles a witness judged clean: cycles with
+    every witness paused (here: below the minimum speed) vouch for nothing."""
+    d = Drive(seed=31)
+    d.run(1.0)
+    d.gyro_bias = 0.25
+    assert any(o.gyro for o in d.run(0.5))
+    d.gyro_bias = 0.0
+    m, rec = d.m, CAL.validation.value_fault_recovery_time
+    noise = d.rng.standard_normal((int(2 * rec / T), 3)) * 0.01     # fresh samples, not frozen
+    outs = [m.update(d.t + i * T, T, False, True, True, n[0], n[1], n[2], 3.0, 3.0, 3.0, 0.0, 0.0, 0.0, 0.0)
+            for i, n in enumerate(noise)]
+    assert all(o.gyro for o in outs)
+    d.t += 2 * rec
+    # judged clean again: released after recovery_time
+    outs = d.run(rec + 0.3)
+    assert outs[-1].gyro is False and first(outs, "gyro") == 0.0
+
+
+def _locked_outer_wheel(m, ri, seconds=0.5, v=13.9, ay=2.8, moment=-1400.0):
+    """Steady turn (left, a_y > 0) with the outer (right) rear wheel locked by the brake:
+    the monitor's W2/W3 'judged' flags after ``seconds``."""
+    r = ay / v
+    delta = m.steer_for(r, v, ay, moment)
+    for i in range(int(seconds / T)):
+        m.update(i * T, T, True, True, True, r, ay, delta, v + r * 0.525, 0.0, v, 120.0, moment, ri, 1.0,
+                 0.0, v)
+    return m._judged
+
+
+def test_carrier_share_follows_the_lateral_load_transfer():
+    m = AnalyticRedundancy(CAL, T, RES)
+    # right wheel locked (far from the front wheel's speed): the left one carries, s_l = 1/2 + RI/2
+    assert m.carrier_share(-0.55, 14.0, 0.0, 14.0) == pytest.approx(0.225)
+    assert m.carrier_share(-0.55, 0.0, 14.0, 14.0) == pytest.approx(0.775)
+    assert m.carrier_share(0.0, 14.0, 0.0, 14.0) == pytest.approx(0.5)
+
+
+def test_a_locked_outer_wheel_leaves_no_witness_when_the_inner_one_is_unloaded():
+    """The paper law's dlc (13.9 m/s, a_y 2.8, RI -0.55): the outer rear wheel locked, the
+    inner one carries the axle's F_yr = (m a_y l_f + M_b)/l ~ 450 N on 22 % of its load:
+    on mu_min 0.5 that is beyond the linear range (the old model put half the axle's load
+    on it and judged, and so saw the sliding rear as a gyro or steering fault). On a
+    straight road (RI 0) the same locked wheel leaves a witness."""
+    assert _locked_outer_wheel(AnalyticRedundancy(CAL, T, RES), ri=-0.55)[1:] == (False, False)
+    assert _locked_outer_wheel(AnalyticRedundancy(CAL, T, RES), ri=0.0, ay=0.3, moment=-300.0)[1:] == (True, True)

@@ -24,3 +24,20 @@ def test_an_unknown_law_is_a_usage_error(capsys):
     assert env.main(["nolaw"]) == 2
     err = capsys.readouterr().err
     assert "unknown law 'nolaw'" in err and "Traceback" not in err
+
+
+# the fault-free runs that were false detections (sg7's 5/216 and 3 sine-dwell runs), now
+# without: a locked outer rear wheel leaves the axle on the unloaded inner one (beyond its
+# linear range on mu_min: no witness), and that holds for the settle time
+@pytest.mark.parametrize("law,speed,maneuver,amp,vehicle", [
+    ("paper", 13.9, "dlc", 4.5, "table1"),
+    ("paper", 8.0, "fishhook", 9.06, "mu0.5"),
+    ("paper", 13.9, "fishhook", 5.0, "mu0.5"),
+    ("threshold", 20.0, "fishhook", 2.42, "mu0.5"),
+    ("paper", 8.0, "sine-dwell", None, "table1"),
+    ("threshold", 8.0, "sine-dwell", None, "table1"),
+])
+def test_former_false_detections_with_a_sliding_rear_axle(law, speed, maneuver, amp, vehicle):
+    name, veh, cal, mu = next(x for x in env.VEHICLES if x[0] == vehicle)
+    first, outcome = env.first_detection(env.EnvelopeCase(law, speed, maneuver, amp, name, veh, cal, mu))
+    assert first == {}, (outcome, first)
