@@ -118,3 +118,15 @@ def test_offset_cog_calibration_matches_its_plant_vehicle():
     cal = load_calibration("loaded_offset_cog").vehicle
     for f in dataclasses.fields(cal):
         assert getattr(cal, f.name) == plant[f.name], f.name
+
+
+@pytest.mark.parametrize("name", ["paper_table1", "loaded_offset_cog"])
+def test_sensor_noise_figures_are_the_plant_sensors(name):
+    """[sensors] is the noise the RCU receives: each figure is the plant's sensor noise RMS
+    (the bands of redundancy.py and the filter's R are derived from them)."""
+    import tomllib
+    plant = tomllib.loads((Path(__file__).resolve().parents[2] / "plant_sim" / "vehicles"
+                           / f"{name}.toml").read_text())["sensors"]
+    s = load_calibration(name).sensors
+    assert (s.yaw_rate, s.accel_lat, s.steer_angle, s.wheel_speed) == (
+        plant["gyro_noise"], plant["accel_noise"], plant["steer_noise"], plant["wheel_speed_noise"])
