@@ -71,8 +71,12 @@ def test_a_sensor_frame_counts_once_when_it_is_new_in_one_tick_of_ten():
             frames.append(enc.encode("Imu", {}, timestamp=t))
         frames.append(enc.encode("Sync", {"SyncCounter": k}, timestamp=t))
         frames.append(enc.encode("BrakeCmd", {"SyncEcho": k}, timestamp=t + 0.0004))
-    lat = bus_timing(frames, 0.001, starts=[k * 0.001 + 0.0001 for k in range(100)])["latency_us"]
+    bt = bus_timing(frames, 0.001, starts=[k * 0.001 + 0.0001 for k in range(100)])
+    lat = bt["latency_us"]
     assert lat["Imu"]["n"] == 10 and lat["Imu"]["max"] == pytest.approx(400.0, abs=1.0)
+    # each message's period deviation against its own period (Imu 10 ms, Sync 1 ms)
+    assert bt["jitter"]["Imu"]["period_ms"] == 10.0 and bt["jitter"]["Imu"]["abs_deviation_us"]["max"] < 1.0
+    assert bt["jitter"]["Sync"]["period_ms"] == 1.0 and bt["jitter"]["Sync"]["abs_deviation_us"]["max"] < 1.0
 
 
 def _in_thread(fn):
@@ -167,6 +171,8 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     seen = p["rcu"]["counters"]["counters"]
     assert not {"PlantTruthA", "PlantTruthB", "PlantTruthC", "unknown"} & set(seen) and seen["Imu"]["accepted"] > 100
     assert {"rcu", "plant", "recorder"} <= set(p["rss"]) and all(v["samples"] > 0 for v in p["rss"].values())
+    assert {"rcu", "plant", "recorder"} <= set(p["cpu"]) and all(0 <= v["share_of_a_core"] <= 2.5
+                                                                  for v in p["cpu"].values())
     assert r["e2e"]["statuses"]["Sync"]["ok"] > 100 and r["plant"]["ticks"] > 100
     assert png.stat().st_size > 10_000
 
@@ -204,3 +210,7 @@ def test_plant_grid_is_marked_by_the_least_late_sync():
     # lateness just under half a period still counts as lateness, not as an early Sync
     t = plant_grid([1.0 + 0.0049, 1.01], period)
     assert ((t - 1.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
+    # beside CPU hogs: wake-ups up to 7 ms late (beyond half the period), most of them soon
+    late = [0.0064, 0.0001, 0.0003, 0.0071, 0.0, 0.0002, 0.0055, 0.0004, 0.0038, 0.0012]
+    t = plant_grid([2.0 + k * period + d for k, d in enumerate(late)], period)
+    assert ((t - 2.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
