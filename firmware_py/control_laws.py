@@ -273,30 +273,24 @@ class PredictiveLaw(_Registered):
         # two futures of the steering: its measured rate goes on (fading), or it stops now
         futures = [(v, inp.steer_angle, rate, inp.yaw_rate, inp.accel_lat, a_x,
                     (inp.pressure_left, inp.pressure_right)) for rate in (inp.steer_rate, 0.0)]
-        preds = [pred.predict(*f) for f in futures]
-        worst = max((b.peak_ri for b in preds), key=abs)
+        base = [pred.predict(*f).peak_ri for f in futures]
+        worst = max(base, key=abs)
         self.ri_predicted = worst
         if abs(worst) < p.ri_act:
             return NO_PLAN
-        # a future whose a_y reaches mu g is beyond the model (the tyres slide; no yaw
-        # moment lowers a saturated a_y): it may call for a pulse, it cannot judge one
-        judged = [(f, abs(b.peak_ri)) for f, b in zip(futures, preds) if not b.saturated]
-        if not judged:
-            return NO_PLAN
         side = -1 if worst < 0 else 1          # RI < 0: load on the right: brake the right wheel
-        # a plan may not raise a judged future's peak above max(its peak unbraked, ri_safe)
-        limits = [max(b, p.ri_safe) for _, b in judged]
-        top = max(b for _, b in judged)
-        best, best_cost, best_peak = NO_PLAN, top, top
+        # a plan may not raise either future's peak above max(its peak unbraked, ri_safe)
+        limits = [max(abs(b), p.ri_safe) for b in base]
+        best, best_cost, best_peak = NO_PLAN, abs(worst), abs(worst)
         for level, dur in self.plans:
             plan = Plan(side, level, dur)
-            peaks = [abs(pred.predict(*f, plan=plan).peak_ri) for f, _ in judged]
+            peaks = [abs(pred.predict(*f, plan=plan).peak_ri) for f in futures]
             if any(pk > lim for pk, lim in zip(peaks, limits)):
                 continue
             c = max(peaks) + p.brake_cost * level * dur
             if c < best_cost:
                 best, best_cost, best_peak = plan, c, max(peaks)
-        return best if top - best_peak >= p.min_gain else NO_PLAN
+        return best if abs(worst) - best_peak >= p.min_gain else NO_PLAN
 
     def step(self, inp: LawInput, dt: float) -> BrakeRequest:
         if not (inp.speed > 0 and all(map(math.isfinite, inp))):

@@ -59,7 +59,6 @@ NO_PLAN = Plan()
 class Prediction(NamedTuple):
     peak_ri: float      # signed index at the largest |RI| over the horizon (now included)
     t_peak: float       # s from now
-    saturated: bool = False   # the predicted |a_y| reached the friction limit mu g
 
 
 def _second_order(w2: float, c: float, k: float, T: float) -> tuple[float, ...]:
@@ -200,7 +199,7 @@ class RiPredictor:
         p_l, p_r = pressures
         keep = math.exp(-T / self.brake_lag)
         ts, ay = self.steer_time, a_y
-        peak, t_peak, saturated = ri, 0.0, False
+        peak, t_peak = ri, 0.0
         for k in range(self.n):
             t = k * T
             on = plan.pressure_bar if t < plan.duration else 0.0
@@ -217,12 +216,11 @@ class RiPredictor:
             beta, r = (p11 * beta + p12 * r + g11 * dl + g12 * mz + s11 * gb + s12 * gr,
                        p21 * beta + p22 * r + g21 * dl + g22 * mz + s21 * gb + s22 * gr)
             ay = h1 * beta + h2 * r + d * dl + dfy / m
-            if abs(ay) >= self.ay_max:
-                ay, saturated = math.copysign(self.ay_max, ay), True
+            ay = min(max(ay, -self.ay_max), self.ay_max)
             roll = _advance(roll, dr, ay)
             pitch = _advance(pitch, dp, ax0 - (f_l + f_r) / m)
             ri = self.index_of(roll, pitch)
             fz_l, fz_r = self.wheel_loads(ri, pitch[0])
             if abs(ri) > abs(peak):
                 peak, t_peak = ri, t + T
-        return Prediction(peak, t_peak, saturated)
+        return Prediction(peak, t_peak)

@@ -237,32 +237,3 @@ def test_calibration_rejects_bad_predictive_keys(tmp_path):
     f.write_text('base = "paper_table1.toml"\n[vehicle]\nroll_stiffness = 0.0\n')
     with pytest.raises(CalibrationError, match="vehicle.roll_stiffness"):
         load_calibration(f)
-
-
-def test_a_future_whose_a_y_reaches_mu_g_is_flagged_saturated():
-    """The fishhook's 45 deg/s ramp extrapolated over steer_rate_time asks for ~14 deg:
-    the predicted a_y hits mu g. Held where it is, the same steer stays far below."""
-    pred = RiPredictor(CAL)
-    fast = pred.predict(13.9, 0.008, math.radians(45.0), 0.0, 0.0, 0.0, (0.0, 0.0))
-    held = pred.predict(13.9, 0.008, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0))
-    slow = pred.predict(13.9, 0.008, 0.05, 0.0, 0.0, 0.0, (0.0, 0.0))
-    assert fast.saturated and not held.saturated and not slow.saturated
-    assert abs(fast.peak_ri) >= INDEX.from_accel(P.tyre_friction * V.g) * 0.99    # at least the index of mu g
-
-
-def test_a_saturated_future_may_call_for_a_pulse_but_not_judge_it():
-    """At the start of a fishhook (0.45 deg, 45 deg/s) every pulse raises the saturated
-    future's peak (the yaw moment cannot lower an a_y at mu g, the deceleration lowers the
-    threshold, eq. 20), so a law judging by it never brakes there; judged by the future
-    the model can speak for (the steering stops now), the outer wheel's pulse lowers the
-    peak by min_gain and raises nothing above ri_safe: the law brakes the right wheel."""
-    law = make_law("predictive", CAL)
-    inp = _inp(steer_angle=0.008, steer_rate=math.radians(45.0))
-    req = law.step(inp, DT)
-    assert law.ri_predicted <= -1.0 and law.plan.side == -1 and req.yaw_moment < 0
-    pred = law.predictor
-    on = (13.9, inp.steer_angle, inp.steer_rate, 0.0, 0.0, 0.0, (0.0, 0.0))
-    stop = (13.9, inp.steer_angle, 0.0, 0.0, 0.0, 0.0, (0.0, 0.0))
-    assert abs(pred.predict(*on, plan=law.plan).peak_ri) > abs(pred.predict(*on).peak_ri)
-    braked, free = abs(pred.predict(*stop, plan=law.plan).peak_ri), abs(pred.predict(*stop).peak_ri)
-    assert braked <= free - P.min_gain and braked <= P.ri_safe
