@@ -4,7 +4,7 @@ Every law x speed x manoeuvre x vehicle, closed loop, no fault: any DEGRADED or 
 mode or fault bit (the low-speed state aside) after start-up is a false detection. The
 fishhook and step-steer amplitudes are given at 13.9 m/s and scaled by (13.9/v)^2 (the
 same lateral acceleration at every speed: up to rollover amplitudes); the dlc follows its
-path. Vehicles: Table I, the offset-CoG trike (with its own calibration), Table I on a
+path; the FMVSS 126 sine with dwell runs at its default amplitude (11.7 deg). Vehicles: Table I, the offset-CoG trike (with its own calibration), Table I on a
 mu = 0.5 road.
 
     python -m tools.safety.sg5_envelope off,paper,threshold,predictive
@@ -26,7 +26,7 @@ from tools.safety.safety_goals import LOW_SPEED_BIT
 SPEEDS = (8.0, 13.9, 20.0)
 REFERENCE_SPEED = 13.9
 MANOEUVRES = (("dlc", None), ("dlc", 4.5), ("fishhook", 3.0), ("fishhook", 5.0),
-              ("step-steer", 2.0), ("step-steer", 3.5))
+              ("step-steer", 2.0), ("step-steer", 3.5), ("sine-dwell", None))
 _OFFSET = (Path("plant_sim/vehicles/loaded_offset_cog.toml"), Path("firmware_py/calibration/loaded_offset_cog.toml"))
 VEHICLES = (("table1", None, None, None), ("offset", *_OFFSET, None), ("mu0.5", None, None, 0.5))
 
