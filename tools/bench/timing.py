@@ -36,7 +36,7 @@ from dbc.codec import FrameDecoder, load_contract
 from firmware_py.control_laws import LAW_NAMES
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args, options_to_argv
 
-from tools.bench.recorder import Recorder
+from tools.bench.recorder import FrameStore, Recorder
 
 PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
 RSS_EVERY = 1.0         # s between RSS samples of each process
@@ -124,14 +124,19 @@ class BusTiming:
     jump on the bus is a frame lost somewhere between sender and this recorder."""
 
     def __init__(self, period: float, contract=None) -> None:
+        from plant_sim.node import ticks_per_frame
+
         self.period = period
         self.contract = contract or load_contract()
+        # each message's own period: the plant's at its DBC cycle time in whole ticks, the RCU's every cycle
+        plant = ticks_per_frame(self.contract, period)
+        self.periods = {n: plant.get(n, 1) * period for n in TX_MESSAGES}
         # a 4-bit counter: a jump of up to 14 frames is told apart (and counted lost)
         self._dec = FrameDecoder(self.contract, consumed=None, max_counter_jump=15)
         self.stamps: dict[str, list[float]] = {n: [] for n in TX_MESSAGES}
         self.e2e: dict[str, dict[str, int]] = {}
         self.lost: dict[str, int] = {}
-        self._sensor_at: dict[str, float] = {}
+        self._sensor_at: dict[str, float] = {}   # sensor frames since the last Sync (a tick's new data)
         self._tick_sensors: dict[int, dict[str, float]] = {}
         self._used: set[int] = set()
         self._cmd: list[tuple[float, dict[str, float]]] = []   # (BrakeCmd time, its tick's sensor times)
@@ -153,7 +158,9 @@ class BusTiming:
             self._sensor_at[spec.name] = ts
         elif spec.name == "Sync" and r.signals:
             tick = int(r.signals["SyncCounter"]) & 0xFF   # BrakeCmd echoes SyncCounter mod 256 (256 entries at most)
-            self._tick_sensors[tick] = dict(self._sensor_at)
+            # the sensor frames new in this tick (at 1 kHz a 10 ms sensor is new in one tick of ten)
+            self._tick_sensors[tick] = self._sensor_at
+            self._sensor_at = {}
             self._used.discard(tick)
         elif spec.name == "BrakeCmd" and r.signals:
             echo = int(r.signals["SyncEcho"])
@@ -177,7 +184,8 @@ class BusTiming:
         for n, ts_ in self.stamps.items():
             d = np.diff(np.asarray(ts_))
             jitter[n] = {"frames": len(ts_), "mean_period_ms": round(float(d.mean()) * 1e3, 4) if d.size else None,
-                         "abs_deviation_us": percentiles(np.abs(d - self.period)) if d.size else percentiles([])}
+                         "period_ms": round(self.periods[n] * 1e3, 4),
+                         "abs_deviation_us": percentiles(np.abs(d - self.periods[n])) if d.size else percentiles([])}
         all_lat = [x for v in latency.values() for x in v]
         return {"jitter": jitter, "latency_us": {"all_sensors": percentiles(all_lat),
                                                  **{n: percentiles(v) for n, v in latency.items()},
@@ -248,6 +256,7 @@ class RunSpec:
     phase_us: float = 500.0      # processes: RCU cycle k starts this long after the plant's Sync k
     key: Any = None              # dbc.secoc.Key of both nodes
     key_path: str | None = None  # its file, for a plant process
+    plant_priority: Any = None   # processes: tools.bench.plant_priority.PlantPriority (None: the default set)
 
 
 def measure(spec: RunSpec) -> dict[str, Any]:
@@ -353,22 +362,40 @@ def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -
 
 
 class RssSampler:
-    """RSS of named processes every ``RSS_EVERY`` s (from /proc)."""
+    """RSS and CPU time of named processes every ``RSS_EVERY`` s (from /proc)."""
 
     def __init__(self) -> None:
         self.t0 = time.monotonic()
         self.series: dict[str, tuple[list[float], list[float]]] = {}
+        self.cpu: dict[str, tuple[list[float], list[float]]] = {}   # name -> (t, CPU s so far)
 
     def sample(self, pids: dict[str, int]) -> None:
-        from tools.bench.process_group import rss_bytes
+        from tools.bench.process_group import cpu_seconds, rss_bytes
 
         t = time.monotonic() - self.t0
         for name, pid in pids.items():
-            v = rss_bytes(pid)
+            v, c = rss_bytes(pid), cpu_seconds(pid)
             if v is not None:
                 ts, vs = self.series.setdefault(name, ([], []))
                 ts.append(t)
                 vs.append(v / 2**20)
+            if c is not None:
+                ts, cs = self.cpu.setdefault(name, ([], []))
+                ts.append(t)
+                cs.append(c)
+
+    def cpu_share(self, duration: float) -> dict[str, dict[str, float]]:
+        """Each process's CPU time after the warm-up (a quarter of the run, at most
+        ``RSS_WARMUP``: start-up and imports excluded) to its last sample, as a share of
+        one core (the profile of who spends the machine's two cores)."""
+        out = {}
+        skip = min(RSS_WARMUP, duration / 4)
+        for name, (ts, cs) in self.cpu.items():
+            i = next((j for j, t in enumerate(ts) if t >= ts[0] + skip), len(ts) - 1)
+            if ts[-1] > ts[i]:
+                out[name] = {"cpu_s": round(cs[-1] - cs[i], 2), "over_s": round(ts[-1] - ts[i], 1),
+                             "share_of_a_core": round((cs[-1] - cs[i]) / (ts[-1] - ts[i]), 3)}
+        return out
 
 
 def rss_summary(t, mib, duration: float) -> dict[str, Any]:
@@ -391,28 +418,22 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     from dbc.bus import open_bus, resolve_bus_config
 
     from tools.bench.hil import bus_argv_env, private_bus, _json_of
+    from tools.bench.plant_priority import PlantPriority, apply_plant_priority
     from tools.bench.process_group import ProcessGroup, python_module_argv
 
     period = 1.0 / spec.rate_hz
     choice = private_bus(resolve_bus_config(spec.interface, spec.channel))
     bus_args, env = bus_argv_env(choice)
     extra = {k: v for k, v in choice.config.items() if k not in ("interface", "channel")}
-    bt = BusTiming(period)
-    imu_id = contract_id("Imu")
-    imu: list[float] = []
-
-    def sink(m: can.Message) -> None:
-        bt.add(m)
-        if m.arbitration_id == imu_id:
-            imu.append(float(m.timestamp))
-
+    store = FrameStore()   # the frames are analysed after the run: the recorder costs ~nothing meanwhile
     rss = RssSampler()
     with CpuHogs(spec.load):
         group = ProcessGroup()
         samples_path, ready = group.workdir / "rcu.npz", group.workdir / "rcu.ready"
-        recorder = Recorder(open_bus(choice.interface, choice.channel, **extra), sink=sink).start()
+        recorder = Recorder(open_bus(choice.interface, choice.channel, **extra), sink=store.append).start()
         t0 = time.monotonic()
         error = ""
+        plant_options: dict[str, str] = {}
         try:
             rcu = group.start("rcu", _node_argv(spec, bus_args, samples_path, ready), env=env)
             _wait_ready(rcu, ready, timeout=120.0)
@@ -420,6 +441,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
                 "tools.cli", "plant", *bus_args, "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz),
                 "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json",
                 *(["--key", spec.key_path] if spec.key_path else [])), env=env)
+            plant_options = apply_plant_priority(plant.proc.pid, spec.plant_priority or PlantPriority())
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
             _supervise(group, pids, rss, spec.duration + 150.0)
         except RuntimeError as exc:
@@ -432,6 +454,10 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     node = _json_of(group.children["rcu"].stdout()) if "rcu" in group.children else {}
     plant_rep = _json_of(group.children["plant"].stdout()) if "plant" in group.children else {}
     error = error or node.get("error", "") or ("" if "ticks" in node else "the RCU process printed no summary")
+    bt, imu_id = BusTiming(period), contract_id("Imu")
+    for m in store:
+        bt.add(m)
+    imu = [t for t, i in zip(store.t, store.ids) if i == imu_id]
     data = dict(np.load(samples_path)) if samples_path.exists() else {}
     samples = {k: data.get(k, np.array([])) for k in ("lateness", "cpu", "wall", "starts")}
     loop = {**{k: node.get(k, 0) for k in ("deadline_misses", "skipped", "ticks")},
@@ -444,11 +470,13 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     out["processes"] = {
         "bus": choice.describe(),
         "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
+                "receive_filter": node.get("receive_filter"),
                 "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
                 else None},
-        "plant": {"options": "ordinary process (SCHED_OTHER, any CPU)",
+        "plant": {"options": plant_options, "receive_filter": plant_rep.get("receive_filter"),
                   "brake_unit": plant_rep.get("brake_unit"), "stopped_early": plant_rep.get("stopped_early")},
         "rss": {n: rss_summary(ts, vs, spec.duration) for n, (ts, vs) in series.items()},
+        "cpu": rss.cpu_share(spec.duration),   # the recorder's frame analysis comes after the run
     }
     out["_samples"]["rss"] = series
     return out
@@ -549,6 +577,10 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
               f"load average after {run.get('loadavg_after')}", file=out)
+        cpu = run.get("processes", {}).get("cpu", {})
+        if cpu:
+            print("  CPU, share of one core while the nodes ran: " + ", ".join(
+                f"{n} {v['share_of_a_core']:.2f}" for n, v in cpu.items()), file=out)
         for name, r in run.get("processes", {}).get("rss", {}).items():
             if r.get("samples"):
                 print(f"  RSS {name:<14} {r['first_mib']:.1f} -> {r['last_mib']:.1f} MiB (max {r['max_mib']:.1f}); "
@@ -625,7 +657,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 Without --processes the controller loop is a FixedRateScheduler around Rcu.cycle(now) in this
 process and the plant runs on its wall clock beside it (a thread on virtual, a `trike plant`
 process on socketcan). With --processes the RCU is its own OS process (tools/bench/timing_node.py;
-the real-time options apply to it alone), the plant another (an ordinary process), and this
+the real-time options apply to it alone), the plant another (an ordinary process, given nice -10, a
+100 us EEVDF slice and 1 ns timer slack unless --plant-priority none), and this
 process records the bus (udp_multicast unless --interface says otherwise: a private port, TTL 0)
 and samples each process's RSS every second. Figures: wake-up lateness, CPU and wall time per
 cycle, period jitter of each message on the bus, sensor frame -> BrakeCmd latency (matched by
@@ -651,6 +684,10 @@ pass/fail: the machine decides the numbers."""
                         "no rollover to end the run early)")
     r.add_argument("--phase-us", type=float, default=500.0,
                    help="--processes: the RCU's cycle k starts this long after the plant's Sync k (default 500)")
+    r.add_argument("--plant-priority", choices=("bench", "none"), default="bench",
+                   help="--processes: how the plant process (SCHED_OTHER) competes with the hogs: bench = nice -10, "
+                        "a 100 us EEVDF slice, 1 ns timer slack, each reported (tools/bench/plant_priority.py); "
+                        "none = as started (default bench)")
     add_realtime_arguments(parser, "the controller (its thread, or its process with --processes)")
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -671,6 +708,12 @@ def _check(args: argparse.Namespace) -> None:
     if not 0 <= args.phase_us < 1e6 / args.rate:
         raise ValueError(f"--phase-us {args.phase_us}: must be in [0, one period)")
     make_maneuver(args.maneuver, duration=args.duration + PLANT_MARGIN)   # a bad name fails here, not in a child
+
+
+def _plant_priority(args: argparse.Namespace):
+    from tools.bench.plant_priority import PlantPriority
+
+    return PlantPriority.none() if getattr(args, "plant_priority", "bench") == "none" else PlantPriority()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -700,7 +743,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)"
                   f"{' (RCU and plant as processes)' if args.processes else ''}...", file=sys.stderr)
         spec = RunSpec(interface, channel, args.rate, args.duration, load, opts, maneuver=args.maneuver,
-                       law=args.law, processes=args.processes, phase_us=args.phase_us, key=key, key_path=key_path)
+                       law=args.law, processes=args.processes, phase_us=args.phase_us, key=key, key_path=key_path,
+                       plant_priority=_plant_priority(args))
         rep["runs"].append(measure_processes(spec) if args.processes else measure(spec))
     if args.plot:
         plot(rep, args.plot)

@@ -60,6 +60,25 @@ def test_bus_timing_jitter_and_latency_from_synthetic_frames():
     assert lat["cycle_start_to_brakecmd"]["p50"] == pytest.approx(2000.0, abs=1.0)
 
 
+def test_a_sensor_frame_counts_once_when_it_is_new_in_one_tick_of_ten():
+    """1 kHz with 10 ms sensors (the DBC's cycle time): only the tick whose Sync follows
+    a new Imu frame measures its latency; the nine ticks after it have no new data."""
+    enc = FrameEncoder(C)
+    frames = []
+    for k in range(100):
+        t = k * 0.001
+        if k % 10 == 0:
+            frames.append(enc.encode("Imu", {}, timestamp=t))
+        frames.append(enc.encode("Sync", {"SyncCounter": k}, timestamp=t))
+        frames.append(enc.encode("BrakeCmd", {"SyncEcho": k}, timestamp=t + 0.0004))
+    bt = bus_timing(frames, 0.001, starts=[k * 0.001 + 0.0001 for k in range(100)])
+    lat = bt["latency_us"]
+    assert lat["Imu"]["n"] == 10 and lat["Imu"]["max"] == pytest.approx(400.0, abs=1.0)
+    # each message's period deviation against its own period (Imu 10 ms, Sync 1 ms)
+    assert bt["jitter"]["Imu"]["period_ms"] == 10.0 and bt["jitter"]["Imu"]["abs_deviation_us"]["max"] < 1.0
+    assert bt["jitter"]["Sync"]["period_ms"] == 1.0 and bt["jitter"]["Sync"]["abs_deviation_us"]["max"] < 1.0
+
+
 def _in_thread(fn):
     out = {}
     t = threading.Thread(target=lambda: out.setdefault("r", fn()))
@@ -143,8 +162,17 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     assert c["options"]["sched_fifo"].startswith(("applied", "refused"))
     assert c["options"]["mlockall"].startswith(("applied", "refused"))
     assert c["options"]["cpu_affinity"].startswith("not requested")
-    assert p["plant"]["options"].startswith("ordinary")
+    po = p["plant"]["options"]
+    assert po["policy"].startswith("SCHED_OTHER") and set(po) == {"policy", "nice", "slice", "timer_slack"}
+    assert all(po[k].startswith(("applied", "refused")) for k in ("nice", "slice", "timer_slack"))
+    # the kernel filters: the RCU never received the truth channel, the plant only BrakeCmd
+    assert p["rcu"]["receive_filter"].startswith("applied (6 IDs") and p["plant"]["receive_filter"].startswith(
+        "applied (1 IDs")
+    seen = p["rcu"]["counters"]["counters"]
+    assert not {"PlantTruthA", "PlantTruthB", "PlantTruthC", "unknown"} & set(seen) and seen["Imu"]["accepted"] > 100
     assert {"rcu", "plant", "recorder"} <= set(p["rss"]) and all(v["samples"] > 0 for v in p["rss"].values())
+    assert {"rcu", "plant", "recorder"} <= set(p["cpu"]) and all(0 <= v["share_of_a_core"] <= 2.5
+                                                                  for v in p["cpu"].values())
     assert r["e2e"]["statuses"]["Sync"]["ok"] > 100 and r["plant"]["ticks"] > 100
     assert png.stat().st_size > 10_000
 
@@ -182,3 +210,7 @@ def test_plant_grid_is_marked_by_the_least_late_sync():
     # lateness just under half a period still counts as lateness, not as an early Sync
     t = plant_grid([1.0 + 0.0049, 1.01], period)
     assert ((t - 1.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
+    # beside CPU hogs: wake-ups up to 7 ms late (beyond half the period), most of them soon
+    late = [0.0064, 0.0001, 0.0003, 0.0071, 0.0, 0.0002, 0.0055, 0.0004, 0.0038, 0.0012]
+    t = plant_grid([2.0 + k * period + d for k, d in enumerate(late)], period)
+    assert ((t - 2.0 + period / 2) % period) - period / 2 == pytest.approx(0.0, abs=1e-12)
