@@ -7,8 +7,10 @@ meant for the RCU. So the bench gives it, from outside (as ``renice`` / ``chrt``
 to the process's main thread before it starts any other), each reported ``applied``,
 ``refused: <errno>`` or ``not requested``:
 
-- a nice value (``setpriority``): its CFS weight against the hogs' nice 0 (-10: about
-  9x theirs), so it gets its share of a core when it wakes;
+- a nice value (``setpriority``): its CFS weight against the hogs' nice 0 (-20, the
+  strongest an ordinary process can have: about 87x theirs), so it gets the CPU when it
+  wakes (measured beside 2 hogs, paired runs: wake-up lateness p90 2-5 ms at -20 against
+  7 ms to far worse at -10, on a loaded machine);
 - a requested EEVDF slice (``sched_setattr`` with ``sched_runtime`` for
   SCHED_OTHER, Linux >= 6.12): a task with a shorter slice than the running one may
   pre-empt it at wake-up instead of waiting for its slice to end (the hogs' is the
@@ -33,7 +35,7 @@ SLICE_MIN_US, SLICE_MAX_US = 100, 100_000        # the kernel clamps a requested
 
 @dataclass(frozen=True)
 class PlantPriority:
-    nice: int | None = -10
+    nice: int | None = -20
     slice_us: int | None = SLICE_MIN_US
     timer_slack_ns: int | None = 1
 

@@ -657,7 +657,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 Without --processes the controller loop is a FixedRateScheduler around Rcu.cycle(now) in this
 process and the plant runs on its wall clock beside it (a thread on virtual, a `trike plant`
 process on socketcan). With --processes the RCU is its own OS process (tools/bench/timing_node.py;
-the real-time options apply to it alone), the plant another (an ordinary process, given nice -10, a
+the real-time options apply to it alone), the plant another (an ordinary process, given nice -20, a
 100 us EEVDF slice and 1 ns timer slack unless --plant-priority none), and this
 process records the bus (udp_multicast unless --interface says otherwise: a private port, TTL 0)
 and samples each process's RSS every second. Figures: wake-up lateness, CPU and wall time per
@@ -685,7 +685,7 @@ pass/fail: the machine decides the numbers."""
     r.add_argument("--phase-us", type=float, default=500.0,
                    help="--processes: the RCU's cycle k starts this long after the plant's Sync k (default 500)")
     r.add_argument("--plant-priority", choices=("bench", "none"), default="bench",
-                   help="--processes: how the plant process (SCHED_OTHER) competes with the hogs: bench = nice -10, "
+                   help="--processes: how the plant process (SCHED_OTHER) competes with the hogs: bench = nice -20, "
                         "a 100 us EEVDF slice, 1 ns timer slack, each reported (tools/bench/plant_priority.py); "
                         "none = as started (default bench)")
     add_realtime_arguments(parser, "the controller (its thread, or its process with --processes)")
