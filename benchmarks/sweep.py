@@ -15,7 +15,9 @@ an embedded LocalCluster, every case written to a store as in a real sweep; the 
 block (``--blocks``, default 2: the speeds in two halves, ~105 cases each), the first side
 swapped each block (A B B A), so a change in the machine's load during the run falls on
 both alike. Each block ends with a barrier on the cluster side (its last tasks run on one
-worker while the other idles), so more, smaller blocks understate the cluster. Reported: wall time of
+worker while the other idles), so more, smaller blocks understate the cluster. Before the first block
+every process (the serial one and each worker) runs one short case, in the start-up: a process's
+first run pays imports and the compiled plant's cache load. Reported: wall time of
 each, the ratio with and without the cluster's start-up, the per-case cost (the
 workers' own clock around each run), and Dask's own per-task overhead measured with
 200 empty tasks on the same cluster, and the share of a core each side actually got
@@ -43,6 +45,17 @@ SPEC = {"maneuvers": "dlc,fishhook", "speeds": "8,10,12,13.9,16,18,20", "amplitu
 
 def _noop(i: int) -> int:
     return i
+
+
+def _warm() -> float:
+    """Run one short closed-loop case here and return its CPU s: a process's first run pays the
+    imports and the compiled plant's cache load (~1.3 s here), once per process. Both sides
+    pay it before the timed blocks, as start-up: otherwise the serial side pays it once and the
+    cluster once per worker (in parallel), a start-up cost that would read as a scaling loss."""
+    from tools.sweep.case import Case
+    from tools.sweep.task import run_group
+    row, = run_group([(Case("dlc", 13.9, 1.0, "off", duration_s=0.2), "warm-up")], "warm-up")
+    return row["cpu_s"]
 
 
 def _own_session() -> int:
@@ -119,10 +132,11 @@ def bench(spec, workers: int, own_sessions: bool = False, n_blocks: int = 2) -> 
         # the client's threads, whose GIL share would otherwise be charged to the serial side
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as serial, \
                 local_cluster(workers) as cl, Client(cl) as client:
-            serial.submit(_noop, 0).result()
+            warm_cpu_s = [serial.submit(_warm).result()]
             client.wait_for_workers(workers)
             if own_sessions:
                 client.run(_own_session)
+            warm_cpu_s += list(client.run(_warm).values())
             startup = time.perf_counter() - t0
             for i, v in enumerate(speed_blocks(spec.speeds, n_blocks)):
                 block = replace(spec, speeds=v)
@@ -143,7 +157,7 @@ def bench(spec, workers: int, own_sessions: bool = False, n_blocks: int = 2) -> 
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return {"t": t, "rows": rows, "blocks": blocks, "startup_s": startup, "task_overhead_s": overhead,
-            "outputs_s": outputs_s}
+            "outputs_s": outputs_s, "warm_cpu_s": warm_cpu_s}
 
 
 def _autogroup() -> str:
@@ -186,7 +200,9 @@ def main() -> int:
         "own_sessions": a.own_sessions, "autogroup": _autogroup(),
         "serial_s": round(ser_s, 2), "cluster_s": round(par_s, 2), "cluster_startup_s": round(b["startup_s"], 2),
         "ratio": round(ser_s / par_s, 3), "ratio_incl_startup": round(ser_s / (par_s + b["startup_s"]), 3),
-        "cluster_outputs_s": round(b["outputs_s"], 2),   # figures + sweep.json, not in either side's time
+        "cluster_outputs_s": round(b["outputs_s"], 2),
+        # each process's first run (serial, then each worker), paid in the start-up
+        "warm_up_cpu_s": [round(x, 3) for x in b["warm_cpu_s"]],   # figures + sweep.json, not in either side's time
         "case_cpu_s": {"median": per_case[len(per_case) // 2], "min": per_case[0], "max": per_case[-1],
                        "mean": round(cpu_serial / len(per_case), 4)},
         # the share of a core each side got for its cases (1.0 on an idle machine); the ratio is

@@ -15,11 +15,24 @@ import warnings
 from typing import Iterator
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
-# The worker's statistical profiler samples every task thread's stack every 10 ms from the
-# worker's event-loop thread: for pure-Python cases that is GIL time taken from the case.
-# The embedded cluster turns it off; workers of an external cluster take the same setting
-# from their environment (DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False).
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+# What the embedded cluster turns down, for pure-Python, CPU-bound cases on few cores. Each
+# is a periodic callback in every process (scheduler + client, each worker), and together
+# they kept 19 % of a core busy on an idle 2-worker cluster here (measured with each
+# process's CPU time over 10 s idle), time taken from the cases: 2.9 % with these settings.
+# - the worker's statistical profiler samples the task thread's stack every 10 ms from the
+#   event-loop thread (GIL time taken from the case);
+# - the event loop's tick (every 20 ms) only detects a blocked loop for a warning;
+# - the system monitor (every 500 ms: CPU, memory, disk and network counters) feeds the
+#   dashboard, which the embedded cluster does not start;
+# - the memory monitor (every 100 ms) guards the workers' memory limit: 1 s still does.
+# Workers of an external cluster take the same settings from their environment, e.g.
+# DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False, DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL=1s.
+CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 def machine_cores() -> int:
@@ -33,7 +46,7 @@ def local_cluster(n_workers: int, processes: bool = True):
     """The embedded cluster: ``n_workers`` x 1 thread, no dashboard."""
     import dask
     from distributed import LocalCluster
-    with warnings.catch_warnings(), dask.config.set(WORKER_CONFIG):
+    with warnings.catch_warnings(), dask.config.set(CLUSTER_CONFIG):
         # the scheduler's HTTP endpoint (health checks) moves off :8787 when another cluster
         # on the machine has it; that is fine, and not worth a warning
         warnings.filterwarnings("ignore", message="Port .* is already in use")
