@@ -442,12 +442,16 @@ def add_key_argument(parser) -> None:
     parser.add_argument("--key", default=None, metavar="PATH", help=KEY_HELP)
 
 
-def node_key(explicit: str | Path | None, toml_path: str | Path | None = None, node: str = "node") -> Key:
-    """The key a bus node must have; a clear :class:`SecOcKeyError` when there is none."""
+def node_key(explicit: str | Path | None, toml_path: str | Path | None = None, whose: str = "") -> Key:
+    """The key a bus node must have; a clear :class:`SecOcKeyError` when there is none.
+
+    ``whose`` says whose key it is when that is not the command itself (e.g. "for the
+    plant and controller processes"): the CLI already puts the command's name in front
+    of the line, so the message never names it again."""
     key = resolve_key(explicit, toml_path)
     if key is None:
-        raise SecOcKeyError(f"{node}: no SecOC key: give --key PATH, [secoc] key_file in its TOML, or "
-                            f"${KEY_ENV} (create a key with: trike keygen PATH)")
+        raise SecOcKeyError(f"no SecOC key{' ' + whose if whose else ''}: give --key PATH, [secoc] key_file in its "
+                            f"TOML, or ${KEY_ENV} (create a key with: trike keygen PATH)")
     return key
 
 

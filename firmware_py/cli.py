@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration {args.duration:g}: must be > 0 s")
     rt = options_from_args(args)
     cal = load_calibration(args.calibration)
-    key = node_key(args.key, cal.source, "trike controller")   # before the bus: no key, no start
+    key = node_key(args.key, cal.source)   # before the bus: no key, no start
     contract = load_contract()
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]),
                    bitrate=getattr(args, "bitrate", None))

@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     vehicle = load_vehicle(args.vehicle)
     if not 0 <= args.trip <= 0xFFFF:
         raise ValueError(f"--trip {args.trip}: must be 0..65535")
-    key = node_key(args.key, vehicle.source if vehicle.source.endswith(".toml") else None, "trike plant")
+    key = node_key(args.key, vehicle.source if vehicle.source.endswith(".toml") else None)
     maneuver = make_maneuver(args.maneuver, amplitude_deg=args.amplitude, speed=args.speed,
                              duration=args.duration)
     contract = load_contract()

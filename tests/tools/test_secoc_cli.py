@@ -44,6 +44,17 @@ def test_nodes_without_a_key_stop_at_start_up_with_one_line(cmd, tmp_path):
     assert r.returncode == 2 and "not found" in r.stderr and "Traceback" not in r.stderr
 
 
+
+@pytest.mark.parametrize("argv", [["timing", "--processes", "--duration", "1"],
+                                  ["hil", "--interface", "udp_multicast", "--duration", "0.1"],
+                                  ["controller", "--duration", "0.1"], ["plant", "--duration", "0.1"]])
+def test_a_missing_key_is_one_line_naming_the_command_once(argv):
+    env = {k: v for k, v in os.environ.items() if k != "TRIKE_SECOC_KEY"}
+    r = trike(*argv, env=env)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "no SecOC key" in lines[0], r.stderr
+    assert lines[0].startswith(f"trike {argv[0]}: error: ") and lines[0].count(f"trike {argv[0]}") == 1, lines[0]
+
 def test_a_sim_with_a_key_is_reproducible_and_shows_no_key_material(tmp_path):
     key_hex = TEST_KEY.read_text().strip().lower()
     env = {k: v for k, v in os.environ.items() if k != "TRIKE_SECOC_KEY"}

@@ -126,7 +126,7 @@ def run_processes(cfg: SimConfig, choice: BusChoice, clock: str, timeout: float,
     ready = Path(group.workdir) / "controller.ready"
     extra = {k: v for k, v in choice.config.items() if k not in ("interface", "channel")}
     recorder = Recorder(open_bus(choice.interface, choice.channel, **extra)).start()
-    result: dict = {"workdir": str(group.workdir)}
+    result: dict = {}
     old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         ctrl = group.start("controller", python_module_argv(
@@ -154,7 +154,7 @@ def run_processes(cfg: SimConfig, choice: BusChoice, clock: str, timeout: float,
         if ctrl.returncode() not in (0, -signal.SIGINT, 130):
             result["controller_exit"] = ctrl.describe_exit()
     finally:
-        group.stop_all()
+        group.close()    # every child stopped, their output read: the work directory goes
         signal.signal(signal.SIGTERM, old)
         result["frames"] = recorder.stop()
         recorder.bus.shutdown()
@@ -282,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
     interface, channel = choice.interface, choice.channel
     if interface != "virtual":   # two processes must share a key file: no random key for them
         from dbc.secoc import KEY_ENV, node_key
-        node_key(args.key, None, "trike hil (plant and controller as processes)")
+        node_key(args.key, None, "for the plant and controller processes")
         args.key = args.key or os.environ.get(KEY_ENV)
     cfg = config_from_args(args, prog="trike hil")
     if args.log:

@@ -5,17 +5,21 @@ dies without cleaning up, and default signal dispositions: a shell starts ``cmd 
 with SIGINT and SIGQUIT ignored, a child would inherit that and never hear the polite
 SIGINT that asks it to print its summary and stop. ``stop_all`` asks politely (SIGINT, then SIGTERM) and
 then kills; ``watch`` reports the first child that exits unexpectedly, with its
-exit code and the tail of its stderr.
+exit code and the tail of its stderr. The children's stdout/stderr live in a work
+directory of the group's own (``/tmp/trike-hil-*``), removed by ``close()`` (or the
+``with`` block's end, or at the latest when the interpreter exits).
 """
 from __future__ import annotations
 
 import ctypes
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,6 +73,21 @@ class ProcessGroup:
 
     workdir: Path = field(default_factory=lambda: Path(tempfile.mkdtemp(prefix="trike-hil-")))
     children: dict[str, Child] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # the work directory goes with the group: at close(), or when it is collected / the interpreter exits
+        self._remove_workdir = weakref.finalize(self, shutil.rmtree, str(self.workdir), ignore_errors=True)
+
+    def __enter__(self) -> "ProcessGroup":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self, grace: float = 5.0) -> None:
+        """Stop every child and remove the work directory (read the children's output first)."""
+        self.stop_all(grace)
+        self._remove_workdir()
 
     def start(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Child:
         out = self.workdir / f"{name}.stdout"

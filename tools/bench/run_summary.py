@@ -3,8 +3,12 @@
 The same function summarises an in-process ``trike sim`` run and a ``trike hil``
 run recorded by candump, so the two can be compared key by key. It uses the
 frames' content and order, never their timestamps: durations are counted in
-message cycles (from ``GenMsgCycleTime``), and each RCU frame is paired with the
-latest ``PlantTruth`` frame before it in the log.
+message cycles (from ``GenMsgCycleTime``), and each RCU sample is paired with the
+plant's truth by tick: a plant frame belongs to the tick of the next ``Sync`` (the
+plant sends ``Sync`` last), an RCU cycle's ``RcuStatus``/``RcuEstimate`` to the tick
+its ``BrakeCmd.SyncEcho`` names. So the pairing holds at any loop rate (truth at its
+DBC cycle time, RCU status every cycle) and does not depend on how the recorder
+interleaved the two nodes' frames.
 
 Keys (all SI, pressures in bar)::
 
@@ -51,7 +55,10 @@ class RunSeries:
     y: list[float] = field(default_factory=list)
     ay_true: list[float] = field(default_factory=list)
     beta_true: list[float] = field(default_factory=list)
-    t_rcu: list[float] = field(default_factory=list)          # per RcuStatus
+    truth_tick: list[int] = field(default_factory=list)      # per PlantTruthA: its plant tick (Syncs before it)
+    t_rcu: list[float] = field(default_factory=list)          # per RcuStatus: simulated time of the tick it answered
+    rcu_tick: list[int | None] = field(default_factory=list)  # per RcuStatus: that tick (None: no BrakeCmd named it)
+    est_tick: list[int | None] = field(default_factory=list)  # per RcuEstimate: the same
     ri_control: list[float] = field(default_factory=list)
     ri_model: list[float] = field(default_factory=list)
     ri_measured: list[float] = field(default_factory=list)
@@ -76,6 +83,10 @@ def collect_series(frames: Iterable[can.Message], contract: Contract | None = No
     extra = {"deadline_misses": 0, "frames": 0, "decode_errors": 0}
     t_now = 0.0
     n_truth = 0
+    syncs = 0                      # Syncs so far = the tick of the plant frames now arriving (Sync is sent last)
+    last_sync: tuple[int, int] | None = None   # (its tick, SyncCounter mod 256)
+    sync_time: dict[int, float] = {}           # tick -> SimTime, the last 256 ticks (SyncEcho's range)
+    rcu_tick: int | None = None    # the tick the current RCU cycle answered (its BrakeCmd's SyncEcho)
     for msg in frames:
         extra["frames"] += 1
         r = dec.decode(msg)
@@ -88,6 +99,7 @@ def collect_series(frames: Iterable[can.Message], contract: Contract | None = No
             t_now = n_truth * period
             n_truth += 1
             s.t.append(t_now)
+            s.truth_tick.append(syncs)
             s.ri_true.append(g["RiTrue"])
             s.beta_true.append(g["BetaTrue"])
             s.fz_rl.append(g["FzRearLeftNorm"])
@@ -107,12 +119,19 @@ def collect_series(frames: Iterable[can.Message], contract: Contract | None = No
             s.t_brake.append(n_truth * period)
             s.p_left.append(g["PressureLeft"])
             s.p_right.append(g["PressureRight"])
+        elif n == "Sync":
+            last_sync = (syncs, int(g["SyncCounter"]) & 0xFF)
+            sync_time[syncs] = float(g["SimTime"])
+            sync_time.pop(syncs - 256, None)
+            syncs += 1
         elif n == "BrakeCmd":
+            rcu_tick = echoed_tick(last_sync, int(g["SyncEcho"]))
             s.t_cmd.append(t_now)
             s.p_left_demand.append(g["PressureDemandLeft"])
             s.p_right_demand.append(g["PressureDemandRight"])
         elif n == "RcuStatus":
-            s.t_rcu.append(t_now)
+            s.t_rcu.append(sync_time.get(rcu_tick, t_now) if rcu_tick is not None else t_now)
+            s.rcu_tick.append(rcu_tick)
             s.ri_control.append(g["RiControl"])
             s.mode.append(int(g["RcuMode"]))
             extra["deadline_misses"] = int(g["DeadlineMisses"])
@@ -120,7 +139,29 @@ def collect_series(frames: Iterable[can.Message], contract: Contract | None = No
             s.ri_model.append(g["RiModel"])
             s.ri_measured.append(g["RiMeasured"])
             s.beta_est.append(g["BetaEst"])
+            s.est_tick.append(rcu_tick)
+            rcu_tick = None   # the cycle's last frame: the next cycle names its own tick
     return s, extra
+
+
+def echoed_tick(last_sync: tuple[int, int] | None, echo: int) -> int | None:
+    """The plant tick a ``SyncEcho`` (SyncCounter mod 256) names: the latest tick at or
+    before the last Sync seen with that value (an RCU answers a Sync it has seen)."""
+    if last_sync is None:
+        return None
+    tick, counter = last_sync
+    k = tick - ((counter - echo) % 256)
+    return k if k >= 0 else None
+
+
+def tick_pairs(rcu_ticks: Sequence[int | None], truth_ticks: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (RCU sample, truth sample) of the RCU samples whose tick has a truth frame."""
+    truth_at = {k: i for i, k in enumerate(truth_ticks)}
+    pairs = [(j, truth_at[k]) for j, k in enumerate(rcu_ticks) if k is not None and k in truth_at]
+    if not pairs:
+        return np.zeros(0, int), np.zeros(0, int)
+    a = np.asarray(pairs, dtype=int)
+    return a[:, 0], a[:, 1]
 
 
 def lateral_deviation(x: Sequence[float], y: Sequence[float],
@@ -152,13 +193,13 @@ def summarize(frames: Sequence[can.Message], reference_path: tuple[Sequence[floa
     brake_period = contract["BrakeStatus"].cycle_time
     ri_true = np.asarray(s.ri_true)
     lifted = np.asarray(s.lifted[: len(ri_true)], dtype=bool)
-    # pair each RCU sample with the truth of its tick (same index in a lock-step/sim log)
-    n = min(len(s.ri_control), len(ri_true))
-    on_ground = ~lifted[:n] if lifted.size >= n else np.ones(n, bool)
-    ri_err = (np.asarray(s.ri_control[:n]) - ri_true[:n])[on_ground]
-    m = min(len(s.beta_est), len(s.beta_true))
-    on_ground_b = ~lifted[:m] if lifted.size >= m else np.ones(m, bool)
-    beta_err = (np.asarray(s.beta_est[:m]) - np.asarray(s.beta_true[:m]))[on_ground_b]
+    # each RCU sample against the truth of the tick it answered (PlantTruthB shares PlantTruthA's ticks)
+    ground = np.concatenate([~lifted, np.ones(max(0, len(ri_true) - lifted.size), bool)])
+    j, i = tick_pairs(s.rcu_tick, s.truth_tick)
+    ri_err = (np.asarray(s.ri_control, dtype=float)[j] - ri_true[i])[ground[i]] if j.size else np.zeros(0)
+    j, i = tick_pairs(s.est_tick, s.truth_tick)
+    beta_err = ((np.asarray(s.beta_est, dtype=float)[j] - np.asarray(s.beta_true, dtype=float)[i])[ground[i]]
+                if j.size else np.zeros(0))
     first_lift = int(np.argmax(lifted)) if lifted.any() else None
     p_l, p_r = np.asarray(s.p_left), np.asarray(s.p_right)
     metrics = {

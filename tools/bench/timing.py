@@ -239,7 +239,7 @@ class CpuHogs:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.group.stop_all(grace=0.5)
+        self.group.close(grace=0.5)
 
 
 @dataclass
@@ -313,6 +313,7 @@ def measure(spec: RunSpec) -> dict[str, Any]:
                     plant_report["note"] = "stopped before it finished: no report"
                 group.stop_all(grace=2.0)
                 plant_report.update(_plant_process_report(group))
+                group.close()
             frames = recorder.stop()
             for b in (rec_bus, rcu_bus):
                 b.shutdown()
@@ -459,6 +460,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         bt.add(m)
     imu = [t for t, i in zip(store.t, store.ids) if i == imu_id]
     data = dict(np.load(samples_path)) if samples_path.exists() else {}
+    group.close()     # its children's output is read: the work directory goes
     samples = {k: data.get(k, np.array([])) for k in ("lateness", "cpu", "wall", "starts")}
     loop = {**{k: node.get(k, 0) for k in ("deadline_misses", "skipped", "ticks")},
             "options": node.get("options", {}), "error": error}
@@ -735,7 +737,7 @@ def run(args: argparse.Namespace) -> int:
         from tools.bench.sim import sim_key
         key, key_path = sim_key(args, "trike timing"), None
     else:                                               # a plant process: both read one key file
-        key, key_path = node_key(args.key, None, "trike timing"), args.key or os.environ.get(KEY_ENV)
+        key, key_path = node_key(args.key, None, "for the plant and RCU processes"), args.key or os.environ.get(KEY_ENV)
     rep: dict[str, Any] = {"interface": interface, "channel": channel, "rate_hz": args.rate,
                            "duration_s": args.duration, "processes": args.processes, "machine": machine(), "runs": []}
     for load in sorted({0, args.load}):

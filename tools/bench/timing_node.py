@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     from firmware_py.input_validation import CONSUMED
     from firmware_py.rcu import Rcu
 
-    key = node_key(args.key, None, "timing node")
+    key = node_key(args.key, None, "for the timing node")
     contract = load_contract()
     bus = open_bus(args.interface, args.channel, consumed_ids=contract.ids(list(CONSUMED) + [SYNC]))
     out: dict = {"pid": os.getpid(), "bus": bus.trike_bus.describe(),

@@ -636,7 +636,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.secoc import node_key
 
     default, per = _parse_tolerances(args.tolerance)
-    key = node_key(args.key, args.calibration, "trike replay (the key the log was recorded with)")
+    key = node_key(args.key, args.calibration, "(the key the log was recorded with)")
     rep = replay_log(args.log, calibration=args.calibration, law=args.law, rate_hz=args.rate, clock=args.clock,
                      tolerances=per, default_tolerance=default, compare_all=args.compare_all, bus=args.bus,
                      min_cycles=args.min_cycles, max_unparsed=args.max_unparsed, key=key)

@@ -71,3 +71,23 @@ def test_children_get_default_signal_dispositions_even_from_a_shell_background_j
     """)
     r = subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True, timeout=60)
     assert "['ready', 'summary'] 0" in r.stdout, (r.stdout, r.stderr)
+
+
+def test_close_stops_the_children_and_removes_the_work_directory():
+    with ProcessGroup() as g:
+        c = g.start("sleeper", SLEEPER)
+        workdir = g.workdir
+        assert (workdir / "sleeper.stdout").exists()
+    assert c.returncode() is not None and not workdir.exists()
+
+
+def test_the_work_directory_goes_when_the_interpreter_exits(tmp_path):
+    """A parent that never calls close() (an exception, a forgotten path) leaves no /tmp/trike-hil-*."""
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", "from tools.bench.process_group import ProcessGroup\n"
+                        "g = ProcessGroup()\ng.start('quick', ['true'])\ng.wait('quick', timeout=20)\n"
+                        "print(g.workdir)"], capture_output=True, text=True, timeout=60)
+    from pathlib import Path
+    workdir = Path(r.stdout.strip())
+    assert r.returncode == 0 and workdir.name.startswith("trike-hil-") and not workdir.exists(), r.stderr
