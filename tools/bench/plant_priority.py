@@ -43,6 +43,16 @@ class PlantPriority:
     def none(cls) -> "PlantPriority":
         return cls(None, None, None)
 
+    @classmethod
+    def named(cls, name: str) -> "PlantPriority":
+        """One of ``PRESETS``: ``bench`` (all three), ``nice`` (nice -20 and the timer slack),
+        ``slice`` (the 100 us slice and the timer slack), ``none``."""
+        return PRESETS[name]
+
+
+PRESETS = {"bench": PlantPriority(), "nice": PlantPriority(slice_us=None), "slice": PlantPriority(nice=None),
+           "none": PlantPriority.none()}
+
 
 def _nice_of(pid: int) -> int | None:
     try:

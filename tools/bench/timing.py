@@ -38,6 +38,7 @@ from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_
 
 from tools.bench.recorder import FrameStore, Recorder
 
+DEFAULT_PLANT_PRIORITY = "bench"   # tools/bench/plant_priority.py PRESETS
 PLANT_MARGIN = 1.0      # s the plant runs beyond the measured loop (it starts first)
 RSS_EVERY = 1.0         # s between RSS samples of each process
 RSS_WARMUP = 60.0       # s after which RSS must stay flat (or a quarter of a shorter run)
@@ -253,7 +254,8 @@ class RunSpec:
     maneuver: str = "constant"   # a steady 1 deg turn: the law works every cycle and nothing rolls over
     law: str = "paper"
     processes: bool = False      # RCU and plant in their own OS processes
-    phase_us: float = 500.0      # processes: RCU cycle k starts this long after the plant's Sync k
+    phase_us: float | None = None   # processes: RCU cycle k starts this long after the plant's tick k (None: measured)
+    phase_retune: bool = True       # processes, measured phase: re-estimated in the loop
     key: Any = None              # dbc.secoc.Key of both nodes
     key_path: str | None = None  # its file, for a plant process
     plant_priority: Any = None   # processes: tools.bench.plant_priority.PlantPriority (None: the default set)
@@ -357,8 +359,10 @@ def _node_argv(spec: RunSpec, bus_args: list[str], samples: Path, ready: Path) -
 
     rt = options_to_argv(spec.opts)
     key = ["--key", spec.key_path] if spec.key_path else []
+    phase = ["--phase-us", str(spec.phase_us)] if spec.phase_us is not None else []
+    phase += [] if spec.phase_retune else ["--no-phase-retune"]
     return python_module_argv("tools.bench.timing_node", *bus_args, *key, "--rate", str(spec.rate_hz),
-                              "--duration", str(spec.duration), "--law", spec.law, "--phase-us", str(spec.phase_us),
+                              "--duration", str(spec.duration), "--law", spec.law, *phase,
                               "--samples", str(samples), "--ready-file", str(ready), *rt)
 
 
@@ -416,6 +420,7 @@ def rss_summary(t, mib, duration: float) -> dict[str, Any]:
 
 def measure_processes(spec: RunSpec) -> dict[str, Any]:
     """The RCU in a real-time process, the plant in an ordinary one, ``spec.load`` hogs."""
+    from tools.bench.timing_node import GRID_LISTEN_S, GRID_SKIP_S   # the RCU listens this long before its loop
     from dbc.bus import open_bus, resolve_bus_config
 
     from tools.bench.hil import bus_argv_env, private_bus, _json_of
@@ -440,7 +445,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
             _wait_ready(rcu, ready, timeout=120.0)
             plant = group.start("plant", python_module_argv(
                 "tools.cli", "plant", *bus_args, "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz),
-                "--duration", str(spec.duration + PLANT_MARGIN), "--clock", "real", "--json",
+                "--duration", str(spec.duration + GRID_SKIP_S + GRID_LISTEN_S + PLANT_MARGIN), "--clock", "real", "--json",
                 *(["--key", spec.key_path] if spec.key_path else [])), env=env)
             plant_options = apply_plant_priority(plant.proc.pid, spec.plant_priority or PlantPriority())
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
@@ -459,6 +464,8 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     for m in store:
         bt.add(m)
     imu = [t for t, i in zip(store.t, store.ids) if i == imu_id]
+    sync_id = contract_id("Sync")
+    plant_delay = plant_sync_delays([t for t, i in zip(store.t, store.ids) if i == sync_id], period)
     data = dict(np.load(samples_path)) if samples_path.exists() else {}
     group.close()     # its children's output is read: the work directory goes
     samples = {k: data.get(k, np.array([])) for k in ("lateness", "cpu", "wall", "starts")}
@@ -469,10 +476,13 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     series = dict(rss.series)
     if "rss" in data and data["rss"].size:   # the RCU's own samples, taken inside its loop
         series["rcu (in loop)"] = (list(data["rss_t"]), list(data["rss"] / 2**20))
+    out["plant_sync_delay_us"] = percentiles(plant_delay)
     out["processes"] = {
         "bus": choice.describe(),
         "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
-                "receive_filter": node.get("receive_filter"),
+                "receive_filter": node.get("receive_filter"), "phase": node.get("phase"),
+                "misses": misses_on_the_bus(node.get("misses", []), store, period),
+                "steal": node.get("steal"),
                 "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
                 else None},
         "plant": {"options": plant_options, "receive_filter": plant_rep.get("receive_filter"),
@@ -483,6 +493,41 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     out["_samples"]["rss"] = series
     return out
 
+
+def plant_sync_delays(sync_times: list[float], period: float) -> np.ndarray:
+    """Each Sync's delay after the plant's tick, s, over the whole run (the recorder's
+    stamps; the grid found as the RCU finds it): the plant's publish jitter the RCU's
+    phase has to cover."""
+    from tools.bench.cycle_phase import plant_grid, sync_delays
+
+    if len(sync_times) < 2:
+        return np.zeros(0)
+    return sync_delays(sync_times, plant_grid(sync_times, period), period)
+
+
+def misses_on_the_bus(misses: list[dict], store: FrameStore, period: float) -> list[dict]:
+    """The RCU's miss records (tools/bench/stall_probe.py), each with :func:`bus_during`."""
+    if not misses:
+        return []
+    t, ids = np.frombuffer(store.t, dtype=float), np.frombuffer(store.ids, dtype=np.uint32)
+    return [m | bus_during(m["window_epoch"], t, ids, period) for m in misses]
+
+
+def bus_during(window, t: np.ndarray, ids: np.ndarray, period: float) -> dict[str, Any]:
+    """What the bus shows around a stall (``window``: epoch s, the late cycle's deadline to
+    the wake-up after the miss): frames sent by the plant and by the RCU in it, and the
+    longest silence of the whole bus from a period before to a period after it. A silence
+    as long as the stall means no process of the guest sent anything: a guest-wide stall;
+    plant frames on time inside it mean the stall held the RCU's CPU alone."""
+    w0, w1 = float(window[0]), float(window[1])
+    rcu_ids = [s_.frame_id for s_ in load_contract().by_name.values() if "RCU" in s_.senders]
+    inside = (t >= w0) & (t <= w1)
+    near = np.sort(t[(t >= w0 - period) & (t <= w1 + period)])
+    gaps = np.diff(np.concatenate([[w0 - period], near, [w1 + period]]))
+    return {"bus_in_window": {"plant_frames": int(np.sum(inside & ~np.isin(ids, rcu_ids))),
+                              "rcu_frames": int(np.sum(inside & np.isin(ids, rcu_ids))),
+                              "window_ms": round((w1 - w0) * 1e3, 2),
+                              "longest_bus_silence_ms": round(float(gaps.max()) * 1e3, 2)}}
 
 
 def _supervise(group, pids: dict[str, int], rss: "RssSampler", limit_s: float) -> None:
@@ -575,6 +620,7 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         deadlines = c["ticks"] + c["skipped_cycles"]
         print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {deadlines} "
               f"deadlines (budget {c['budget_us']:.0f} us per cycle)", file=out)
+        _print_rcu_process(run.get("processes", {}).get("rcu", {}), out)
         print(f"  plant: {_plant_text(run['plant'])}", file=out)
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
@@ -590,6 +636,22 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         if c["error"]:
             print(f"  controller error: {c['error']}", file=out)
     print("\n  options: " + "; ".join(f"{k} {v}" for k, v in rep["runs"][0]["controller"]["options"].items()), file=out)
+
+
+def _print_rcu_process(rcu: dict, out) -> None:
+    """The RCU process's phase and each missed deadline's cause (--processes)."""
+    ph = rcu.get("phase")
+    if ph:
+        d = ph["warmup_sync_delay_us"]
+        print(f"  RCU phase {ph['applied_us']:.0f} us at start ({ph['rule']}; {ph['warmup_syncs']} Syncs' delay p50 "
+              f"{d['p50']} / p99 {d['p99']} / max {d['max']} us), {ph['moves']} re-estimate move(s), "
+              f"final {ph['final_us']:.0f} us", file=out)
+    for m in rcu.get("misses", []):
+        b = m.get("bus_in_window", {})
+        print(f"  miss at {m['t_s']:.2f} s: {m['cause']}; bus in the {b.get('window_ms')} ms window: "
+              f"{b.get('plant_frames')} plant / {b.get('rcu_frames')} RCU frames, longest silence "
+              f"{b.get('longest_bus_silence_ms')} ms; steal that second {m['steal_ms_that_second_by_cpu']} ms",
+              file=out)
 
 
 def _plant_text(p: dict) -> str:
@@ -684,12 +746,17 @@ pass/fail: the machine decides the numbers."""
     r.add_argument("--maneuver", "-m", default="constant",
                    help="plant manoeuvre (default constant: a steady 1 deg turn, the law busy every cycle, "
                         "no rollover to end the run early)")
-    r.add_argument("--phase-us", type=float, default=500.0,
-                   help="--processes: the RCU's cycle k starts this long after the plant's Sync k (default 500)")
-    r.add_argument("--plant-priority", choices=("bench", "none"), default="bench",
+    r.add_argument("--phase-us", type=float, default=None,
+                   help="--processes: the RCU's cycle k starts this long after the plant's tick k (default: "
+                        "measured, the p99.5 of the Syncs' delays + 250 us, re-estimated in the run; "
+                        "tools/bench/cycle_phase.py)")
+    r.add_argument("--no-phase-retune", action="store_true",
+                   help="--processes: keep the phase measured before the loop for the whole run")
+    r.add_argument("--plant-priority", choices=("bench", "nice", "slice", "none"), default=DEFAULT_PLANT_PRIORITY,
                    help="--processes: how the plant process (SCHED_OTHER) competes with the hogs: bench = nice -20, "
                         "a 100 us EEVDF slice, 1 ns timer slack, each reported (tools/bench/plant_priority.py); "
-                        "none = as started (default bench)")
+                        "nice = nice -20 and the slack; slice = the slice and the slack; none = as started "
+                        f"(default {DEFAULT_PLANT_PRIORITY})")
     add_realtime_arguments(parser, "the controller (its thread, or its process with --processes)")
     out = parser.add_argument_group("output")
     out.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -707,7 +774,7 @@ def _check(args: argparse.Namespace) -> None:
         raise ValueError(f"--rate {args.rate} Hz outside 50..1000 Hz")
     if not (args.duration > 0 and math.isfinite(args.duration)) or args.load < 0:
         raise ValueError("--duration must be > 0 and --load >= 0")
-    if not 0 <= args.phase_us < 1e6 / args.rate:
+    if args.phase_us is not None and not 0 <= args.phase_us < 1e6 / args.rate:
         raise ValueError(f"--phase-us {args.phase_us}: must be in [0, one period)")
     make_maneuver(args.maneuver, duration=args.duration + PLANT_MARGIN)   # a bad name fails here, not in a child
 
@@ -715,7 +782,7 @@ def _check(args: argparse.Namespace) -> None:
 def _plant_priority(args: argparse.Namespace):
     from tools.bench.plant_priority import PlantPriority
 
-    return PlantPriority.none() if getattr(args, "plant_priority", "bench") == "none" else PlantPriority()
+    return PlantPriority.named(getattr(args, "plant_priority", DEFAULT_PLANT_PRIORITY))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -745,7 +812,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"trike timing: measuring {args.duration:g} s at {args.rate:g} Hz with {load} CPU hog(s)"
                   f"{' (RCU and plant as processes)' if args.processes else ''}...", file=sys.stderr)
         spec = RunSpec(interface, channel, args.rate, args.duration, load, opts, maneuver=args.maneuver,
-                       law=args.law, processes=args.processes, phase_us=args.phase_us, key=key, key_path=key_path,
+                       law=args.law, processes=args.processes, phase_us=args.phase_us,
+                       phase_retune=not args.no_phase_retune, key=key, key_path=key_path,
                        plant_priority=_plant_priority(args))
         rep["runs"].append(measure_processes(spec) if args.processes else measure(spec))
     if args.plot:

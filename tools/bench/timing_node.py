@@ -5,8 +5,9 @@ builds the RCU (imports, calibration, codec, bus: all of start-up), applies the
 real-time options (:mod:`firmware_py.realtime`, each reported applied or refused),
 listens to the plant's first Syncs to find its tick grid (:func:`plant_grid`) and then runs
 ``Rcu.cycle(now)`` on a :class:`dbc.clock.FixedRateScheduler` for ``duration`` s, its phase
-locked to that grid plus ``--phase-us`` (the plant publishes a period's frames just before the
-cycle that uses them). It measures each cycle where it happens -- wake-up lateness,
+locked to that grid plus a phase (:mod:`tools.bench.cycle_phase`: from the delays of the Syncs
+it listened to, re-estimated in the loop; or ``--phase-us``), so that the plant's frames of a
+tick are in just before the cycle that uses them. It measures each cycle where it happens -- wake-up lateness,
 thread CPU time, wall time, the start on the bus clock -- into arrays allocated
 before the loop (the loop allocates nothing that lives), samples its own RSS, and
 writes the samples to ``--samples`` (``.npz``) and one JSON line to stdout.
@@ -24,58 +25,47 @@ from pathlib import Path
 import numpy as np
 
 from firmware_py.realtime import RealtimeOptions, add_realtime_arguments, apply_realtime, loop_gc, options_from_args
+from tools.bench.cycle_phase import RETUNE_EVERY, PhaseChoice, PhaseTracker, first_slot, plant_grid
 from tools.bench.process_group import rss_bytes
+from tools.bench.stall_probe import END, WAKE, StallProbe, miss_report, steal_summary
 
 SYNC_WAIT_S = 120.0     # the plant may take long to start (20-40x longer in the emulated VM)
-GRID_SYNCS = 50         # Syncs listened to before the loop starts, to find the plant's grid
+GRID_SYNCS = 50         # Syncs listened to before the loop starts, to find the plant's grid and its jitter...
+GRID_LISTEN_S = 3.0     # ...and for at least this long (300 Syncs at 100 Hz: the phase's quantile needs them),
+GRID_SKIP_S = 1.0       # after the plant's first second (its first ticks pay first-call costs)
 
 
-def _sync_arrivals(bus, sync_id: int, n: int, timeout: float) -> list[float]:
-    """Arrival times (``time.monotonic`` s) of the next ``n`` Sync frames on the bus."""
+def _sync_arrivals(bus, sync_id: int, n: int, timeout: float, min_s: float = 0.0, skip_s: float = 0.0) -> list[float]:
+    """Arrival times (``time.monotonic`` s) of ``n`` Sync frames on the bus (and of all that
+    come within ``min_s`` s, if that is more), after those of the first ``skip_s`` s from
+    the first one (the plant's first ticks pay its first-call costs: not its jitter)."""
     end = time.monotonic() + timeout
     out: list[float] = []
-    while len(out) < n:
+    first = None
+    while first is None or len(out) < n or time.monotonic() < first + skip_s + min_s:
         if time.monotonic() >= end:
             raise TimeoutError(f"the plant sent {len(out)} of {n} Syncs within {timeout:g} s")
         m = bus.recv(timeout=0.05)
         if m is not None and m.arbitration_id == sync_id and not m.is_error_frame:
-            # the bus stamps arrival on the epoch clock; move it onto the monotonic one
-            out.append(time.monotonic() - max(0.0, time.time() - float(m.timestamp)))
+            # the bus stamps arrival (the kernel's receive time) on the epoch clock; move it onto the monotonic one
+            t = time.monotonic() - max(0.0, time.time() - float(m.timestamp))
+            first = t if first is None else first
+            if t >= first + skip_s:
+                out.append(t)
     return out
 
 
-def plant_grid(arrivals: list[float], period: float) -> float:
-    """A time on the plant's tick grid, from Sync arrivals: the least late one. A Sync is
-    never early, only late (the plant was pre-empted, or its first tick paid first-call
-    costs), so the least late one marks the grid best; locking on the first alone kept
-    its lateness as a standing phase error (measured: 2.2 ms of data age at p50 with a
-    0.5 ms phase).
+def watch_syncs(bus, sync_id: int, tracker: PhaseTracker) -> None:
+    """Every Sync the RCU reads from now on adds its delay to ``tracker`` (the bus's
+    ``recv`` wrapped: ~0.3 us a frame, nothing kept)."""
+    inner, epoch, mono = bus.recv, time.time, time.monotonic
 
-    Which one is least late is read on the circle of phases (arrival modulo the period):
-    the grid is where the lateness begins, just after the widest empty arc. Taking the
-    smallest phase in [-period/2, period/2) instead mistook a Sync more than half a period
-    late for an early one (beside two CPU hogs the plant's wake-ups are up to a few ms
-    late: measured 6.4 ms of standing data age at 100 Hz)."""
-    t0 = arrivals[0]
-    phases = sorted((t - t0) % period for t in arrivals)
-    gaps = [(phases[0] + period - phases[-1], phases[0])]          # the arc across the wrap
-    gaps += [(b - a, b) for a, b in zip(phases, phases[1:])]
-    return t0 + max(gaps)[1]
-
-
-def wait_plant_grid(bus, sync_id: int, period: float, n: int, timeout: float) -> float:
-    """Listen to ``n`` Syncs; a time on the plant's grid (monotonic s)."""
-    return plant_grid(_sync_arrivals(bus, sync_id, n, timeout), period)
-
-
-def first_slot(t_sync: float, phase: float, period: float, now: float | None = None) -> float:
-    """The first cycle start ``t_sync + phase + j * period`` (j >= 0) still ahead of now:
-    the loop keeps the plant's phase and does not begin with a missed deadline."""
-    now = time.monotonic() if now is None else now
-    t0 = t_sync + phase
-    if t0 <= now:
-        t0 += (int((now - t0) // period) + 1) * period
-    return t0
+    def recv(timeout=None):
+        m = inner(timeout)
+        if m is not None and m.arbitration_id == sync_id:
+            tracker.add(float(m.timestamp) - epoch() + mono())
+        return m
+    bus.recv = recv
 
 
 class LoopSamples:
@@ -94,41 +84,50 @@ class LoopSamples:
 
 
 def measured_loop(rcu, rate_hz: float, duration: float, t0: float | None = None,
-                  stop: threading.Event | None = None, rss_every: float = 1.0) -> dict:
+                  stop: threading.Event | None = None, rss_every: float = 1.0,
+                  tracker: PhaseTracker | None = None) -> dict:
     """``rcu.cycle`` at ``rate_hz`` for ``duration`` s from ``t0`` (monotonic), measured.
 
-    Returns the samples (arrays), the scheduler's counts and this process's RSS sampled
-    every ``rss_every`` s of loop time (between cycles, after the cycle's work)."""
+    Returns the samples (arrays), the scheduler's counts, what the stall probe saw
+    (:class:`tools.bench.stall_probe.StallProbe`) and this process's RSS sampled every
+    ``rss_every`` s of loop time (between cycles, after the cycle's work). With a
+    ``tracker`` the phase is re-estimated every ``RETUNE_EVERY`` s (the scheduler's grid
+    moves by the bounded step it returns)."""
     from dbc.clock import FixedRateScheduler, WallClock
 
     n = int(round(duration * rate_hz))
     s = LoopSamples(n)
-    rss_t, rss_v = np.full(int(duration / rss_every) + 2, np.nan), np.full(int(duration / rss_every) + 2, np.nan)
+    probe = StallProbe(n, int(duration / rss_every) + 2)
     sched = FixedRateScheduler(WallClock(), 1.0 / rate_hz, t0=t0, keep=2)
     thread_time, perf, epoch, mono = time.thread_time, time.perf_counter, time.time, time.monotonic
     end = sched.deadline(n)
     lat, cpu, wall, starts = s.lateness, s.cpu, s.wall, s.starts
-    next_rss, j, i = sched.t0, 0, 0
+    next_rss, next_tune, misses, i = sched.t0, sched.t0 + RETUNE_EVERY, 0, 0
     while i < n and not (stop is not None and stop.is_set()):
         t = sched.wait_next()
         if t >= end:
             break
         lat[i] = sched.lateness[-1]
-        rcu.report_deadline_misses(sched.deadline_misses)
+        probe.take(i, WAKE, sched.deadline_misses != misses)
+        misses = sched.deadline_misses
+        rcu.report_deadline_misses(misses)
         c0, w0 = thread_time(), perf()
         starts[i] = epoch()
         rcu.cycle(t)
         cpu[i] = thread_time() - c0
         wall[i] = perf() - w0
+        probe.take(i, END)
         i += 1
-        if t >= next_rss and j < rss_t.size:
-            rss_t[j], rss_v[j] = mono() - sched.t0, rss_bytes() or np.nan
-            j += 1
+        if t >= next_rss:
+            probe.second(mono() - sched.t0)
             next_rss += rss_every
+        if tracker is not None and t >= next_tune:
+            sched.t0 += tracker.retune(t - sched.t0)   # the grid moves: the next deadline with it
+            next_tune += RETUNE_EVERY
     s.n = i
     # the last tick's lateness belongs to no cycle (it is the wake-up that ended the loop)
     return {"samples": s.trimmed(), "deadline_misses": sched.deadline_misses, "skipped": sched.skipped,
-            "ticks": sched.ticks, "rss_t": rss_t[:j], "rss": rss_v[:j]}
+            "ticks": sched.ticks, "probe": probe}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -139,8 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate", type=float, default=100.0)
     p.add_argument("--duration", type=float, required=True)
     p.add_argument("--law", default="paper")
-    p.add_argument("--phase-us", type=float, default=500.0,
-                   help="cycle k starts this long after the plant's Sync k (default 500 us)")
+    p.add_argument("--phase-us", type=float, default=None,
+                   help="cycle k starts this long after the plant's tick k (default: measured from the Syncs' "
+                        "delays, tools/bench/cycle_phase.py, and re-estimated in the loop)")
+    p.add_argument("--no-phase-retune", action="store_true", help="keep the measured phase for the whole run")
     p.add_argument("--samples", type=Path, required=True, help=".npz file for the per-cycle samples")
     p.add_argument("--ready-file", type=Path, default=None)
     from dbc.secoc import add_key_argument
@@ -168,12 +169,25 @@ def main(argv: list[str] | None = None) -> int:
         out["rss_after_startup"] = rss_bytes()
         if args.ready_file:
             args.ready_file.write_text(f"{os.getpid()}\n")
-        period = 1.0 / args.rate
-        t_sync = wait_plant_grid(bus, contract["Sync"].frame_id, period, GRID_SYNCS, SYNC_WAIT_S)
+        period, sync_id = 1.0 / args.rate, contract["Sync"].frame_id
+        arrivals = _sync_arrivals(bus, sync_id, GRID_SYNCS, SYNC_WAIT_S, min_s=GRID_LISTEN_S,
+                                  skip_s=GRID_SKIP_S)
+        grid = plant_grid(arrivals, period)
+        choice = (PhaseChoice.measured(arrivals, grid, period) if args.phase_us is None
+                  else PhaseChoice.fixed(args.phase_us * 1e-6, arrivals, grid, period))
+        tracker = PhaseTracker(choice, grid, period, enabled=args.phase_us is None and not args.no_phase_retune)
+        watch_syncs(bus, sync_id, tracker)
         with loop_gc(opts):
-            res = measured_loop(rcu, args.rate, args.duration, t0=first_slot(t_sync, args.phase_us * 1e-6, period))
-        np.savez(args.samples, rss_t=res["rss_t"], rss=res["rss"], **res["samples"])
+            res = measured_loop(rcu, args.rate, args.duration, tracker=tracker,
+                                t0=first_slot(grid, choice.phase, period, time.monotonic()))
+        res["probe"].close()
+        probe = res["probe"].arrays(res["samples"]["cpu"].size)
+        np.savez(args.samples, rss_t=probe["sec_t"], rss=probe["rss"], **res["samples"],
+                 **{f"probe_{k}": v for k, v in probe.items()})
         out.update({k: res[k] for k in ("deadline_misses", "skipped", "ticks")})
+        out["phase"] = choice.describe(period) | tracker.describe()
+        out["misses"] = miss_report(res["samples"], probe, period)
+        out["steal"] = steal_summary(probe)
         out["cycles"] = int(res["samples"]["cpu"].size)
         out["rcu"] = {k: v for k, v in rcu.summary().items() if k in ("mode", "faults", "counters", "frames_rejected",
                                                                       "last_error", "filter_state")}

@@ -174,6 +174,11 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     assert {"rcu", "plant", "recorder"} <= set(p["cpu"]) and all(0 <= v["share_of_a_core"] <= 2.5
                                                                   for v in p["cpu"].values())
     assert r["e2e"]["statuses"]["Sync"]["ok"] > 100 and r["plant"]["ticks"] > 100
+    # the phase: measured from the Syncs before the loop (stated rule, applied value), re-estimated in it
+    ph = p["rcu"]["phase"]
+    assert ph["source"] == "measured" and ph["warmup_syncs"] >= 200 and ph["applied_us"] >= 250
+    assert ph["loop_syncs"] > 100 and 0 <= ph["syncs_after_the_cycle_start_pct"] <= 100
+    assert r["plant_sync_delay_us"]["n"] > 300 and isinstance(p["rcu"]["misses"], list)
     assert png.stat().st_size > 10_000
 
 

@@ -1,0 +1,60 @@
+"""The stall probe: a missed deadline is described from what the loop measured, and its
+cause named -- our own work, a blocking call, a collection -- from the thread's counters."""
+from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
+import pytest
+
+from tools.bench.stall_probe import COUNTERS, cause_of, miss_report
+from tools.bench.timing_node import measured_loop
+
+
+class _Rcu:
+    """Rcu.cycle's shape; cycle ``slow_at`` takes 25 ms (``how``: spin, sleep or collect+sleep)."""
+
+    def __init__(self, slow_at: int, how: str) -> None:
+        self.k, self.slow_at, self.how = 0, slow_at, how
+
+    def report_deadline_misses(self, n: int) -> None:
+        self.misses = n
+
+    def cycle(self, now: float) -> None:
+        if self.k == self.slow_at:
+            if self.how == "spin":
+                end = time.thread_time() + 0.025
+                while time.thread_time() < end:
+                    pass
+            else:
+                if self.how == "collect":
+                    gc.collect()
+                time.sleep(0.025)
+        self.k += 1
+
+
+@pytest.mark.parametrize("how,cause", [("spin", "ours: the cycle's own work"),
+                                       ("sleep", "ours: blocked in a system call"),
+                                       ("collect", "ours: a garbage collection")])
+def test_a_slow_cycle_is_a_miss_and_its_cause_is_named(how, cause):
+    res = measured_loop(_Rcu(20, how), 100.0, 0.6)
+    res["probe"].close()
+    s, probe = res["samples"], res["probe"].arrays(res["samples"]["cpu"].size)
+    assert res["deadline_misses"] == 1 and probe["missed"].sum() == 1
+    assert np.isfinite(probe["counters"][: s["cpu"].size]).all()          # every reading taken
+    (m,) = miss_report(s, probe, 0.01)
+    assert m["cycle"] == 20 and m["cause"].startswith(cause), m
+    assert m["late_cycle"]["wall_us"] > 20_000 and m["window_epoch"][1] - m["window_epoch"][0] > 0.02
+    if how == "spin":
+        assert m["late_cycle"]["cpu_us"] > 20_000 and m["in_cycle"]["voluntary_switches"] == 0
+
+
+def test_causes_outside_the_process_are_told_apart():
+    zero = dict.fromkeys(COUNTERS, 0.0)
+    queued = zero | {"runq_ns": 12e6}
+    assert cause_of(0.013, 0.0003, 0.0003, queued, zero, 0.01).startswith("the guest: woke 13.0 ms late")
+    assert cause_of(0.013, 0.0003, 0.0003, zero, zero, 0.01).startswith("the host: woke 13.0 ms late")
+    assert cause_of(0.0, 0.0003, 0.012, zero, zero, 0.01).startswith("the host: off the CPU")
+    assert cause_of(0.0, 0.0003, 0.012, zero, queued, 0.01).startswith("the guest: off the CPU")
+    assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"faults": 3}, 0.01).startswith("ours: 3 page fault")
