@@ -7,8 +7,8 @@ before the loop (~3 us a reading):
 
 - its thread's run-queue wait so far (``/proc/thread-self/schedstat``, ns): time it was
   runnable but another task of this guest held its CPU;
-- its page faults (minor + major), voluntary and involuntary context switches
-  (``getrusage(RUSAGE_THREAD)``): a fault is ours (memory not locked), a voluntary switch
+- its page faults (minor, major), voluntary and involuntary context switches
+  (``getrusage(RUSAGE_THREAD)``): a major fault is ours (memory not locked), a voluntary switch
   in a cycle is ours (a blocking system call), an involuntary one another task
   pre-empting it;
 - the garbage collections so far (``gc.callbacks``): 0 with the gc frozen and off;
@@ -42,7 +42,7 @@ def _steal_ticks() -> list[float]:
     return [float(ln.split()[8]) for ln in lines if ln[:3] == b"cpu" and ln[3:4].isdigit()]
 
 
-COUNTERS = ("runq_ns", "faults", "voluntary", "involuntary", "gcs")
+COUNTERS = ("runq_ns", "minor_faults", "major_faults", "voluntary", "involuntary", "gcs")
 WAKE, END = 0, 1      # where in a cycle a reading is taken: its wake-up, the end of its work
 
 
@@ -75,10 +75,11 @@ class StallProbe:
         row = self.c[i, where]
         if self._schedstat is not None:
             row[0] = int(os.pread(self._schedstat, 64, 0).split()[1])
-        row[1] = ru.ru_minflt + ru.ru_majflt
-        row[2] = ru.ru_nvcsw
-        row[3] = ru.ru_nivcsw
-        row[4] = self._gc[0]
+        row[1] = ru.ru_minflt
+        row[2] = ru.ru_majflt
+        row[3] = ru.ru_nvcsw
+        row[4] = ru.ru_nivcsw
+        row[5] = self._gc[0]
         if where == WAKE:
             self.missed[i] = missed
 
@@ -119,11 +120,11 @@ def cause_of(lateness: float, cpu: float, wall: float, sleep: dict[str, float], 
     half = period / 2
     if cycle["gcs"] > 0:
         return "ours: a garbage collection in the cycle"
-    if cycle["faults"] > 0 and wall > half:
-        return f"ours: {cycle['faults']:.0f} page fault(s) in a {wall * 1e3:.1f} ms cycle"
     if cpu > half:
         return f"ours: the cycle's own work ({cpu * 1e3:.1f} ms of CPU)"
     off = wall - cpu
+    if cycle["major_faults"] > 0 and off > half:      # a minor fault costs ~1 us; a major one waits for a read
+        return f"ours: {cycle['major_faults']:.0f} major page fault(s) in a {wall * 1e3:.1f} ms cycle"
     if off > half:
         if cycle["voluntary"] > 0:
             return f"ours: blocked in a system call {off * 1e3:.1f} ms mid-cycle ({cycle['voluntary']:.0f} waits)"
@@ -167,7 +168,8 @@ def miss_report(samples: dict[str, np.ndarray], probe: dict[str, np.ndarray], pe
             "next_lateness_us": round(float(lat[p + 1]) * 1e6, 1),
             "sleep_before": {"run_queue_wait_us": round(sleep["runq_ns"] / 1e3, 1),
                              "involuntary_switches": int(sleep["involuntary"])},
-            "in_cycle": {"run_queue_wait_us": round(cycle["runq_ns"] / 1e3, 1), "page_faults": int(cycle["faults"]),
+            "in_cycle": {"run_queue_wait_us": round(cycle["runq_ns"] / 1e3, 1),
+                         "page_faults": [int(cycle["minor_faults"]), int(cycle["major_faults"])],   # minor, major
                          "voluntary_switches": int(cycle["voluntary"]),
                          "involuntary_switches": int(cycle["involuntary"]), "gc_collections": int(cycle["gcs"])},
             "steal_ms_that_second_by_cpu": None if st is None else [round(float(x) * 1e3, 1) for x in st],

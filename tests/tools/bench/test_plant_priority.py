@@ -41,7 +41,7 @@ def test_the_presets_apply_what_they_name_and_nothing_else():
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
     try:
         rep = apply_plant_priority(child.pid, PlantPriority.named("slice"))
-        assert rep["nice"].startswith("not requested") and os.getpriority(os.PRIO_PROCESS, child.pid) == 0
+        assert rep["nice"].startswith("not requested") and os.getpriority(os.PRIO_PROCESS, child.pid) == os.nice(0)
         assert rep["slice"].startswith(("applied (slice 100 us)", "refused"))
         rep = apply_plant_priority(child.pid, PlantPriority.named("nice"))
         assert rep["slice"].startswith("not requested") and rep["timer_slack"] == "applied (1 ns)"

@@ -57,4 +57,5 @@ def test_causes_outside_the_process_are_told_apart():
     assert cause_of(0.013, 0.0003, 0.0003, zero, zero, 0.01).startswith("the host: woke 13.0 ms late")
     assert cause_of(0.0, 0.0003, 0.012, zero, zero, 0.01).startswith("the host: off the CPU")
     assert cause_of(0.0, 0.0003, 0.012, zero, queued, 0.01).startswith("the guest: off the CPU")
-    assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"faults": 3}, 0.01).startswith("ours: 3 page fault")
+    assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"major_faults": 3}, 0.01).startswith("ours: 3 major page")
+    assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"minor_faults": 3}, 0.01).startswith("the host")
