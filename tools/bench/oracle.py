@@ -3,7 +3,8 @@
 No RCU, no bus: the plant itself (:class:`plant_sim.simulation.Plant`) is run with a
 rear-brake *schedule* decided in advance, and scipy searches the schedule. A schedule
 is one rectangular pressure pulse per rear wheel -- (onset s, level bar, duration s) --
-the demand the brake hydraulics then follow (dead time, lag, rate limit). Two forms:
+the demand the brake hydraulics then follow (dead time, lag, rate limit); ``--pulses 2``
+gives each wheel two such pulses (overlapping pulses: the higher level). Two forms:
 
 - ``preview``: a pulse may start at any time, even before the steering input does;
 - ``causal``: no pulse before the steering input starts (the first instant with
@@ -74,20 +75,27 @@ class Outcome:
 
 @dataclass
 class Schedule:
-    """(onset s, level bar, duration s) for the left and the right rear wheel."""
+    """(onset s, level bar, duration s) for the left and the right rear wheel; with n
+    pulses per wheel each side holds 3 n numbers, pulse after pulse."""
 
-    left: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    right: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    left: tuple[float, ...] = (0.0, 0.0, 0.0)
+    right: tuple[float, ...] = (0.0, 0.0, 0.0)
+
+    @staticmethod
+    def _level(pulses: tuple[float, ...], t: float) -> float:
+        return max((pulses[i + 1] for i in range(0, len(pulses), PARAMS_PER_WHEEL)
+                    if pulses[i] <= t < pulses[i] + pulses[i + 2]), default=0.0)
 
     def demand(self, t: float) -> tuple[float, float]:
-        return tuple(lvl if on <= t < on + dur else 0.0 for on, lvl, dur in (self.left, self.right))
+        return self._level(self.left, t), self._level(self.right, t)
 
     def as_vector(self) -> list[float]:
         return [*self.left, *self.right]
 
     @classmethod
-    def from_vector(cls, x: Sequence[float]) -> "Schedule":
-        return cls(tuple(float(v) for v in x[:3]), tuple(float(v) for v in x[3:6]))
+    def from_vector(cls, x: Sequence[float], pulses: int = 1) -> "Schedule":
+        n = PARAMS_PER_WHEEL * pulses
+        return cls(tuple(float(v) for v in x[:n]), tuple(float(v) for v in x[n:2 * n]))
 
 
 def _maneuver(case: Case):
@@ -139,49 +147,68 @@ def cost(case: Case, out: Outcome) -> float:
     return out.peak_abs_ri + out.lift_time_s + (5.0 if out.rolled_over else 0.0) + 10.0 * excess
 
 
-def _first_peaks(case: Case) -> dict[int, float]:
-    """Time of the first |RI| peak on each side in the open-loop run (+1: RI > 0)."""
+def _side_peaks(case: Case) -> dict[int, list[float]]:
+    """Times of the |RI| peaks (above 0.3, then down by 0.1) on each side in the
+    open-loop run (+1: RI > 0), in order; a side's last rise counts if the run ends in it."""
     from plant_sim.simulation import Plant
 
     m = _maneuver(case)
     plant = Plant(case.vehicle, m, seed=0)
-    peaks: dict[int, float] = {}
-    best: dict[int, tuple[float, float]] = {}
+    peaks: dict[int, list[float]] = {1: [], -1: []}
+    best: dict[int, tuple[float, float]] = {}      # the side's rise under way: (|RI|, t)
+    done: set[int] = set()                         # sides whose last rise has peaked
     for k in range(int(round(m.duration / CONTROL_PERIOD))):
         plant.step(CONTROL_PERIOD)
+        if plant.rolled_over:
+            break
         ri = plant.truth().ri
         side = 1 if ri > 0 else -1
-        if side in peaks or plant.rolled_over:
-            if plant.rolled_over:
-                break
+        done.discard(-side)                        # the other side's load has gone: it may rise again
+        if side in done:
             continue
         b = best.get(side, (0.0, 0.0))
         if abs(ri) > b[0]:
             best[side] = (abs(ri), plant.t)
         elif abs(ri) < b[0] - 0.1 and b[0] > 0.3:
-            peaks[side] = b[1]
-    for side, (_, t) in best.items():
-        peaks.setdefault(side, t)
+            peaks[side].append(b[1])
+            del best[side]
+            done.add(side)
+    for side, (a, t) in best.items():
+        if a > 0.3:
+            peaks[side].append(t)
     return peaks
 
 
-def _bounds(case: Case, form: str, t0: float, t_end: float) -> list[tuple[float, float]]:
+def _first_peaks(case: Case) -> dict[int, float]:
+    """Time of the first |RI| peak on each side in the open-loop run (+1: RI > 0)."""
+    return {side: ts[0] for side, ts in _side_peaks(case).items() if ts}
+
+
+def _bounds(case: Case, form: str, t0: float, t_end: float, pulses: int = 1) -> list[tuple[float, float]]:
     lo = t0 if form == "causal" else 0.0
     one = [(lo, t_end), (0.0, case.level_max_bar), (0.0, 2.0)]
-    return one + one
+    return one * (2 * pulses)
 
 
-def _starts(case: Case, form: str, t0: float) -> list[list[float]]:
-    """Initial schedules: each wheel's pulse ends at the first peak of the side it loads
-    (RI > 0: load on the left wheel), two lengths and two levels."""
-    peaks = _first_peaks(case)
+def _starts(case: Case, form: str, t0: float, pulses: int = 1) -> list[list[float]]:
+    """Initial schedules: each wheel's i-th pulse ends at the i-th peak of the side it
+    loads (RI > 0: load on the left wheel), two lengths and two levels; a pulse with no
+    such peak starts at level 0, 0.5 s after the wheel's previous one."""
+    peaks = _side_peaks(case)
     lo = t0 if form == "causal" else 0.0
     starts = []
     for dur, lvl in ((0.3, 6.0), (0.6, 4.0)):
         x = []
         for side in (+1, -1):               # left wheel is the loaded one when RI > 0
-            t_pk = peaks.get(side, t0 + 0.5)
-            x += [max(lo, t_pk - dur - 0.2), lvl, dur]
+            t_prev = t0
+            for i in range(pulses):
+                ts = peaks.get(side, [])
+                if i < len(ts):
+                    t_pk, level = ts[i], lvl
+                else:
+                    t_pk, level = (t0 + 0.5 if i == 0 else t_prev + 0.5 + dur + 0.2), (lvl if i == 0 else 0.0)
+                x += [max(lo, t_pk - dur - 0.2), level, dur]
+                t_prev = t_pk
         starts.append(x)
     return starts
 
@@ -194,16 +221,17 @@ class Best:
     evaluations: int = 0
 
 
-def optimise(case: Case, form: str, max_evaluations: int = 150, stop_at: str | None = None) -> Best:
-    """Best schedule for ``case`` in ``form`` (preview | causal): Nelder-Mead from each start.
-    ``stop_at`` (a target): stop at the first schedule that holds it."""
+def optimise(case: Case, form: str, max_evaluations: int = 150, stop_at: str | None = None,
+             pulses: int = 1) -> Best:
+    """Best schedule for ``case`` in ``form`` (preview | causal): Nelder-Mead from each start,
+    ``pulses`` per wheel. ``stop_at`` (a target): stop at the first schedule that holds it."""
     from scipy.optimize import minimize
 
     if form not in FORMS:
         raise ValueError(f"form {form!r}: choose {', '.join(FORMS)}")
     t0 = steering_start(case)
     t_end = _maneuver(case).duration
-    bounds = _bounds(case, form, t0, t_end)
+    bounds = _bounds(case, form, t0, t_end, pulses)
     none = Schedule()
     out0 = evaluate(case, none)
     best = Best(none, out0, cost(case, out0), 1)
@@ -211,7 +239,7 @@ def optimise(case: Case, form: str, max_evaluations: int = 150, stop_at: str | N
         return best
 
     def f(x) -> float:
-        s = Schedule.from_vector(x)
+        s = Schedule.from_vector(x, pulses)
         o = evaluate(case, s)
         best.evaluations += 1
         c = cost(case, o)
@@ -223,7 +251,7 @@ def optimise(case: Case, form: str, max_evaluations: int = 150, stop_at: str | N
         return c
 
     try:
-        for x0 in _starts(case, form, t0):
+        for x0 in _starts(case, form, t0, pulses):
             x0 = [min(max(v, lo), hi) for v, (lo, hi) in zip(x0, bounds)]
             minimize(f, x0, method="Nelder-Mead", bounds=bounds,
                      options={"maxfev": max_evaluations // 2, "xatol": 0.005, "fatol": 1e-4,
@@ -235,7 +263,7 @@ def optimise(case: Case, form: str, max_evaluations: int = 150, stop_at: str | N
 
 def _simplex(x0: list[float], bounds: list[tuple[float, float]]) -> list[list[float]]:
     """A first simplex with steps of a physical size: 0.1 s, 2 bar, 0.1 s."""
-    steps = [0.1, 2.0, 0.1] * 2
+    steps = [0.1, 2.0, 0.1] * (len(x0) // PARAMS_PER_WHEEL)
     pts = [list(x0)]
     for i, d in enumerate(steps):
         x = list(x0)
@@ -256,14 +284,14 @@ def open_loop_onset(case: Case, lo: float = 0.5, hi: float = 30.0, tol: float = 
 
 
 def limit_onset(case: Case, form: str, lo: float, hi: float, tol: float = 0.05,
-                max_evaluations: int = 80, target: str = "lift") -> tuple[float, Best | None]:
+                max_evaluations: int = 80, target: str = "lift", pulses: int = 1) -> tuple[float, Best | None]:
     """Smallest amplitude (deg) at which no schedule found holds ``target``: the limit's
     onset (bisection; at ``lo`` some schedule must hold, e.g. the open-loop onset)."""
     found: dict[float, Best] = {}
 
     def fails(a: float) -> bool:
         c = _with(case, amplitude_deg=a)
-        b = optimise(c, form, max_evaluations, stop_at=target)
+        b = optimise(c, form, max_evaluations, stop_at=target, pulses=pulses)
         found[a] = b
         return not holds(c, b.outcome, target)
     a = _bisect(fails, lo, hi, tol)
@@ -305,18 +333,19 @@ class SpeedReport:
     open_loop_rollover_onset_deg: float | None = None
 
 
-def _peak_row(case: Case, form: str, max_evaluations: int) -> dict:
-    b = optimise(case, form, max_evaluations)
+def _peak_row(case: Case, form: str, max_evaluations: int, pulses: int = 1) -> dict:
+    b = optimise(case, form, max_evaluations, pulses=pulses)
     return {"peak_abs_ri": b.outcome.peak_abs_ri, "lifted": b.outcome.lifted,
             "min_speed_mps": b.outcome.min_speed_mps, "brake_work_bar_s": b.outcome.brake_work_bar_s,
             "schedule": {"left": list(b.schedule.left), "right": list(b.schedule.right)},
             "evaluations": b.evaluations}
 
 
-def _onset_row(base: Case, form: str, target: str, a_off: float, max_evaluations: int) -> dict:
+def _onset_row(base: Case, form: str, target: str, a_off: float, max_evaluations: int, pulses: int = 1) -> dict:
     """The limit's onset for ``target`` in [a_off, 2 a_off], with the schedule that held
     at the largest amplitude below it."""
-    a, held = limit_onset(base, form, a_off, 2.0 * a_off, max_evaluations=max_evaluations, target=target)
+    a, held = limit_onset(base, form, a_off, 2.0 * a_off, max_evaluations=max_evaluations, target=target,
+                          pulses=pulses)
     row: dict = {f"{target}_onset_deg": a}
     if held is not None:
         row[f"{target}_held_schedule"] = {"left": list(held.schedule.left), "right": list(held.schedule.right),
@@ -327,7 +356,7 @@ def _onset_row(base: Case, form: str, target: str, a_off: float, max_evaluations
 
 def run_report(maneuver: str, speeds: Sequence[float], amplitude_ratio: float, vehicle: str | None,
                onset: bool, max_evaluations: int, progress=None, forms: Sequence[str] = FORMS,
-               targets: Sequence[str] = ("lift",), peak: bool = True) -> list[SpeedReport]:
+               targets: Sequence[str] = ("lift",), peak: bool = True, pulses: int = 1) -> list[SpeedReport]:
     """For each speed: the amplitude ``amplitude_ratio`` x the open-loop onset (3.5/3.19
     at 13.9 m/s, the paper's demo), its lowest peak |RI| per form (``peak``), and
     (``onset``) the limit's onset amplitude per form and target."""
@@ -340,10 +369,10 @@ def run_report(maneuver: str, speeds: Sequence[float], amplitude_ratio: float, v
         case = _with(base, amplitude_deg=amp)
         rep = SpeedReport(v, amp, a_off, asdict(evaluate(case, Schedule())), open_loop_rollover_onset_deg=a_roll)
         for form in forms:
-            row = _peak_row(case, form, max_evaluations) if peak else {}
+            row = _peak_row(case, form, max_evaluations, pulses) if peak else {}
             for target in (targets if onset else ()):
                 lo = a_off if target == "lift" else a_roll
-                row.update(_onset_row(base, form, target, lo, max_evaluations // 2))
+                row.update(_onset_row(base, form, target, lo, max_evaluations // 2, pulses))
             rep.forms[form] = row
             if progress:
                 progress(f"{maneuver} {v:g} m/s {form}: " + ", ".join(
@@ -373,6 +402,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--forms", default=",".join(FORMS), help="comma-separated: preview,causal (default both)")
     ap.add_argument("--targets", default="lift", help="onsets to search: lift,rollover (default lift)")
     ap.add_argument("--no-peak", action="store_true", help="skip the lowest-peak search at the amplitude")
+    ap.add_argument("--pulses", type=int, default=1, help="pulses per rear wheel, 1-3 (default 1)")
     ap.add_argument("--json", action="store_true", help="print the report as one JSON object")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON report to this file")
     args = ap.parse_args(argv)
@@ -384,6 +414,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not speeds or any(not (math.isfinite(v) and 3.0 <= v <= 40.0) for v in speeds):
         print(f"oracle: --speeds {args.speeds!r}: each speed must be in [3, 40] m/s", file=sys.stderr)
         return 2
+    if not 1 <= args.pulses <= 3:
+        print(f"oracle: --pulses {args.pulses}: expected 1, 2 or 3 pulses per wheel", file=sys.stderr)
+        return 2
     try:
         forms = _choices(args.forms, FORMS, "--forms")
         targets = _choices(args.targets, TARGETS, "--targets")
@@ -392,8 +425,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     say = (lambda msg: print(msg, file=sys.stderr, flush=True))
     reps = run_report(args.maneuver, speeds, args.amplitude_ratio, args.vehicle, not args.no_onset,
-                      args.evaluations, progress=say, forms=forms, targets=targets, peak=not args.no_peak)
-    obj = {"maneuver": args.maneuver, "forms": forms, "targets": targets if not args.no_onset else [],
+                      args.evaluations, progress=say, forms=forms, targets=targets, peak=not args.no_peak,
+                      pulses=args.pulses)
+    obj = {"maneuver": args.maneuver, "pulses_per_wheel": args.pulses, "forms": forms, "targets": targets if not args.no_onset else [],
            "speed_loss_max_mps": Case().speed_loss_max, "speeds": [asdict(r) for r in reps]}
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

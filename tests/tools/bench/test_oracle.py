@@ -80,3 +80,31 @@ def test_bad_targets_is_a_usage_error():
     r = subprocess.run([sys.executable, "-m", "tools.bench.oracle", "--targets", "lift,tip"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--targets" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_two_pulses_per_wheel_hold_six_numbers_a_side_and_overlap_at_the_higher_level():
+    s = o.Schedule(left=(1.0, 5.0, 0.3, 2.0, 7.0, 0.1), right=(1.2, 3.0, 0.2, 1.25, 6.0, 0.5))
+    assert s.demand(1.1) == (5.0, 0.0) and s.demand(1.5) == (0.0, 6.0) and s.demand(1.31) == (0.0, 6.0)
+    assert s.demand(1.22) == (5.0, 3.0) and s.demand(1.27) == (5.0, 6.0)   # both right pulses on: the higher
+    assert s.demand(2.05) == (7.0, 0.0) and s.demand(2.11) == (0.0, 0.0)
+    assert o.Schedule.from_vector(s.as_vector(), pulses=2) == s
+
+
+def test_the_dlc_loads_each_side_once_before_it_rolls_and_two_pulse_starts_follow_its_peaks():
+    """3.5 deg at 13.9 m/s open loop: right wheel loaded in the first lobe (RI < 0), left
+    in the second, then the rollover; a wheel with no second peak starts its second pulse
+    at level 0 after the first (the search may use it, it need not)."""
+    peaks = o._side_peaks(CASE)
+    assert len(peaks[-1]) == 1 and len(peaks[1]) == 1 and 1.0 < peaks[-1][0] < peaks[1][0] < 3.0
+    assert o._first_peaks(CASE) == {-1: peaks[-1][0], 1: peaks[1][0]}
+    t0 = o.steering_start(CASE)
+    for x in o._starts(CASE, "causal", t0, pulses=2):
+        assert len(x) == 12 and all(x[i] >= t0 - 1e-12 for i in range(0, 12, 3))
+        assert x[4] == 0.0 and x[10] == 0.0 and x[1] > 0 and x[7] > 0
+        assert x[3] > x[0] and x[9] > x[6]                      # the second pulse follows the first
+
+
+def test_bad_pulses_is_a_usage_error():
+    r = subprocess.run([sys.executable, "-m", "tools.bench.oracle", "--pulses", "0"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--pulses" in r.stderr and "Traceback" not in r.stderr
