@@ -149,7 +149,8 @@ def cost(case: Case, out: Outcome) -> float:
 
 def _side_peaks(case: Case) -> dict[int, list[float]]:
     """Times of the |RI| peaks (above 0.3, then down by 0.1) on each side in the
-    open-loop run (+1: RI > 0), in order; a side's last rise counts if the run ends in it."""
+    open-loop run (+1: RI > 0), in order; a side's last rise counts if the run ends in it,
+    and a side never past 0.3 gets the time of its largest |RI|."""
     from plant_sim.simulation import Plant
 
     m = _maneuver(case)
@@ -174,7 +175,7 @@ def _side_peaks(case: Case) -> dict[int, list[float]]:
             del best[side]
             done.add(side)
     for side, (a, t) in best.items():
-        if a > 0.3:
+        if a > 0.3 or not peaks[side]:     # a side never loaded past 0.3: its largest |RI| (as before)
             peaks[side].append(t)
     return peaks
 
