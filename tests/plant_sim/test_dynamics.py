@@ -197,3 +197,27 @@ def test_standstill_is_safe(table1):
     p.run(4.0)
     assert all(math.isfinite(v) for v in p.x)
     assert p.speed < 0.05 and p.x[VX] >= -1e-6
+
+
+def test_a_wet_road_is_invisible_in_the_first_30_ms_of_a_steer(table1):
+    """Why a friction estimate cannot gate a pulse at the onset of a fishhook (docs/control.md
+    section 6): the Magic Formula's cornering stiffness B C D does not depend on mu, so for
+    the first 30 ms of a 45 deg/s steer at 13.9 m/s (a_y < 1.5 m/s^2) the tyres on mu 0.5
+    and 0.9 give the same a_y within 3 sigma of the accelerometer's noise (0.05 m/s^2 RMS;
+    within 1 sigma for 20 ms); 60 ms in, the wet road falls short by more than 10 sigma. The causal oracle's first-lobe
+    pulse starts within 50 ms of the steer."""
+    man = make_maneuver("fishhook", amplitude_deg=3.2, speed=V0)
+    t0 = next(k * 0.001 for k in range(2000) if man.delta(k * 0.001) != 0.0)
+    runs = {}
+    for mu in (0.9, 0.5):
+        p = Plant(table1.with_changes(tire={"mu": mu}), make_maneuver("fishhook", amplitude_deg=3.2, speed=V0),
+                  seed=0)
+        p.step(t0)
+        ay = []
+        for _ in range(6):
+            p.step(0.01)
+            ay.append(p.truth().ay)
+        runs[mu] = ay
+    early = [abs(d - w) for d, w in zip(runs[0.9][:3], runs[0.5][:3])]
+    assert max(early[:2]) < 0.05 and max(early) < 3 * 0.05 and runs[0.9][2] > 1.0           # a_y well under way, the roads alike
+    assert runs[0.9][5] - runs[0.5][5] > 10 * 0.05                # 60 ms in: the wet road shows
