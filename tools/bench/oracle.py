@@ -46,6 +46,7 @@ FORMS = ("preview", "causal")
 TARGETS = ("lift", "rollover")  # what a schedule must prevent for an amplitude to be held
 CONTROL_PERIOD = 0.01          # s, the demand is updated at the RCU's default rate
 PARAMS_PER_WHEEL = 3           # onset s, level bar, duration s
+SECOND_PULSE_BAR = 4.0         # a later pulse's level in the second start of a multi-pulse search
 
 
 @dataclass(frozen=True)
@@ -194,23 +195,25 @@ def _bounds(case: Case, form: str, t0: float, t_end: float, pulses: int = 1) -> 
 def _starts(case: Case, form: str, t0: float, pulses: int = 1) -> list[list[float]]:
     """Initial schedules: each wheel's i-th pulse ends at the i-th peak of the side it
     loads (RI > 0: load on the left wheel), two lengths and two levels; a pulse with no
-    such peak starts at level 0, 0.5 s after the wheel's previous one."""
+    such peak starts 0.5 s after the wheel's previous one, once at level 0 (the search
+    from the one-pulse start) and once at ``SECOND_PULSE_BAR``."""
     peaks = _side_peaks(case)
     lo = t0 if form == "causal" else 0.0
     starts = []
     for dur, lvl in ((0.3, 6.0), (0.6, 4.0)):
-        x = []
-        for side in (+1, -1):               # left wheel is the loaded one when RI > 0
-            t_prev = t0
-            for i in range(pulses):
-                ts = peaks.get(side, [])
-                if i < len(ts):
-                    t_pk, level = ts[i], lvl
-                else:
-                    t_pk, level = (t0 + 0.5 if i == 0 else t_prev + 0.5 + dur + 0.2), (lvl if i == 0 else 0.0)
-                x += [max(lo, t_pk - dur - 0.2), level, dur]
-                t_prev = t_pk
-        starts.append(x)
+        for spare in ((0.0, SECOND_PULSE_BAR) if pulses > 1 else (0.0,)):
+            x = []
+            for side in (+1, -1):               # left wheel is the loaded one when RI > 0
+                t_prev = t0
+                for i in range(pulses):
+                    ts = peaks.get(side, [])
+                    if i < len(ts):
+                        t_pk, level = ts[i], lvl
+                    else:
+                        t_pk, level = (t0 + 0.5 if i == 0 else t_prev + 0.5 + dur + 0.2), (lvl if i == 0 else spare)
+                    x += [max(lo, t_pk - dur - 0.2), level, dur]
+                    t_prev = t_pk
+            starts.append(x)
     return starts
 
 

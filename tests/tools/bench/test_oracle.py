@@ -98,10 +98,13 @@ def test_the_dlc_loads_each_side_once_before_it_rolls_and_two_pulse_starts_follo
     assert len(peaks[-1]) == 1 and len(peaks[1]) == 1 and 1.0 < peaks[-1][0] < peaks[1][0] < 3.0
     assert o._first_peaks(CASE) == {-1: peaks[-1][0], 1: peaks[1][0]}
     t0 = o.steering_start(CASE)
-    for x in o._starts(CASE, "causal", t0, pulses=2):
+    starts = o._starts(CASE, "causal", t0, pulses=2)
+    assert len(starts) == 4 and [x[4] for x in starts] == [0.0, o.SECOND_PULSE_BAR] * 2
+    for x in starts:
         assert len(x) == 12 and all(x[i] >= t0 - 1e-12 for i in range(0, 12, 3))
-        assert x[4] == 0.0 and x[10] == 0.0 and x[1] > 0 and x[7] > 0
+        assert x[4] == x[10] and x[1] > 0 and x[7] > 0
         assert x[3] > x[0] and x[9] > x[6]                      # the second pulse follows the first
+    assert [x[:3] + x[6:9] for x in starts[::2]] == o._starts(CASE, "causal", t0)   # one pulse: as before
 
 
 def test_bad_pulses_is_a_usage_error():
