@@ -256,6 +256,7 @@ class RunSpec:
     processes: bool = False      # RCU and plant in their own OS processes
     phase_us: float | None = None   # processes: RCU cycle k starts this long after the plant's tick k (None: measured)
     phase_retune: bool = True       # processes, measured phase: re-estimated in the loop
+    witness: bool = False           # processes: a bare loop on the other CPU notes its own stalls
     key: Any = None              # dbc.secoc.Key of both nodes
     key_path: str | None = None  # its file, for a plant process
     plant_priority: Any = None   # processes: tools.bench.plant_priority.PlantPriority (None: the default set)
@@ -440,7 +441,9 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         t0 = time.monotonic()
         error = ""
         plant_options: dict[str, str] = {}
+        witness_cpu = None
         try:
+            witness_cpu = _start_witness(group, spec) if spec.witness else None
             rcu = group.start("rcu", _node_argv(spec, bus_args, samples_path, ready), env=env)
             _wait_ready(rcu, ready, timeout=120.0)
             plant = group.start("plant", python_module_argv(
@@ -467,6 +470,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     sync_id = contract_id("Sync")
     plant_delay = plant_sync_delays([t for t, i in zip(store.t, store.ids) if i == sync_id], period)
     data = dict(np.load(samples_path)) if samples_path.exists() else {}
+    seen = _witness_seen(group, witness_cpu) if spec.witness else None
     group.close()     # its children's output is read: the work directory goes
     samples = {k: data.get(k, np.array([])) for k in ("lateness", "cpu", "wall", "starts")}
     loop = {**{k: node.get(k, 0) for k in ("deadline_misses", "skipped", "ticks")},
@@ -481,7 +485,8 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         "bus": choice.describe(),
         "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
                 "receive_filter": node.get("receive_filter"), "phase": node.get("phase"),
-                "misses": misses_on_the_bus(node.get("misses", []), store, period),
+                "misses": [m | witness_during(m["window_epoch"], seen) for m in
+                           misses_on_the_bus(node.get("misses", []), store, period)],
                 "steal": node.get("steal"),
                 "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
                 else None},
@@ -490,8 +495,49 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         "rss": {n: rss_summary(ts, vs, spec.duration) for n, (ts, vs) in series.items()},
         "cpu": rss.cpu_share(spec.duration),   # the recorder's frame analysis comes after the run
     }
+    if seen is not None:
+        out["processes"]["witness"] = seen["summary"]
     out["_samples"]["rss"] = series
     return out
+
+
+def _start_witness(group, spec: RunSpec) -> int:
+    """The stall witness (tools/bench/stall_witness.py) on a CPU the RCU is not pinned to; that CPU."""
+    from tools.bench.process_group import python_module_argv
+    from tools.bench.timing_node import GRID_LISTEN_S, GRID_SKIP_S
+
+    cpus = sorted(os.sched_getaffinity(0))
+    cpu = next((c for c in cpus if c != spec.opts.cpu), cpus[0])
+    group.start("witness", python_module_argv(
+        "tools.bench.stall_witness", "--cpu", str(cpu), "--out", str(group.workdir / "witness.npz"),
+        "--duration", str(spec.duration + GRID_SKIP_S + GRID_LISTEN_S + 60.0)))
+    return cpu
+
+
+def _witness_seen(group, cpu: int | None) -> dict | None:
+    """The witness's stalls (after it was stopped) and their summary."""
+    path = group.workdir / "witness.npz"
+    if not path.exists():
+        return {"summary": {"error": group.children["witness"].describe_exit()}, "at": np.zeros(0),
+                "late": np.zeros(0)}
+    w = dict(np.load(path))
+    late = w["lateness"]
+    return {"at": w["woke_at_epoch"], "late": late, "summary": {
+        "cpu": cpu, "options": dict(w["options"].tolist()),
+        "wakeups": int(w["wakeups"]), "stalls_over_1ms": int(late.size),
+        "max_ms": round(float(late.max()) * 1e3, 2) if late.size else None}}
+
+
+def witness_during(window, seen: dict | None) -> dict:
+    """The witness's stalls that overlap ``window`` (epoch s): a stall the RCU's code had
+    no part in, on the other CPU, at the same time."""
+    if seen is None:
+        return {}
+    w0, w1 = float(window[0]), float(window[1])
+    at, late = seen["at"], seen["late"]
+    hit = (at - late <= w1) & (at >= w0)
+    return {"witness_stalls": [{"ms": round(float(l_) * 1e3, 2), "ended_ms_after_window_start": round((a - w0) * 1e3, 2)}
+                               for a, l_ in zip(at[hit], late[hit])]}
 
 
 def plant_sync_delays(sync_times: list[float], period: float) -> np.ndarray:
@@ -621,6 +667,7 @@ def print_report(rep: dict, out=sys.stdout) -> None:
         print(f"  deadline misses {c['deadline_misses']}, skipped cycles {c['skipped_cycles']} of {deadlines} "
               f"deadlines (budget {c['budget_us']:.0f} us per cycle)", file=out)
         _print_rcu_process(run.get("processes", {}).get("rcu", {}), out)
+        _print_witness(run.get("processes", {}).get("witness"), out)
         print(f"  plant: {_plant_text(run['plant'])}", file=out)
         lost = run.get("e2e", {}).get("frames_lost_by_counter", {})
         print(f"  frames recorded {run['frames']}, lost by E2E counter: {lost or 'none'}; "
@@ -638,6 +685,13 @@ def print_report(rep: dict, out=sys.stdout) -> None:
     print("\n  options: " + "; ".join(f"{k} {v}" for k, v in rep["runs"][0]["controller"]["options"].items()), file=out)
 
 
+def _print_witness(w: dict | None, out) -> None:
+    if w:
+        print(f"  witness (bare 1 kHz loop, CPU {w.get('cpu')}): {w.get('stalls_over_1ms')} wake-ups over 1 ms late "
+              f"of {w.get('wakeups')}, worst {w.get('max_ms')} ms" + (f"; {w['error']}" if w.get("error") else ""),
+              file=out)
+
+
 def _print_rcu_process(rcu: dict, out) -> None:
     """The RCU process's phase and each missed deadline's cause (--processes)."""
     ph = rcu.get("phase")
@@ -650,7 +704,8 @@ def _print_rcu_process(rcu: dict, out) -> None:
         b = m.get("bus_in_window", {})
         print(f"  miss at {m['t_s']:.2f} s: {m['cause']}; bus in the {b.get('window_ms')} ms window: "
               f"{b.get('plant_frames')} plant / {b.get('rcu_frames')} RCU frames, longest silence "
-              f"{b.get('longest_bus_silence_ms')} ms; steal that second {m['steal_ms_that_second_by_cpu']} ms",
+              f"{b.get('longest_bus_silence_ms')} ms; steal that second {m['steal_ms_that_second_by_cpu']} ms"
+              + (f"; witness stalls {[w['ms'] for w in m['witness_stalls']]} ms" if "witness_stalls" in m else ""),
               file=out)
 
 
@@ -750,6 +805,9 @@ pass/fail: the machine decides the numbers."""
                    help="--processes: the RCU's cycle k starts this long after the plant's tick k (default: "
                         "measured, the p99.5 of the Syncs' delays + 250 us, re-estimated in the run; "
                         "tools/bench/cycle_phase.py)")
+    r.add_argument("--witness", action="store_true",
+                   help="--processes: a bare 1 kHz loop (SCHED_FIFO, no work) on the other CPU notes its own "
+                        "stalls beside each RCU miss (tools/bench/stall_witness.py)")
     r.add_argument("--no-phase-retune", action="store_true",
                    help="--processes: keep the phase measured before the loop for the whole run")
     r.add_argument("--plant-priority", choices=("bench", "nice", "slice", "none"), default=DEFAULT_PLANT_PRIORITY,
@@ -813,7 +871,7 @@ def run(args: argparse.Namespace) -> int:
                   f"{' (RCU and plant as processes)' if args.processes else ''}...", file=sys.stderr)
         spec = RunSpec(interface, channel, args.rate, args.duration, load, opts, maneuver=args.maneuver,
                        law=args.law, processes=args.processes, phase_us=args.phase_us,
-                       phase_retune=not args.no_phase_retune, key=key, key_path=key_path,
+                       phase_retune=not args.no_phase_retune, witness=args.witness, key=key, key_path=key_path,
                        plant_priority=_plant_priority(args))
         rep["runs"].append(measure_processes(spec) if args.processes else measure(spec))
     if args.plot:

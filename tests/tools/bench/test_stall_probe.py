@@ -59,3 +59,22 @@ def test_causes_outside_the_process_are_told_apart():
     assert cause_of(0.0, 0.0003, 0.012, zero, queued, 0.01).startswith("the guest: off the CPU")
     assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"major_faults": 3}, 0.01).startswith("ours: 3 major page")
     assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"minor_faults": 3}, 0.01).startswith("the host")
+
+
+def test_the_witness_stalls_are_matched_to_a_miss_window():
+    from tools.bench.timing import witness_during
+
+    seen = {"at": np.array([100.010, 100.500, 101.0]), "late": np.array([0.008, 0.002, 0.003])}
+    got = witness_during([100.005, 100.020], seen)["witness_stalls"]
+    assert got == [{"ms": 8.0, "ended_ms_after_window_start": 5.0}]        # 100.002-100.010 overlaps
+    assert witness_during([100.6, 100.9], seen)["witness_stalls"] == []
+    assert witness_during([100.6, 100.9], None) == {}
+
+
+def test_the_witness_notes_only_its_late_wake_ups(tmp_path):
+    from tools.bench.stall_witness import run
+
+    res = run(1000.0, 0.3, threshold=1.0)            # nothing is a second late
+    assert res["lateness"].size == 0 and int(res["wakeups"]) >= 290
+    res = run(1000.0, 0.05, threshold=0.0)           # every wake-up is later than 0
+    assert res["lateness"].size == int(res["wakeups"]) and np.all(res["woke_at_epoch"] > 1e9)

@@ -150,7 +150,8 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     today's keys plus each process's applied options and RSS; a refused option says so."""
     pytest.importorskip("msgpack")
     png = tmp_path / "p.png"
-    rc = run(_args("--processes", "--duration", "1.5", "--fifo", "53", "--mlock", "--json", "--plot", str(png)))
+    rc = run(_args("--processes", "--duration", "1.5", "--fifo", "53", "--mlock", "--witness", "--json", "--plot",
+                   str(png)))
     rep = json.loads(capsys.readouterr().out)
     assert rc == 0 and rep["interface"] == "udp_multicast" and rep["processes"] is True
     (r,) = rep["runs"]
@@ -179,6 +180,9 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     assert ph["source"] == "measured" and ph["warmup_syncs"] >= 200 and ph["applied_us"] >= 250
     assert ph["loop_syncs"] > 100 and 0 <= ph["syncs_after_the_cycle_start_pct"] <= 100
     assert r["plant_sync_delay_us"]["n"] > 300 and isinstance(p["rcu"]["misses"], list)
+    w = p["witness"]     # the bare loop beside it ran the whole time, on a CPU of its own
+    assert w["wakeups"] > 3000 and w["options"]["sched_fifo"].startswith(("applied (priority 52)", "refused"))
+    assert w["stalls_over_1ms"] >= 0 and w["cpu"] in os.sched_getaffinity(0)
     assert png.stat().st_size > 10_000
 
 
