@@ -16,8 +16,10 @@ before the loop (~3 us a reading):
 and once a second the host's steal time of every CPU (``/proc/stat``: time a vCPU was
 runnable but the host ran something else; the kernel counts it in 10 ms ticks) with the
 process's RSS. :func:`miss_report` names each miss's cause from them: ours (CPU work,
-page faults, gc, a blocking call), the guest (the run queue), or neither in the guest
-(not running, not queued: the vCPU itself was not running, i.e. the host).
+page faults, gc, a blocking call), the guest (the run queue), or not ours: not running
+and not queued in the guest -- the timer's interrupt came late, i.e. the vCPU was not
+running (the host) or the kernel held interrupts off; the witness
+(:mod:`tools.bench.stall_witness`) on the other CPU tells a guest-wide stall from one vCPU's.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ import numpy as np
 from tools.bench.process_group import rss_bytes
 
 MAX_REPORTED = 20     # misses described one by one (the count is always complete)
+SLOW_FACTOR = 4.0     # a cycle this many times its median CPU with nothing to show for it ran slow, not long
 
 
 def _steal_ticks() -> list[float]:
@@ -114,13 +117,19 @@ def _delta(c: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> dict[str, f
 
 
 def cause_of(lateness: float, cpu: float, wall: float, sleep: dict[str, float], cycle: dict[str, float],
-             period: float) -> str:
+             period: float, typical_cpu: float = 0.0) -> str:
     """What made a cycle end after the next one's start, from its figures (s) and the
-    probe's deltas over the sleep before it (``sleep``) and over its work (``cycle``)."""
+    probe's deltas over the sleep before it (``sleep``) and over its work (``cycle``);
+    ``typical_cpu``: the loop's median CPU time per cycle."""
     half = period / 2
     if cycle["gcs"] > 0:
         return "ours: a garbage collection in the cycle"
     if cpu > half:
+        if typical_cpu > 0 and cpu > SLOW_FACTOR * typical_cpu and not (cycle["minor_faults"] or cycle["voluntary"]
+                                                                      or cycle["involuntary"]):
+            return (f"ours or the machine: the cycle took {cpu * 1e3:.1f} ms of CPU, {cpu / typical_cpu:.0f}x its "
+                    f"median, with no fault, gc or switch (a slow path of ours, interrupts -- a kernel without "
+                    f"IRQ time accounting counts them as the task's -- or a slowed vCPU)")
         return f"ours: the cycle's own work ({cpu * 1e3:.1f} ms of CPU)"
     off = wall - cpu
     if cycle["major_faults"] > 0 and off > half:      # a minor fault costs ~1 us; a major one waits for a read
@@ -131,13 +140,14 @@ def cause_of(lateness: float, cpu: float, wall: float, sleep: dict[str, float], 
         queued = cycle["runq_ns"] * 1e-9
         return (f"the guest: off the CPU {off * 1e3:.1f} ms mid-cycle, {queued * 1e3:.1f} ms of it queued behind "
                 f"another task" if queued > off / 2 else
-                f"the host: off the CPU {off * 1e3:.1f} ms mid-cycle, not queued in the guest (vCPU not running)")
+                f"the host: off the CPU {off * 1e3:.1f} ms mid-cycle and not queued in the guest (the vCPU not "
+                f"running: with paravirt time accounting the task's clock leaves out the host's steal)")
     if lateness > half:
         queued = sleep["runq_ns"] * 1e-9
         return (f"the guest: woke {lateness * 1e3:.1f} ms late, {queued * 1e3:.1f} ms of it runnable and queued "
                 f"behind another task" if queued > lateness / 2 else
-                f"the host: woke {lateness * 1e3:.1f} ms late, not queued in the guest ({queued * 1e3:.2f} ms): "
-                f"the timer's wake-up came late (vCPU not running)")
+                f"not ours: woke {lateness * 1e3:.1f} ms late, not queued in the guest ({queued * 1e3:.2f} ms): the "
+                f"timer's interrupt came late (the vCPU not running: the host; or interrupts held off in the kernel)")
     return (f"none clear: woke {lateness * 1e3:.2f} ms late, ran {wall * 1e3:.2f} ms "
             f"({cpu * 1e3:.2f} ms CPU) against a {period * 1e3:g} ms period")
 
@@ -151,6 +161,7 @@ def miss_report(samples: dict[str, np.ndarray], probe: dict[str, np.ndarray], pe
     tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
     per_sec = np.diff(steal, axis=0) * tick_s if steal.shape[0] > 1 else np.zeros((0, steal.shape[1]))
     out = []
+    typical = float(np.nanmedian(cpu)) if cpu.size else 0.0
     for i in np.flatnonzero(probe["missed"])[:MAX_REPORTED]:
         p = int(i) - 1
         if p < 0:
@@ -173,7 +184,7 @@ def miss_report(samples: dict[str, np.ndarray], probe: dict[str, np.ndarray], pe
                          "voluntary_switches": int(cycle["voluntary"]),
                          "involuntary_switches": int(cycle["involuntary"]), "gc_collections": int(cycle["gcs"])},
             "steal_ms_that_second_by_cpu": None if st is None else [round(float(x) * 1e3, 1) for x in st],
-            "cause": cause_of(float(lat[p]), float(cpu[p]), float(wall[p]), sleep, cycle, period)})
+            "cause": cause_of(float(lat[p]), float(cpu[p]), float(wall[p]), sleep, cycle, period, typical)})
     return out
 
 

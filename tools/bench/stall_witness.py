@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu", type=int, required=True)
     p.add_argument("--rate", type=float, default=1000.0)
     p.add_argument("--duration", type=float, required=True)
-    p.add_argument("--threshold-us", type=float, default=1000.0)
+    p.add_argument("--threshold-us", type=float, default=300.0,
+                   help="note wake-ups later than this (default 300 us; its usual lateness is tens of us)")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     from firmware_py.realtime import FIFO_PRIORITY, RealtimeOptions, apply_realtime, loop_gc

@@ -421,7 +421,7 @@ def rss_summary(t, mib, duration: float) -> dict[str, Any]:
 
 def measure_processes(spec: RunSpec) -> dict[str, Any]:
     """The RCU in a real-time process, the plant in an ordinary one, ``spec.load`` hogs."""
-    from tools.bench.timing_node import GRID_LISTEN_S, GRID_SKIP_S   # the RCU listens this long before its loop
+    from tools.bench.timing_node import GRID_LISTEN_S, GRID_SKIP_S, WARMUP_S   # the RCU's time before its loop
     from dbc.bus import open_bus, resolve_bus_config
 
     from tools.bench.hil import bus_argv_env, private_bus, _json_of
@@ -448,7 +448,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
             _wait_ready(rcu, ready, timeout=120.0)
             plant = group.start("plant", python_module_argv(
                 "tools.cli", "plant", *bus_args, "--maneuver", spec.maneuver, "--rate", str(spec.rate_hz),
-                "--duration", str(spec.duration + GRID_SKIP_S + GRID_LISTEN_S + PLANT_MARGIN), "--clock", "real", "--json",
+                "--duration", str(spec.duration + GRID_SKIP_S + GRID_LISTEN_S + WARMUP_S + PLANT_MARGIN), "--clock", "real", "--json",
                 *(["--key", spec.key_path] if spec.key_path else [])), env=env)
             plant_options = apply_plant_priority(plant.proc.pid, spec.plant_priority or PlantPriority())
             pids = {"rcu": rcu.proc.pid, "plant": plant.proc.pid, "recorder": os.getpid()}
@@ -484,7 +484,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     out["processes"] = {
         "bus": choice.describe(),
         "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
-                "receive_filter": node.get("receive_filter"), "phase": node.get("phase"),
+                "receive_filter": node.get("receive_filter"), "phase": node.get("phase"), "warmup": node.get("warmup"),
                 "misses": [m | witness_during(m["window_epoch"], seen) for m in
                            misses_on_the_bus(node.get("misses", []), store, period)],
                 "steal": node.get("steal"),
@@ -524,7 +524,7 @@ def _witness_seen(group, cpu: int | None) -> dict | None:
     late = w["lateness"]
     return {"at": w["woke_at_epoch"], "late": late, "summary": {
         "cpu": cpu, "options": dict(w["options"].tolist()),
-        "wakeups": int(w["wakeups"]), "stalls_over_1ms": int(late.size),
+        "wakeups": int(w["wakeups"]), "stalls_over_300us": int(late.size),
         "max_ms": round(float(late.max()) * 1e3, 2) if late.size else None}}
 
 
@@ -687,7 +687,7 @@ def print_report(rep: dict, out=sys.stdout) -> None:
 
 def _print_witness(w: dict | None, out) -> None:
     if w:
-        print(f"  witness (bare 1 kHz loop, CPU {w.get('cpu')}): {w.get('stalls_over_1ms')} wake-ups over 1 ms late "
+        print(f"  witness (bare 1 kHz loop, CPU {w.get('cpu')}): {w.get('stalls_over_300us')} wake-ups over 0.3 ms late "
               f"of {w.get('wakeups')}, worst {w.get('max_ms')} ms" + (f"; {w['error']}" if w.get("error") else ""),
               file=out)
 

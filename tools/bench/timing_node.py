@@ -33,6 +33,7 @@ SYNC_WAIT_S = 120.0     # the plant may take long to start (20-40x longer in the
 GRID_SYNCS = 50         # Syncs listened to before the loop starts, to find the plant's grid and its jitter...
 GRID_LISTEN_S = 3.0     # ...and for at least this long (300 Syncs at 100 Hz: the phase's quantile needs them),
 GRID_SKIP_S = 1.0       # after the plant's first second (its first ticks pay first-call costs)
+WARMUP_S = 0.5          # s of cycles on the schedule before the measured loop (the first pays first-call costs)
 
 
 def _sync_arrivals(bus, sync_id: int, n: int, timeout: float, min_s: float = 0.0, skip_s: float = 0.0) -> list[float]:
@@ -81,6 +82,25 @@ class LoopSamples:
     def trimmed(self) -> dict[str, np.ndarray]:
         n = self.n
         return {"lateness": self.lateness[:n], "cpu": self.cpu[:n], "wall": self.wall[:n], "starts": self.starts[:n]}
+
+
+def warm_up_cycles(rcu, period: float, t0: float, n: int) -> dict:
+    """``n`` cycles on the loop's schedule from ``t0`` (monotonic), before the measured loop:
+    the RCU's first cycles pay first-call costs (measured here: the first one 2.0 ms of CPU
+    and 94 page faults, against 0.16 ms at p50) that are start-up, not the loop's timing.
+    Reported, with their missed deadlines; the gc then freezes what they allocated."""
+    from dbc.clock import FixedRateScheduler, WallClock
+
+    sched = FixedRateScheduler(WallClock(), period, t0=t0, keep=2)
+    cpu = []
+    for _ in range(n):
+        t = sched.wait_next()
+        c0 = time.thread_time()
+        rcu.cycle(t)
+        cpu.append(time.thread_time() - c0)
+    return {"cycles": n, "deadline_misses": sched.deadline_misses,
+            "cpu_us": [round(c * 1e6, 1) for c in cpu[:3]] + ([round(max(cpu[3:]) * 1e6, 1)] if n > 3 else []),
+            "note": "the first three cycles' CPU and the most of the rest; not in the loop's figures"}
 
 
 def measured_loop(rcu, rate_hz: float, duration: float, t0: float | None = None,
@@ -177,9 +197,11 @@ def main(argv: list[str] | None = None) -> int:
                   else PhaseChoice.fixed(args.phase_us * 1e-6, arrivals, grid, period))
         tracker = PhaseTracker(choice, grid, period, enabled=args.phase_us is None and not args.no_phase_retune)
         watch_syncs(bus, sync_id, tracker)
-        with loop_gc(opts):
+        with loop_gc(opts):    # collected and frozen first: the warm-up settles the allocator, not a collection
+            out["warmup"] = warm_up_cycles(rcu, period, first_slot(grid, choice.phase, period, time.monotonic()),
+                                           int(round(WARMUP_S * args.rate)))
             res = measured_loop(rcu, args.rate, args.duration, tracker=tracker,
-                                t0=first_slot(grid, choice.phase, period, time.monotonic()))
+                                t0=first_slot(grid, tracker.phase, period, time.monotonic()))
         res["probe"].close()
         probe = res["probe"].arrays(res["samples"]["cpu"].size)
         np.savez(args.samples, rss_t=probe["sec_t"], rss=probe["rss"], **res["samples"],

@@ -34,7 +34,7 @@ class _Rcu:
         self.k += 1
 
 
-@pytest.mark.parametrize("how,cause", [("spin", "ours: the cycle's own work"),
+@pytest.mark.parametrize("how,cause", [("spin", "ours"),   # "ours: the cycle's own work" or "ours or the machine"
                                        ("sleep", "ours: blocked in a system call"),
                                        ("collect", "ours: a garbage collection")])
 def test_a_slow_cycle_is_a_miss_and_its_cause_is_named(how, cause):
@@ -54,8 +54,10 @@ def test_causes_outside_the_process_are_told_apart():
     zero = dict.fromkeys(COUNTERS, 0.0)
     queued = zero | {"runq_ns": 12e6}
     assert cause_of(0.013, 0.0003, 0.0003, queued, zero, 0.01).startswith("the guest: woke 13.0 ms late")
-    assert cause_of(0.013, 0.0003, 0.0003, zero, zero, 0.01).startswith("the host: woke 13.0 ms late")
+    assert cause_of(0.013, 0.0003, 0.0003, zero, zero, 0.01).startswith("not ours: woke 13.0 ms late")
     assert cause_of(0.0, 0.0003, 0.012, zero, zero, 0.01).startswith("the host: off the CPU")
+    assert cause_of(0.0, 0.008, 0.008, zero, zero, 0.01, typical_cpu=0.0002).startswith("ours or the machine")
+    assert cause_of(0.0, 0.008, 0.008, zero, zero | {"voluntary": 1}, 0.01, 0.0002).startswith("ours: the cycle's")
     assert cause_of(0.0, 0.0003, 0.012, zero, queued, 0.01).startswith("the guest: off the CPU")
     assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"major_faults": 3}, 0.01).startswith("ours: 3 major page")
     assert cause_of(0.0, 0.0003, 0.012, zero, zero | {"minor_faults": 3}, 0.01).startswith("the host")

@@ -182,7 +182,7 @@ def test_processes_json_keeps_the_shape_and_adds_each_process(tmp_path, capsys):
     assert r["plant_sync_delay_us"]["n"] > 300 and isinstance(p["rcu"]["misses"], list)
     w = p["witness"]     # the bare loop beside it ran the whole time, on a CPU of its own
     assert w["wakeups"] > 3000 and w["options"]["sched_fifo"].startswith(("applied (priority 52)", "refused"))
-    assert w["stalls_over_1ms"] >= 0 and w["cpu"] in os.sched_getaffinity(0)
+    assert w["stalls_over_300us"] >= 0 and w["cpu"] in os.sched_getaffinity(0)
     assert png.stat().st_size > 10_000
 
 
