@@ -58,12 +58,13 @@ def plant_grid(arrivals: list[float], period: float) -> float:
 
 
 def sync_delays(arrivals, grid: float, period: float) -> np.ndarray:
-    """Each Sync's delay after its tick on the grid, s, in [0, (1 - EARLY_SHARE) period]:
-    one that comes a little before the grid (the grid is the least late of the Syncs
-    listened to; later ones may be earlier still, and rounding puts the grid's own Sync
-    just below a period) is on time, not a period late."""
+    """Each Sync's delay after its tick on the grid, s, in [-EARLY_SHARE, 1 - EARLY_SHARE)
+    periods: one that comes a little before the grid is early (negative), not a period
+    late -- the grid is the least late of the Syncs listened to before the loop, later
+    ones may be earlier still (the plant's first seconds are its slowest), and rounding
+    puts the grid's own Sync just below a period."""
     d = np.mod(np.asarray(arrivals, dtype=float) - grid, period)
-    return np.where(d > (1.0 - EARLY_SHARE) * period, 0.0, d)
+    return np.where(d >= (1.0 - EARLY_SHARE) * period, d - period, d)
 
 
 def bounded_phase(quantile_s: float, period: float) -> float:
@@ -122,7 +123,7 @@ class PhaseTracker:
         self.phase = choice.phase
         self.bins = np.zeros(int(math.ceil(period / HISTOGRAM_BIN)))
         for d in choice.delays:
-            self.bins[min(int(d / HISTOGRAM_BIN), self.bins.size - 1)] += 1.0
+            self.bins[min(max(int(d / HISTOGRAM_BIN), 0), self.bins.size - 1)] += 1.0
         self.history: list[tuple[float, float]] = []   # (loop time s, phase s) after each move
         self.seen = 0
         self.later = 0      # Syncs that came after the cycle's start: their tick's data missed that cycle
@@ -130,7 +131,7 @@ class PhaseTracker:
     def add(self, arrival: float) -> None:
         """A Sync received at ``arrival`` (monotonic s)."""
         d = (arrival - self.grid) % self.period
-        if d > self._early:
+        if d >= self._early:     # early (see sync_delays): on time, bin 0
             d = 0.0
         self.bins[min(int(d / HISTOGRAM_BIN), self.bins.size - 1)] += 1.0
         self.seen += 1

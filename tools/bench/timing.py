@@ -468,7 +468,8 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         bt.add(m)
     imu = [t for t, i in zip(store.t, store.ids) if i == imu_id]
     sync_id = contract_id("Sync")
-    plant_delay = plant_sync_delays([t for t, i in zip(store.t, store.ids) if i == sync_id], period)
+    plant_delay = plant_sync_delays([t for t, i in zip(store.t, store.ids) if i == sync_id], period,
+                                    node.get("grid_epoch"))
     data = dict(np.load(samples_path)) if samples_path.exists() else {}
     seen = _witness_seen(group, witness_cpu) if spec.witness else None
     group.close()     # its children's output is read: the work directory goes
@@ -540,15 +541,15 @@ def witness_during(window, seen: dict | None) -> dict:
                                for a, l_ in zip(at[hit], late[hit])]}
 
 
-def plant_sync_delays(sync_times: list[float], period: float) -> np.ndarray:
+def plant_sync_delays(sync_times: list[float], period: float, grid: float | None = None) -> np.ndarray:
     """Each Sync's delay after the plant's tick, s, over the whole run (the recorder's
-    stamps; the grid found as the RCU finds it): the plant's publish jitter the RCU's
-    phase has to cover."""
+    stamps) on the grid the RCU found (``grid``, epoch s; else found here the same way):
+    the plant's publish jitter the RCU's phase has to cover."""
     from tools.bench.cycle_phase import plant_grid, sync_delays
 
     if len(sync_times) < 2:
         return np.zeros(0)
-    return sync_delays(sync_times, plant_grid(sync_times, period), period)
+    return sync_delays(sync_times, plant_grid(sync_times, period) if grid is None else float(grid), period)
 
 
 def misses_on_the_bus(misses: list[dict], store: FrameStore, period: float) -> list[dict]:

@@ -208,6 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                  **{f"probe_{k}": v for k, v in probe.items()})
         out.update({k: res[k] for k in ("deadline_misses", "skipped", "ticks")})
         out["phase"] = choice.describe(period) | tracker.describe()
+        out["grid_epoch"] = grid + time.time() - time.monotonic()   # the plant's tick grid as the RCU found it
         out["misses"] = miss_report(res["samples"], probe, period)
         out["steal"] = steal_summary(probe)
         out["cycles"] = int(res["samples"]["cpu"].size)

@@ -78,3 +78,14 @@ def test_the_grid_is_read_on_the_circle_even_with_the_plant_late_by_most_of_a_pe
     arr = _arrivals(late, grid=2.0)
     d = sync_delays(arr, plant_grid(arr, PERIOD), PERIOD)
     assert d == pytest.approx(late, abs=1e-9)
+
+
+def test_a_sync_earlier_than_the_grid_is_early_not_a_period_late():
+    grid = 50.0
+    d = sync_delays([grid + 3 * PERIOD - 0.0004, grid + 7 * PERIOD + 0.0012], grid, PERIOD)
+    assert d == pytest.approx([-0.0004, 0.0012], abs=1e-9)
+    arr = _arrivals([0.0005] * 300, grid=grid)
+    t = PhaseTracker(PhaseChoice.measured(arr, plant_grid(arr, PERIOD), PERIOD), plant_grid(arr, PERIOD), PERIOD)
+    for k in range(3000):                 # the plant got 0.4 ms faster than in the warm-up: all fresh
+        t.add(plant_grid(arr, PERIOD) + k * PERIOD - 0.0004)
+    assert t.describe()["syncs_after_the_cycle_start_pct"] == 0.0 and t.quantile() <= 0.0005 + 1e-9
