@@ -484,13 +484,7 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
     out["plant_sync_delay_us"] = percentiles(plant_delay)
     out["processes"] = {
         "bus": choice.describe(),
-        "rcu": {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
-                "receive_filter": node.get("receive_filter"), "phase": node.get("phase"), "warmup": node.get("warmup"),
-                "misses": [m | witness_during(m["window_epoch"], seen) for m in
-                           misses_on_the_bus(node.get("misses", []), store, period)],
-                "steal": node.get("steal"),
-                "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
-                else None},
+        "rcu": _rcu_process_report(node, store, period, seen),
         "plant": {"options": plant_options, "receive_filter": plant_rep.get("receive_filter"),
                   "brake_unit": plant_rep.get("brake_unit"), "stopped_early": plant_rep.get("stopped_early")},
         "rss": {n: rss_summary(ts, vs, spec.duration) for n, (ts, vs) in series.items()},
@@ -500,6 +494,18 @@ def measure_processes(spec: RunSpec) -> dict[str, Any]:
         out["processes"]["witness"] = seen["summary"]
     out["_samples"]["rss"] = series
     return out
+
+
+def _rcu_process_report(node: dict, store: FrameStore, period: float, seen: dict | None) -> dict[str, Any]:
+    """The RCU process's own report: options, counters, phase, warm-up, each miss with the
+    bus and the witness around it, steal, RSS after start-up."""
+    return {"pid": node.get("pid"), "options": node.get("options", {}), "counters": node.get("rcu", {}),
+            "receive_filter": node.get("receive_filter"), "phase": node.get("phase"), "warmup": node.get("warmup"),
+            "misses": [m | witness_during(m["window_epoch"], seen) for m in
+                       misses_on_the_bus(node.get("misses", []), store, period)],
+            "steal": node.get("steal"),
+            "rss_after_startup_mib": round(node["rss_after_startup"] / 2**20, 3) if node.get("rss_after_startup")
+            else None}
 
 
 def _start_witness(group, spec: RunSpec) -> int:
