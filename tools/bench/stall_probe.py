@@ -152,10 +152,12 @@ def cause_of(lateness: float, cpu: float, wall: float, sleep: dict[str, float], 
             f"({cpu * 1e3:.2f} ms CPU) against a {period * 1e3:g} ms period")
 
 
-def miss_report(samples: dict[str, np.ndarray], probe: dict[str, np.ndarray], period: float) -> list[dict]:
+def miss_report(samples: dict[str, np.ndarray], probe: dict[str, np.ndarray], period: float,
+                cpu_index: int | None = None) -> list[dict]:
     """Each missed deadline (up to MAX_REPORTED): the cycle before it (the one that ended
     late), the probe's deltas over its sleep and its work, the steal of every CPU in the
-    second that holds it, and the cause."""
+    second that holds it, and the cause. With the RCU pinned (``cpu_index``), a stall not
+    ours whose second shows at least half its length as steal on that CPU is the host's."""
     lat, cpu, wall, starts = samples["lateness"], samples["cpu"], samples["wall"], samples["starts"]
     c, steal, sec_t = probe["counters"], probe["steal"], probe["sec_t"]
     tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
@@ -184,8 +186,21 @@ def miss_report(samples: dict[str, np.ndarray], probe: dict[str, np.ndarray], pe
                          "voluntary_switches": int(cycle["voluntary"]),
                          "involuntary_switches": int(cycle["involuntary"]), "gc_collections": int(cycle["gcs"])},
             "steal_ms_that_second_by_cpu": None if st is None else [round(float(x) * 1e3, 1) for x in st],
-            "cause": cause_of(float(lat[p]), float(cpu[p]), float(wall[p]), sleep, cycle, period, typical)})
+            "cause": _with_steal(cause_of(float(lat[p]), float(cpu[p]), float(wall[p]), sleep, cycle, period, typical),
+                                 max(float(lat[p]), float(wall[p] - cpu[p])), st, cpu_index)})
     return out
+
+
+def _with_steal(cause: str, stall: float, steal_s, cpu_index: int | None) -> str:
+    """``cause``, made the host's when the RCU's CPU shows the stall as steal that second
+    (the kernel counts steal in 10 ms ticks: shorter stalls rarely show)."""
+    if cause.startswith("ours") or steal_s is None or cpu_index is None or cpu_index >= len(steal_s):
+        return cause
+    st = float(steal_s[cpu_index])
+    if stall > 0 and st >= stall / 2:
+        return (f"the host: the RCU's vCPU (CPU {cpu_index}) was not run for {stall * 1e3:.1f} ms -- {st * 1e3:.0f} ms "
+                f"of steal on it that second")
+    return cause
 
 
 def steal_summary(probe: dict[str, np.ndarray]) -> dict:

@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         out.update({k: res[k] for k in ("deadline_misses", "skipped", "ticks")})
         out["phase"] = choice.describe(period) | tracker.describe()
         out["grid_epoch"] = grid + time.time() - time.monotonic()   # the plant's tick grid as the RCU found it
-        out["misses"] = miss_report(res["samples"], probe, period)
+        out["misses"] = miss_report(res["samples"], probe, period, opts.cpu)
         out["steal"] = steal_summary(probe)
         out["cycles"] = int(res["samples"]["cpu"].size)
         out["rcu"] = {k: v for k, v in rcu.summary().items() if k in ("mode", "faults", "counters", "frames_rejected",

@@ -80,3 +80,13 @@ def test_the_witness_notes_only_its_late_wake_ups(tmp_path):
     assert res["lateness"].size == 0 and int(res["wakeups"]) >= 290
     res = run(1000.0, 0.05, threshold=0.0)           # every wake-up is later than 0
     assert res["lateness"].size == int(res["wakeups"]) and np.all(res["woke_at_epoch"] > 1e9)
+
+
+def test_a_stall_that_shows_as_steal_on_the_rcus_cpu_is_the_hosts():
+    from tools.bench.stall_probe import _with_steal
+
+    text = "not ours: woke 92.5 ms late, not queued in the guest"
+    assert _with_steal(text, 0.0925, [0.0, 0.100], 1).startswith("the host: the RCU's vCPU (CPU 1) was not run for 92.5")
+    assert _with_steal(text, 0.0925, [0.100, 0.0], 1) == text          # steal on the other CPU: not this one
+    assert _with_steal("ours: the cycle's own work", 0.02, [0.1, 0.1], 1).startswith("ours")
+    assert _with_steal(text, 0.0925, None, 1) == text
