@@ -563,7 +563,18 @@ def misses_on_the_bus(misses: list[dict], store: FrameStore, period: float) -> l
     if not misses:
         return []
     t, ids = np.frombuffer(store.t, dtype=float), np.frombuffer(store.ids, dtype=np.uint32)
-    return [m | bus_during(m["window_epoch"], t, ids, period) for m in misses]
+    return [_guest_wide(m | bus_during(m["window_epoch"], t, ids, period)) for m in misses]
+
+
+def _guest_wide(m: dict) -> dict:
+    """A miss whose stall the bus shows too -- no plant frame in it and a silence of the
+    whole bus at least as long -- stalled the plant's process as well: the whole guest
+    stopped (the cause says so; a pause of the VM counts as the running task's CPU time)."""
+    b, late = m.get("bus_in_window", {}), m.get("late_cycle", {})
+    stall_ms = max(late.get("lateness_us", 0.0), late.get("wall_us", 0.0)) / 1e3
+    if b.get("plant_frames") == 0 and stall_ms > 0 and b.get("longest_bus_silence_ms", 0.0) >= 0.8 * stall_ms:
+        m["cause"] += f"; the whole bus was silent {b['longest_bus_silence_ms']:.1f} ms: the plant stalled too (guest-wide)"
+    return m
 
 
 def bus_during(window, t: np.ndarray, ids: np.ndarray, period: float) -> dict[str, Any]:

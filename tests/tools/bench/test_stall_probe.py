@@ -90,3 +90,13 @@ def test_a_stall_that_shows_as_steal_on_the_rcus_cpu_is_the_hosts():
     assert _with_steal(text, 0.0925, [0.100, 0.0], 1) == text          # steal on the other CPU: not this one
     assert _with_steal("ours: the cycle's own work", 0.02, [0.1, 0.1], 1).startswith("ours")
     assert _with_steal(text, 0.0925, None, 1) == text
+
+
+def test_a_stall_the_bus_shows_too_is_named_guest_wide():
+    from tools.bench.timing import _guest_wide
+
+    m = {"cause": "ours or the machine: the cycle took 20.7 ms of CPU", "late_cycle": {"lateness_us": 3.0,
+         "wall_us": 20_720.0}, "bus_in_window": {"plant_frames": 0, "longest_bus_silence_ms": 20.1}}
+    assert _guest_wide(dict(m))["cause"].endswith("the plant stalled too (guest-wide)")
+    m["bus_in_window"] = {"plant_frames": 2, "longest_bus_silence_ms": 9.0}
+    assert "guest-wide" not in _guest_wide(dict(m))["cause"]
