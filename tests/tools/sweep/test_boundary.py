@@ -7,13 +7,14 @@ from tools.sweep.case import Case
 BASE = Case("dlc", 13.9, 0.0, "off")
 
 
-def _drive(search: BoundarySearch, level_of, batch: bool = True) -> list[float]:
-    """Feed the search until done; returns the amplitudes it asked for, in order."""
+def _drive(search: BoundarySearch, level_of, reverse: bool = False) -> list[float]:
+    """Feed the search until done, each round's outcomes in order (or reversed, as
+    workers may return them); returns the amplitudes it asked for."""
     asked = []
     while not search.done:
         want = search.wanted()
         assert want, "search stalled"
-        for a in (want if batch else want[:1]):
+        for a in (want[::-1] if reverse else want):
             asked.append(a)
             search.observe(a, level_of(a))
     return asked
@@ -76,3 +77,56 @@ def test_error_row_stops_that_bisection_with_a_note():
     _drive(s, lambda a: None if 3.0 < a < 3.9 and round(a, 1) != a else 2 if a >= 3.75 else 1 if a >= 3.19 else 0)
     r = s.result()
     assert any("error" in n for n in r["notes"])
+
+
+def test_a_rollover_met_below_a_lift_only_pocket_moves_the_rollover_onset_down():
+    # wet-road fishhook (law5's trace): rolls over from 2.80, only lifts at 3.20-3.30, rolls
+    # over again from 3.35: a coarse point in the pocket must not hide the first rollover
+    def level(a):
+        if a < 2.65:
+            return 0
+        if a < 2.80 or 3.20 <= a < 3.35:
+            return 1
+        return 2
+    coarse = coarse_amplitudes(1.0, 10.0, 8)          # 1.0 1.39 1.93 2.68 3.73 ...: no point in the pocket
+    coarse = tuple(sorted(set(coarse) | {3.25}))      # ... and one inside it, as the sweep's was
+    s = BoundarySearch(BASE, coarse, 0.02)
+    _drive(s, level)
+    r = s.result()
+    assert 2.65 <= r["lift_onset_deg"] <= 2.67
+    assert 2.80 <= r["rollover_onset_deg"] <= 2.82
+    assert r["nonmonotonic"] and any("no rollover at 3.25" in n for n in r["notes"])
+
+
+def test_a_rollover_only_between_coarse_points_is_found_by_the_lift_search():
+    # no coarse point rolls over, but a lift-bisection probe does: the onset is not null
+    s = BoundarySearch(BASE, (1.0, 2.0, 4.0), 0.02)
+    _drive(s, lambda a: 0 if a < 2.9 else 2 if a < 3.0 else 1)
+    r = s.result()
+    assert 2.9 <= r["lift_onset_deg"] <= 2.92
+    assert 2.9 <= r["rollover_onset_deg"] <= 2.92
+    assert not any("no rollover up to" in n for n in r["notes"])
+    assert r["nonmonotonic"]
+
+
+def test_the_result_does_not_depend_on_the_order_outcomes_arrive_in():
+    def level(a):
+        return 0 if a < 2.65 else 1 if a < 2.80 or 3.20 <= a < 3.35 else 2
+    coarse = tuple(sorted(set(coarse_amplitudes(1.0, 10.0, 8)) | {3.25}))
+    runs = []
+    for reverse in (False, True):
+        s = BoundarySearch(BASE, coarse, 0.02)
+        runs.append((_drive(s, level, reverse), s.result()))
+    (asked_a, res_a), (asked_b, res_b) = runs
+    assert sorted(asked_a) == sorted(asked_b) and res_a == res_b
+
+
+def test_a_round_is_asked_only_when_the_last_is_observed():
+    s = BoundarySearch(BASE, (1.0, 2.0, 4.0, 8.0), 0.02)
+    first = s.wanted()
+    assert first == [1.0, 2.0, 4.0, 8.0] and s.wanted() == []
+    for a in first[:-1]:
+        s.observe(a, 0 if a < 3 else 2)
+    assert s.wanted() == []
+    s.observe(8.0, 2)
+    assert s.wanted()
