@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("plant")
     g.add_argument("--vehicle", default=None,
                    help="vehicle TOML file or bundled name (default: paper_table1)")
+    g.add_argument("--mu", type=float, default=None,
+                   help="road friction coefficient, 0.1-1.5, instead of the vehicle's [tire] mu")
     g.add_argument("--maneuver", "-m", default="dlc", help="steering manoeuvre (default: dlc)")
     g.add_argument("--speed", type=float, default=13.9, help="initial speed, m/s (default: 13.9)")
     g.add_argument("--amplitude", type=float, default=None,
@@ -74,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     timeout = LOCKSTEP_TIMEOUT_S if args.lockstep_timeout is None else args.lockstep_timeout
     if not timeout > 0:   # also NaN
         raise ValueError(f"--lockstep-timeout {args.lockstep_timeout}: must be > 0 s")
-    vehicle = load_vehicle(args.vehicle)
+    vehicle = load_vehicle(args.vehicle, args.mu)
     if not 0 <= args.trip <= 0xFFFF:
         raise ValueError(f"--trip {args.trip}: must be 0..65535")
     key = node_key(args.key, vehicle.source if vehicle.source.endswith(".toml") else None)

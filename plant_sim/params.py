@@ -246,11 +246,13 @@ def validate(cfg: VehicleConfig) -> None:
                                "(the CoG must lie inside the support triangle)")
 
 
-def load_vehicle(path: str | Path | None = None) -> VehicleConfig:
+def load_vehicle(path: str | Path | None = None, mu: float | None = None) -> VehicleConfig:
     """Load and validate a vehicle file.
 
     ``path`` may be a file path, or the bare name of a file in ``plant_sim/vehicles``
-    (``"paper_table1"``, ``"loaded_offset_cog"``); ``None`` loads Table I.
+    (``"paper_table1"``, ``"loaded_offset_cog"``); ``None`` loads Table I. ``mu``, when
+    given, is the road's friction coefficient in place of the file's ``[tire] mu`` (the
+    road, not the vehicle: a sweep's or a run's override, validated like the file's).
     """
     p = DEFAULT_VEHICLE if path is None else Path(path)
     if path is not None and not p.exists() and not p.suffix:
@@ -261,7 +263,12 @@ def load_vehicle(path: str | Path | None = None) -> VehicleConfig:
         known = ", ".join(sorted(q.stem for q in VEHICLES_DIR.glob("*.toml")))
         raise FileNotFoundError(f"vehicle file {p} not found (bundled vehicles: {known})")
     data = read_toml(p, VehicleFileError, "vehicle file")
-    return config_from_dict(data, source=str(p))
+    cfg = config_from_dict(data, source=str(p))
+    if mu is None:
+        return cfg
+    # a bad value is the override's, not the file's: name it so in the error
+    road = replace(cfg, source="road friction override").with_changes(tire={"mu": mu})
+    return replace(road, source=cfg.source)
 
 
 SECOC_TABLE = "secoc"   # [secoc] key_file: read by dbc.secoc.key_file_from_toml, not a physical parameter

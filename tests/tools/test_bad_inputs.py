@@ -47,6 +47,8 @@ ROWS: list[tuple[str, int, str]] = [
     ("sim --duration -1", 2, "duration"),
     ("sim --duration nan", 2, "duration"),
     ("sim --rate 0", 2, "--rate"),
+    ("sim --mu 5", 2, "road friction override: tire.mu = 5.0"),
+    ("sim --mu nan", 2, "tire.mu = nan"),
     ("sim --maneuver nope", 2, "nope"),
     ("sim --maneuver csv:{missing}", 2, "missing"),
     ("sim --maneuver csv:{binary}", 2, "binary"),
@@ -66,6 +68,7 @@ ROWS: list[tuple[str, int, str]] = [
     # --- plant
     ("plant --interface nope --duration 0.05", 2, "nope"),
     ("plant --vehicle {binary}", 2, "binary"),
+    ("plant --mu 0", 2, "tire.mu = 0.0"),
     ("plant --maneuver nope", 2, "nope"),
     ("plant --clock lockstep --lockstep-timeout -1", 2, "--lockstep-timeout"),
     ("plant --rate x", 2, "--rate"),

@@ -76,9 +76,7 @@ def build_nodes(cfg: SimConfig, plant_bus: can.BusABC, rcu_bus: can.BusABC):
     from plant_sim.node import PlantNode
     from plant_sim.params import load_vehicle
 
-    vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
-    if cfg.mu is not None:
-        vehicle = vehicle.with_changes(tire={"mu": cfg.mu})
+    vehicle = load_vehicle(cfg.vehicle, cfg.mu)
     maneuver = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed,
                              duration=cfg.duration)
     calibration = load_calibration(cfg.calibration) if cfg.calibration else load_calibration()

@@ -93,6 +93,8 @@ def _node_args(cfg: SimConfig, key_path: str | None = None) -> tuple[list[str], 
         plant += ["--duration", str(cfg.duration)]
     if cfg.vehicle is not None:
         plant += ["--vehicle", str(cfg.vehicle)]
+    if cfg.mu is not None:
+        plant += ["--mu", str(cfg.mu)]
     ctrl = key + ["--law", cfg.law, "--rate", str(cfg.rate_hz)]
     if cfg.calibration is not None:
         ctrl += ["--calibration", str(cfg.calibration)]
@@ -242,7 +244,7 @@ def _plant_node(bus: can.BusABC, cfg: SimConfig):
     from plant_sim.maneuvers import make_maneuver
     from plant_sim.node import PlantNode
     from plant_sim.params import load_vehicle
-    vehicle = load_vehicle(cfg.vehicle) if cfg.vehicle else load_vehicle()
+    vehicle = load_vehicle(cfg.vehicle, cfg.mu)
     man = make_maneuver(cfg.maneuver, amplitude_deg=cfg.amplitude_deg, speed=cfg.speed, duration=cfg.duration)
     node = PlantNode(bus, vehicle, man, seed=cfg.seed, control_period=1.0 / cfg.rate_hz, duration=man.duration,
                      key=cfg.key, trip=cfg.trip)

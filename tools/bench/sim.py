@@ -33,6 +33,14 @@ def format_value(v, fmt: str) -> str:
     return fmt.format(v)
 
 
+def add_mu_argument(g) -> None:
+    """``--mu``: the road's friction in place of the vehicle's ``[tire] mu`` (plant only: the
+    RCU's calibration keeps its own figure, as a real one would on an unknown road)."""
+    g.add_argument("--mu", type=float, default=None,
+                   help="road friction coefficient, 0.1-1.5, instead of the vehicle's [tire] mu "
+                        "(the RCU's calibration is not told)")
+
+
 def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None:
     g = parser.add_argument_group("run")
     g.add_argument("--maneuver", "-m", default="dlc",
@@ -43,6 +51,7 @@ def add_sim_arguments(parser: argparse.ArgumentParser, law: bool = True) -> None
     g.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the manoeuvre's)")
     g.add_argument("--vehicle", type=Path, default=None, help="plant vehicle TOML (default paper_table1)")
     g.add_argument("--calibration", type=Path, default=None, help="RCU calibration TOML (default paper_table1)")
+    add_mu_argument(g)
     if law:
         g.add_argument("--law", choices=LAW_NAMES, default="paper", help="control law (default paper)")
     g.add_argument("--rate", type=float, default=100.0, help="control rate in Hz, 50-1000 (default 100)")
@@ -72,7 +81,7 @@ def config_from_args(args: argparse.Namespace, law: str | None = None, prog: str
 
     return SimConfig(maneuver=args.maneuver, speed=args.speed, amplitude_deg=args.amplitude,
                      duration=args.duration, vehicle=args.vehicle, calibration=args.calibration,
-                     law=law or args.law, rate_hz=args.rate, seed=args.seed,
+                     law=law or args.law, rate_hz=args.rate, seed=args.seed, mu=args.mu,
                      physics_dt=getattr(args, "physics_dt", 0.001), key=sim_key(args, prog))
 
 

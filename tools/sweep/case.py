@@ -90,10 +90,7 @@ def _content(obj) -> object:
 @functools.lru_cache(maxsize=256)
 def vehicle_fingerprint(vehicle: str, mu: float | None) -> str:
     from plant_sim.params import load_vehicle
-    cfg = load_vehicle(vehicle)
-    if mu is not None:
-        cfg = cfg.with_changes(tire={"mu": mu})
-    return _digest(_content(cfg))
+    return _digest(_content(load_vehicle(vehicle, mu)))
 
 
 @functools.lru_cache(maxsize=256)

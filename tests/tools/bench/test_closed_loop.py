@@ -85,3 +85,14 @@ def test_hil_on_virtual_threads_lockstep_equals_sim():
     for k in COMPARE:
         assert hil[k] == sim_ref.metrics[k], k
     assert sim.metrics["frames"] == hil["frames"]
+
+
+def test_mu_is_the_road_under_the_plant_not_the_rcus_calibration():
+    # a wet road (mu 0.5) caps a_y near mu g: the open-loop dlc that lifts a wheel on the dry
+    # road slides instead; the RCU's calibration keeps its own mu (it is not told the road)
+    dry = run_closed_loop(SimConfig(maneuver="dlc", amplitude_deg=3.5, duration=3.0, law="off"))
+    wet = run_closed_loop(SimConfig(maneuver="dlc", amplitude_deg=3.5, duration=3.0, law="off", mu=0.5))
+    assert dry.metrics["wheel_lift_s"] > 0
+    assert wet.metrics["wheel_lift_s"] < dry.metrics["wheel_lift_s"]
+    from plant_sim.params import load_vehicle
+    assert load_vehicle(None, 0.5).tire.mu == 0.5 and load_vehicle(None, 0.5).source == load_vehicle().source
