@@ -56,6 +56,7 @@ class Onset:
     state: str = "coarse"         # coarse -> bisect -> done
     onset: float | None = None
     note: str = ""
+    coarse_lo: float | None = None   # ``lo`` as the coarse scan left it (fixed: the refinement's end)
 
     def start(self, coarse: tuple[float, ...], levels: dict[float, int | None], tol: float) -> None:
         seq = [(a, levels[a]) for a in coarse if levels[a] is not None]
@@ -72,7 +73,7 @@ class Onset:
             self.note = f"{self.name} already at {seq[0][0]:g} deg, the bracket's low end"
             return
         self.lo, self.hi = seq[first - 1][0], seq[first][0]
-        self.state = "bisect"
+        self.coarse_lo, self.state = self.lo, "bisect"
         self._maybe_done(tol)
 
     def next_amplitude(self) -> float | None:
@@ -170,15 +171,17 @@ class BoundarySearch:
 
     def _plan_refinement(self) -> None:
         """Once the lift onset is known: amplitudes at most ``REFINE_RATIO`` apart from it
-        up to the rollover bracket's lower end (none without a rollover bracket)."""
+        up to the lower end of the coarse scan's rollover bracket (none without one). Both
+        ends are fixed by then, whatever order the outcomes came in."""
         lift, roll = self.onsets
         if self.refine is not None or lift.state != "done":
             return
         self.refine = ()
-        if lift.onset is None or roll.lo is None or roll.lo <= lift.onset * REFINE_RATIO:
+        end = roll.coarse_lo
+        if lift.onset is None or end is None or end <= lift.onset * REFINE_RATIO:
             return
-        n = math.ceil(math.log(roll.lo / lift.onset) / math.log(REFINE_RATIO))
-        r = (roll.lo / lift.onset) ** (1.0 / n)
+        n = math.ceil(math.log(end / lift.onset) / math.log(REFINE_RATIO))
+        r = (end / lift.onset) ** (1.0 / n)
         self.refine = tuple(round(lift.onset * r ** i, AMPLITUDE_DECIMALS) for i in range(1, n))
 
     def observe(self, a: float, level: int | None) -> None:

@@ -1,4 +1,6 @@
 """The boundary search against known outcome functions (no simulation)."""
+import random
+
 import pytest
 
 from tools.sweep.boundary import BoundarySearch, coarse_amplitudes
@@ -7,14 +9,17 @@ from tools.sweep.case import Case
 BASE = Case("dlc", 13.9, 0.0, "off")
 
 
-def _drive(search: BoundarySearch, level_of, reverse: bool = False) -> list[float]:
-    """Feed the search until done, each round's outcomes in order (or reversed, as
-    workers may return them); returns the amplitudes it asked for."""
+def _drive(search: BoundarySearch, level_of, shuffle: int | None = None) -> list[float]:
+    """Feed the search until done, each round's outcomes in order (or shuffled by the seed
+    ``shuffle``, as workers may return them); returns the amplitudes it asked for."""
+    rng = random.Random(shuffle)
     asked = []
     while not search.done:
         want = search.wanted()
         assert want, "search stalled"
-        for a in (want[::-1] if reverse else want):
+        if shuffle is not None:
+            rng.shuffle(want)
+        for a in want:
             asked.append(a)
             search.observe(a, level_of(a))
     return asked
@@ -109,16 +114,16 @@ def test_a_rollover_only_between_coarse_points_is_found_by_the_lift_search():
     assert r["nonmonotonic"]
 
 
-def test_the_result_does_not_depend_on_the_order_outcomes_arrive_in():
+@pytest.mark.parametrize("lift, roll", [(2.65, 2.80), (3.19, 3.75), (6.25, 10.58)])
+def test_the_result_does_not_depend_on_the_order_outcomes_arrive_in(lift, roll):
     def level(a):
-        return 0 if a < 2.65 else 1 if a < 2.80 or 3.20 <= a < 3.35 else 2
-    coarse = tuple(sorted(set(coarse_amplitudes(1.0, 10.0, 8)) | {3.25}))
+        return 0 if a < lift else 1 if a < roll or 1.2 * roll <= a < 1.25 * roll else 2
+    coarse = coarse_amplitudes(0.5, 30.0, 12)
     runs = []
-    for reverse in (False, True):
+    for shuffle in (None, 1, 2, 3, 4, 5):
         s = BoundarySearch(BASE, coarse, 0.02)
-        runs.append((_drive(s, level, reverse), s.result()))
-    (asked_a, res_a), (asked_b, res_b) = runs
-    assert sorted(asked_a) == sorted(asked_b) and res_a == res_b
+        runs.append((sorted(_drive(s, level, shuffle)), s.result()))
+    assert all(r == runs[0] for r in runs[1:])
 
 
 def test_a_round_is_asked_only_when_the_last_is_observed():
