@@ -25,7 +25,7 @@ demo: $(STAMP)
 test: $(STAMP)
 	@echo "make test: every test that runs natively. Left out: the tests marked vcan (they need"
 	@echo "  SocketCAN vcan0; 'make test-vcan' runs them, in a QEMU VM where the kernel has no vcan)."
-	$(BIN)/python -m pytest -m "not vcan" $(PYTEST_ARGS)
+	@$(BIN)/python -m pytest -m "not vcan" $(PYTEST_ARGS) || { rc=$$?; [ $$rc -ne 5 ] || echo "make test: pytest collected no tests" >&2; exit $$rc; }
 
 test-vcan: $(STAMP)
 	@echo "make test-vcan: the tests marked vcan. With vcan0 here they run directly; otherwise in ONE"
@@ -33,7 +33,7 @@ test-vcan: $(STAMP)
 	@echo "  As root it first installs what is missing: apt-get install qemu-system-x86 busybox-static"
 	@echo "  can-utils, and downloads Debian's linux-image-amd64 (~70 MB, unpacked, not installed) to"
 	@echo "  ~/.cache/trike-vcan-vm. Progress: one line per step and per test, live from the VM."
-	$(BIN)/python -m pytest -v -m vcan $(PYTEST_ARGS)
+	@$(BIN)/python -m pytest -v -m vcan $(PYTEST_ARGS) || { rc=$$?; [ $$rc -ne 5 ] || echo "make test-vcan: pytest collected no tests" >&2; exit $$rc; }
 
 bench: $(STAMP)
 	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done

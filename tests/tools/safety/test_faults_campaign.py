@@ -1,4 +1,4 @@
-"""The fault campaign against the safety goals SG1-SG5.
+"""The fault campaign against the safety goals SG1-SG6 (SG7 reported).
 
 - The CI subset (``trike faults --quick``: every catalogue scenario, hence every fault
   kind, on dlc, plus the three fault-free baselines) must hold every goal.
@@ -44,7 +44,7 @@ def test_the_ci_subset_covers_every_fault_kind_and_every_manoeuvre(quick):
 
 def test_the_ci_subset_holds_every_safety_goal(quick):
     # SG7 (value faults) is checked and reported, not yet met in every case: its known
-    # violations are listed in docs/safety.md ("Value faults"); SG1-SG5 must hold
+    # violations are listed in docs/safety.md ("Value faults"); SG1-SG6 must hold
     bad = {sg: g["violations"] for sg, g in quick.goals.items() if not g["passed"] and sg != "SG7"}
     assert not bad, json.dumps(bad, indent=1)
     assert quick.goals["SG7"]["checked_in"] >= 7      # every value-fault scenario on dlc
