@@ -74,6 +74,26 @@ def finite(unit: str = "") -> Callable[[str], float]:
     return in_range(-1e300, 1e300, unit)
 
 
+def law_list(text: str) -> list[str]:
+    """Comma-separated control-law names, each one the firmware knows (ValueError names the first that is not)."""
+    from firmware_py.control_laws import LAW_NAMES    # late: --help needs no firmware
+    laws = [x.strip() for x in text.split(",")]
+    bad = [x for x in laws if x not in LAW_NAMES]
+    if bad:
+        raise ValueError(f"unknown law {bad[0]!r}; choose from {', '.join(LAW_NAMES)}")
+    return laws
+
+
+def laws_or_none(text: str, prog: str) -> list[str] | None:
+    """:func:`law_list` for a script's ``main``: None after one line on stderr (its exit is 2)."""
+    import sys
+    try:
+        return law_list(text)
+    except ValueError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return None
+
+
 # -------------------------------------------------------------------- paths
 def input_file(path: str | os.PathLike, what: str) -> Path:
     """``path`` as a readable regular file, else :class:`UsageError` naming ``what``."""

@@ -77,11 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("laws", help="comma-separated laws, e.g. off,paper,threshold,predictive")
     ap.add_argument("--seed", type=int, default=3, help="sensor-noise seed (default 3)")
     args = ap.parse_args(argv)
-    from firmware_py.control_laws import LAW_NAMES
-    laws = args.laws.split(",")
-    bad_names = [x for x in laws if x not in LAW_NAMES]
-    if bad_names:
-        print(f"sg5_envelope: unknown law {bad_names[0]!r}; choose from {', '.join(LAW_NAMES)}", file=sys.stderr)
+    from tools.cli_args import laws_or_none
+    if (laws := laws_or_none(args.laws, "sg5_envelope")) is None:
         return 2
     cases, bad = grid(laws), 0
     for c in cases:

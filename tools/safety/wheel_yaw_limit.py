@@ -125,11 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--amplitude", type=float, default=None, help="steering amplitude, deg (default: the manoeuvre's)")
     ap.add_argument("--mu", type=float, default=None, help="road friction (default: the vehicle file's)")
     args = ap.parse_args(argv)
-    from firmware_py.control_laws import LAW_NAMES
-    laws = args.laws.split(",")
-    bad = [x for x in laws if x not in LAW_NAMES]
-    if bad:
-        print(f"wheel_yaw_limit: unknown law {bad[0]!r}; choose from {', '.join(LAW_NAMES)}", file=sys.stderr)
+    from tools.cli_args import laws_or_none
+    if (laws := laws_or_none(args.laws, "wheel_yaw_limit")) is None:
         return 2
     if not args.speed > 0.0:
         print(f"wheel_yaw_limit: --speed {args.speed} must be positive (m/s)", file=sys.stderr)
