@@ -118,6 +118,8 @@ def measured_loop(rcu, rate_hz: float, duration: float, t0: float | None = None,
     n = int(round(duration * rate_hz))
     s = LoopSamples(n)
     probe = StallProbe(n, int(duration / rss_every) + 2)
+    if t0 is not None:   # the arrays above (MB, faulted in under mlockall) can take longer than a period:
+        t0 = first_slot(t0, 0.0, 1.0 / rate_hz, time.monotonic())   # start on the next slot of the same grid
     sched = FixedRateScheduler(WallClock(), 1.0 / rate_hz, t0=t0, keep=2)
     thread_time, perf, epoch, mono = time.thread_time, time.perf_counter, time.time, time.monotonic
     end = sched.deadline(n)

@@ -100,3 +100,13 @@ def test_a_stall_the_bus_shows_too_is_named_guest_wide():
     assert _guest_wide(dict(m))["cause"].endswith("the plant stalled too (guest-wide)")
     m["bus_in_window"] = {"plant_frames": 2, "longest_bus_silence_ms": 9.0}
     assert "guest-wide" not in _guest_wide(dict(m))["cause"]
+
+
+def test_the_loop_starts_on_the_next_slot_of_its_grid_when_setting_up_took_longer():
+    # the loop's arrays are allocated after the caller chose t0; a t0 already passed (here by
+    # 1 s, as a slow allocation under mlockall would make it) must not count as missed cycles
+    t0 = time.monotonic() - 1.0
+    res = measured_loop(_Rcu(-1, "spin"), 100.0, 0.05, t0=t0)
+    res["probe"].close()
+    assert res["deadline_misses"] < 3 and res["skipped"] < 3       # not the ~100 slots already past
+    assert res["samples"]["cpu"].size >= 3
