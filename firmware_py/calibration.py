@@ -158,6 +158,9 @@ class PredictiveLaw:
     slip_max: float = _p(0.01, 1, "-", "kinematically corrected wheel slip above which the wheel's pressure is cut")
     slip_release_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter cuts a slipping wheel's pressure")
     slip_recover_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter gives pressure back")
+    lift_ri_on: float = _p(0.5, 2.0, "-", "observer's |RI| at which a wheel counts as up: the outer wheel is braked to bring it down")
+    lift_ri_off: float = _p(0.0, 2.0, "-", "... until |RI| falls below this (or the load changes side)")
+    lift_brake_utilisation: float = _p(0.0, 1.0, "-", "that pressure as a fraction of the outer tyre's friction with the whole rear-axle load on it")
 
 
 @dataclass(frozen=True)
@@ -281,6 +284,9 @@ def _check_all(cal: Calibration, src: str) -> None:
     if not pr.ri_screen < pr.ri_act:
         raise CalibrationError(f"{src}: control.predictive.ri_screen = {pr.ri_screen:g} must be below "
                                f"control.predictive.ri_act = {pr.ri_act:g}")
+    if not pr.lift_ri_off < pr.lift_ri_on:
+        raise CalibrationError(f"{src}: control.predictive.lift_ri_off = {pr.lift_ri_off:g} must be below "
+                               f"control.predictive.lift_ri_on = {pr.lift_ri_on:g} (hysteresis)")
     if not pr.prediction_step < pr.horizon:
         raise CalibrationError(f"{src}: control.predictive.prediction_step = {pr.prediction_step:g} must be below "
                                f"control.predictive.horizon = {pr.horizon:g}")

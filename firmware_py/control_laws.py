@@ -217,6 +217,45 @@ class ThresholdLaw(_Registered):
 
 
 
+class LiftRecovery:
+    """Once a wheel is up, bring it down: brake the loaded outer rear wheel.
+
+    With the inner rear wheel off the ground (the observer's |RI| >= ``lift_ri_on``) the
+    outer one carries the whole rear-axle load F_zr = m g l_f / l (eq. 21) and the peak is
+    *now*: no pulse of the plan search can lower it. What is left is to end the lift before
+    it becomes a rollover. The outer wheel braked at a fraction u of its friction there,
+
+        P = u mu F_zr / brake_gain        (eq. 19 at |RI| = 1; 7.1 bar for Table I, u = 0.75)
+
+    yaws the vehicle out of the turn (M_z = b_outer F, eq. 10) and takes speed off while the
+    turn lasts (steady a_y ~ v^2 / (l + K v^2)), and leaves the tyre sqrt(1 - u^2) of its
+    lateral force (friction ellipse: 2/3 at u = 0.75; a locked wheel would lose it all and let
+    the rear slide out). Its cost, the deceleration's load transfer to the front wheel
+    (eq. 20), lowers the threshold of a lift that has already happened. Released below
+    ``lift_ri_off`` or when the load changes side. It never acts below ``lift_ri_on``: the
+    amplitude at which a wheel first lifts is the plan search's alone.
+    """
+
+    def __init__(self, cal: Calibration) -> None:
+        p, v = cal.control.predictive, cal.vehicle
+        self.ri_on, self.ri_off = p.lift_ri_on, p.lift_ri_off
+        self.pressure_bar = p.lift_brake_utilisation * p.tyre_friction * v.m * v.g * v.l_f / (v.l_f + v.l_r) \
+            / cal.actuator.brake_gain
+        self.reset()
+
+    def reset(self) -> None:
+        self.side = 0       # the loaded wheel being braked: +1 left (RI > 0), -1 right, 0 none
+
+    def update(self, ri: float) -> int:
+        """The wheel to brake (+1 left, -1 right) for the index ``ri`` now, 0 for none."""
+        side = 1 if ri > 0 else -1
+        if self.side == 0 and abs(ri) >= self.ri_on:
+            self.side = side
+        elif self.side and (abs(ri) < self.ri_off or side != self.side):
+            self.side = 0
+        return self.side
+
+
 class PredictiveLaw(_Registered):
     """Predict the index with the body's roll and pitch modes; brake the outer rear wheel
     only with a pulse the prediction shows lowers the coming peak (docs/control.md).
@@ -246,6 +285,7 @@ class PredictiveLaw(_Registered):
         self.gain = cal.actuator.brake_gain
         self.use_ax = cal.control.ri_with_accel_long
         self.predictor = RiPredictor(cal)
+        self.lift = LiftRecovery(cal)
         self.p_max = cal.actuator.pressure_max_bar
         p = self.p
         self.plans = [(k * p.pulse_pressure_bar / p.pulse_levels, j * p.pulse_time_max / p.pulse_durations)
@@ -256,6 +296,7 @@ class PredictiveLaw(_Registered):
         self.slip = WheelSlipLimiter(self.p.slip_max, self.p.slip_release_bar_per_s,
                                      self.p.slip_recover_bar_per_s, self.p_max)
         self.predictor.load.reset()
+        self.lift.reset()
         self.ri_predicted = 0.0      # predicted peak without braking (last cycle it was computed)
         self.plan = NO_PLAN
 
@@ -302,13 +343,18 @@ class PredictiveLaw(_Registered):
         caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt,
                                 (inp.pressure_left, inp.pressure_right))
         ri_now = pred.index_now()
-        self.plan = plan = self._choose(inp, ri_now)
-        if not plan.side:
+        if self.lift.update(ri_now):          # a wheel is up: no plan can lower a peak that is now
+            self.plan, self.ri_predicted = NO_PLAN, ri_now
+            side, pressure = self.lift.side, self.lift.pressure_bar
+        else:
+            self.plan = plan = self._choose(inp, ri_now)
+            side, pressure = plan.side, plan.pressure_bar
+        if not side:
             return NO_BRAKING
         a_lt = pred.load.pitch[0] if self.use_ax else 0.0
         fz_l, fz_r = pred.wheel_loads(ri_now, a_lt)
         k = self.p.tyre_friction / self.gain
-        m_z = (self.b_l if plan.side > 0 else -self.b_r) * self.gain * plan.pressure_bar
+        m_z = (self.b_l if side > 0 else -self.b_r) * self.gain * pressure
         return BrakeRequest(yaw_moment=m_z, cap_left_bar=min(k * fz_l, caps[0]), cap_right_bar=min(k * fz_r, caps[1]))
 
 

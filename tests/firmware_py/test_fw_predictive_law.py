@@ -9,7 +9,8 @@ from scipy import signal
 from firmware_py.bicycle_model import BicycleModel
 from firmware_py.brake_allocation import BrakeAllocator
 from firmware_py.calibration import CalibrationError, load_calibration
-from firmware_py.control_laws import LAW_CODES, LAW_NAMES, LAWS, LawInput, PredictiveLaw, WheelSlipLimiter, make_law
+from firmware_py.control_laws import (LAW_CODES, LAW_NAMES, LAWS, LawInput, LiftRecovery, PredictiveLaw,
+                                     WheelSlipLimiter, make_law)
 from firmware_py.ri_prediction import NO_PLAN, LoadTransfer, Plan, RiPredictor
 from firmware_py.rollover_index import RolloverIndex
 
@@ -111,11 +112,16 @@ def test_nothing_on_a_noisy_straight_road():
         assert req.yaw_moment == 0.0 and req.symmetric_bar == 0.0
 
 
-def _steady(law: PredictiveLaw, a_y: float, n: int = 400, v: float = 13.9) -> list:
+def _steady(law: PredictiveLaw, a_y: float, n: int = 400, v: float = 13.9, ramp: float = 1.0) -> list:
+    """A turn built up over ``ramp`` s (a step would overshoot the roll mode by 73 %), then held."""
     g0 = law.predictor.steady_gain(v)
-    delta = a_y / g0
-    return [law.step(_inp(yaw_rate=a_y / v, ri=INDEX.from_accel(a_y), steer_angle=delta, accel_lat=a_y, speed=v), DT)
-            for _ in range(n)]
+    out = []
+    for i in range(n):
+        ay = a_y * min(1.0, (i + 1) * DT / ramp)
+        rate = a_y / g0 / ramp if (i + 1) * DT < ramp else 0.0
+        out.append(law.step(_inp(yaw_rate=ay / v, ri=INDEX.from_accel(ay), steer_angle=ay / g0, steer_rate=rate,
+                                 accel_lat=ay, speed=v), DT))
+    return out
 
 
 def test_gentle_steady_turn_brakes_nothing():
@@ -124,11 +130,13 @@ def test_gentle_steady_turn_brakes_nothing():
 
 
 def test_no_braking_in_a_held_turn_at_the_edge():
-    """Held at |RI| ~ 0.95, nothing more to come: a pulse would only add deceleration (eq. 20)."""
+    """Held at |RI| ~ 0.93, nothing more to come: a pulse would only add deceleration (eq. 20).
+    (Built up over five roll periods, so that the roll mode's overshoot stays below a lift.)"""
     law = make_law("predictive", CAL)
     k, mgh = V.roll_stiffness, V.m * V.g * V.h
-    a_y = 0.95 / INDEX.accel_gain * (k - mgh) / k
-    reqs = _steady(law, a_y)
+    a_y = 0.93 / INDEX.accel_gain * (k - mgh) / k
+    reqs = _steady(law, a_y, n=500, ramp=5 * 2 * math.pi / math.sqrt((k - mgh) / (V.I_xx + V.m * V.h ** 2)))
+    assert law.lift.side == 0
     assert abs(law.ri_predicted) >= P.ri_act            # the prediction did run, and saw the risk
     assert all(r.yaw_moment == 0.0 for r in reqs[-100:])
 
@@ -236,4 +244,42 @@ def test_calibration_rejects_bad_predictive_keys(tmp_path):
         load_calibration(f)
     f.write_text('base = "paper_table1.toml"\n[vehicle]\nroll_stiffness = 0.0\n')
     with pytest.raises(CalibrationError, match="vehicle.roll_stiffness"):
+        load_calibration(f)
+
+
+def test_lift_recovery_pressure_is_a_fraction_of_the_outer_tyres_friction_under_the_whole_rear_axle():
+    """P = u mu m g l_f / (l gain) (eq. 19 at |RI| = 1, eq. 21): 7.1 bar for Table I."""
+    rec = LiftRecovery(CAL)
+    axle = V.m * V.g * V.l_f / (V.l_f + V.l_r)
+    assert rec.pressure_bar == pytest.approx(P.lift_brake_utilisation * P.tyre_friction * axle / CAL.actuator.brake_gain)
+    assert 6.5 < rec.pressure_bar < 7.5
+
+
+def test_lift_recovery_engages_at_a_lift_and_releases_with_hysteresis_or_a_side_change():
+    rec = LiftRecovery(CAL)
+    assert rec.update(-0.99 * P.lift_ri_on) == 0                  # below a lift: never
+    assert rec.update(-P.lift_ri_on) == -1                        # load on the right: right wheel
+    assert rec.update(-0.5 * (P.lift_ri_on + P.lift_ri_off)) == -1  # inside the hysteresis: held
+    assert rec.update(0.5 * (P.lift_ri_on + P.lift_ri_off)) == 0  # the load went to the other side
+    assert rec.update(1.01 * P.lift_ri_on) == 1
+    assert rec.update(0.99 * P.lift_ri_off) == 0
+
+
+def test_a_held_turn_beyond_the_lift_brakes_the_outer_wheel_at_the_recovery_pressure():
+    """The observer at |RI| >= 1 in a steady left turn (load on the right): the right wheel,
+    at the recovery pressure, capped by its load's friction; no plan (the peak is now)."""
+    law = make_law("predictive", CAL)
+    k, mgh = V.roll_stiffness, V.m * V.g * V.h
+    a_y = 1.05 / INDEX.accel_gain * (k - mgh) / k
+    reqs = _steady(law, a_y)
+    assert law.predictor.index_now() <= -P.lift_ri_on and law.plan == NO_PLAN
+    left, right = BrakeAllocator(CAL.vehicle, CAL.actuator).pressures_for(reqs[-1].yaw_moment)
+    assert left == 0 and right == pytest.approx(law.lift.pressure_bar)
+    assert reqs[-1].cap_right_bar >= law.lift.pressure_bar            # the loaded tyre can take it
+
+
+def test_calibration_rejects_a_lift_recovery_without_hysteresis(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('base = "paper_table1.toml"\n[control.predictive]\nlift_ri_off = 1.0\n')
+    with pytest.raises(CalibrationError, match="lift_ri_off"):
         load_calibration(f)

@@ -50,3 +50,16 @@ def test_sub_onset_fishhook_stays_on_its_wheels(speed, amplitude):
     off = run_closed_loop(replace(cfg, law="off")).metrics
     m = run_closed_loop(cfg).metrics
     assert _severity(off) == 0 and _severity(m) == 0
+
+
+@pytest.mark.parametrize("maneuver,speed,amplitude", [("fishhook", 8.0, 10.0), ("dlc", 16.0, 3.1)])
+def test_a_lifted_wheel_is_brought_down_where_open_loop_rolls_over(maneuver, speed, amplitude):
+    """Above open loop's rollover onset (fishhook 8 m/s: 8.02 deg; dlc 16 m/s: 2.59 deg; the plan search alone rolls over at both) a
+    wheel lifts under the law too, and the lift recovery (outer wheel at 3/4 of its friction
+    once |RI| >= 1) ends the lift before it becomes a rollover, keeping most of the speed
+    (the paper law's 13.9 -> 2.6 m/s is what it must not do)."""
+    cfg = replace(DLC, maneuver=maneuver, speed=speed, amplitude_deg=amplitude)
+    off = run_closed_loop(replace(cfg, law="off")).metrics
+    m = run_closed_loop(cfg).metrics
+    assert off["rolled_over"] and m["wheel_lift_s"] > 0 and not m["rolled_over"]
+    assert m["min_speed_mps"] >= 0.7 * speed
