@@ -158,6 +158,8 @@ class PredictiveLaw:
     slip_max: float = _p(0.01, 1, "-", "kinematically corrected wheel slip above which the wheel's pressure is cut")
     slip_release_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter cuts a slipping wheel's pressure")
     slip_recover_bar_per_s: float = _p(0, 1e5, "bar/s", "how fast the slip limiter gives pressure back")
+    onset_steer_rate: float = _p(0.05, 10, "rad/s", "a steer away from centre faster than this (at the road wheel) is an emergency steer: an onset pulse")
+    onset_pulse_time: float = _p(0.0, 1.0, "s", "how long the onset pulse holds pulse_pressure_bar on the outer wheel (0: no onset pulse)")
     lift_ri_on: float = _p(0.5, 2.0, "-", "observer's |RI| at which a wheel counts as up: the outer wheel is braked to bring it down")
     lift_ri_off: float = _p(0.0, 2.0, "-", "... until |RI| falls below this (or the load changes side)")
     lift_brake_utilisation: float = _p(0.0, 1.0, "-", "that pressure as a fraction of the outer tyre's friction with the whole rear-axle load on it")

@@ -28,7 +28,7 @@ Laws run only on validated data: the supervisor decides whether they run at all.
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple, Protocol
+from typing import Callable, NamedTuple, Protocol, Sequence
 
 from .brake_allocation import NO_BRAKING, BrakeRequest
 from .calibration import Calibration
@@ -217,6 +217,51 @@ class ThresholdLaw(_Registered):
 
 
 
+class SteerOnsetPulse:
+    """An emergency steer: brake the outer rear wheel of the coming turn at once, briefly.
+
+    When the driver steers away from centre faster than ``onset_steer_rate`` (more than twice
+    a brisk lane change) while the rear axle is still evenly loaded (|RI| < ``ri_screen``),
+    the outer wheel of the turn gets ``pulse_pressure_bar`` for ``onset_pulse_time``:
+
+    - the deceleration costs almost no margin *now* (Delta RI / RI = h F / (m g l_f), and RI is
+      still small), and it is off again before the lobe peaks;
+    - the yaw moment out of the turn (M_z = b_outer F, eq. 10) lowers the lobe's peak yaw rate
+      and a_y, hence the roll energy a counter-steer would swing across (the roll mode, §2);
+    - the still lightly loaded tyre may lock for a few cycles (mu F_z ~ 4.7 bar at even load):
+      a locked rear tyre drops its share of the lateral force, which lowers a_y too; the slip
+      limiter releases it.
+
+    It is the form of every causal optimum the oracle found (docs/control.md §4): the first
+    lobe's outer wheel from the first instant of the steer for 0.15-0.2 s. The plan search
+    cannot choose it: at the onset the amplitude is unknown, and its extrapolated future
+    saturates a_y at mu g, where a pulse only adds deceleration in the model. One pulse per
+    steer direction: a new one needs the steer to reverse.
+    """
+
+    def __init__(self, cal: Calibration) -> None:
+        p = cal.control.predictive
+        self.rate, self.duration, self.ri_max = p.onset_steer_rate, p.onset_pulse_time, p.ri_screen
+        self.reset()
+
+    def reset(self) -> None:
+        self.side = 0          # the wheel being braked: +1 left, -1 right, 0 none
+        self.left = 0.0        # s of the pulse still to go
+        self.direction = 0     # the steer direction the last pulse answered (+1: to the left)
+
+    def update(self, steer_angle: float, steer_rate: float, ri: float, dt: float) -> int:
+        """The wheel to brake this cycle (+1 left, -1 right), 0 for none."""
+        d = 1 if steer_rate > 0 else -1
+        if (self.duration > 0 and abs(steer_rate) >= self.rate and steer_angle * steer_rate >= 0
+                and abs(ri) < self.ri_max and d != self.direction):
+            # a steer to the left (rate > 0) loads the right wheel: brake the right one (-1)
+            self.side, self.left, self.direction = -d, self.duration, d
+        if self.side and self.left <= 1e-9:
+            self.side = 0
+        self.left -= dt
+        return self.side
+
+
 class LiftRecovery:
     """Once a wheel is up, bring it down: brake the loaded outer rear wheel.
 
@@ -286,6 +331,7 @@ class PredictiveLaw(_Registered):
         self.use_ax = cal.control.ri_with_accel_long
         self.predictor = RiPredictor(cal)
         self.lift = LiftRecovery(cal)
+        self.onset = SteerOnsetPulse(cal)
         self.p_max = cal.actuator.pressure_max_bar
         p = self.p
         self.plans = [(k * p.pulse_pressure_bar / p.pulse_levels, j * p.pulse_time_max / p.pulse_durations)
@@ -297,6 +343,7 @@ class PredictiveLaw(_Registered):
                                      self.p.slip_recover_bar_per_s, self.p_max)
         self.predictor.load.reset()
         self.lift.reset()
+        self.onset.reset()
         self.ri_predicted = 0.0      # predicted peak without braking (last cycle it was computed)
         self.plan = NO_PLAN
 
@@ -343,19 +390,26 @@ class PredictiveLaw(_Registered):
         caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt,
                                 (inp.pressure_left, inp.pressure_right))
         ri_now = pred.index_now()
+        onset = self.onset.update(inp.steer_angle, inp.steer_rate, ri_now, dt)
         if self.lift.update(ri_now):          # a wheel is up: no plan can lower a peak that is now
             self.plan, self.ri_predicted = NO_PLAN, ri_now
             side, pressure = self.lift.side, self.lift.pressure_bar
         else:
             self.plan = plan = self._choose(inp, ri_now)
             side, pressure = plan.side, plan.pressure_bar
+            if onset:                         # an emergency steer: its pulse, not the plan's
+                return self._request(onset, self.p.pulse_pressure_bar, caps)
         if not side:
             return NO_BRAKING
         a_lt = pred.load.pitch[0] if self.use_ax else 0.0
         fz_l, fz_r = pred.wheel_loads(ri_now, a_lt)
         k = self.p.tyre_friction / self.gain
+        return self._request(side, pressure, (min(k * fz_l, caps[0]), min(k * fz_r, caps[1])))
+
+    def _request(self, side: int, pressure: float, caps: Sequence[float]) -> BrakeRequest:
+        """``pressure`` (bar) on the ``side`` wheel (+1 left) as a yaw moment (eq. 10), with per-wheel caps."""
         m_z = (self.b_l if side > 0 else -self.b_r) * self.gain * pressure
-        return BrakeRequest(yaw_moment=m_z, cap_left_bar=min(k * fz_l, caps[0]), cap_right_bar=min(k * fz_r, caps[1]))
+        return BrakeRequest(yaw_moment=m_z, cap_left_bar=caps[0], cap_right_bar=caps[1])
 
 
 def _make_paper(cal: Calibration) -> PaperLaw:
