@@ -162,6 +162,7 @@ class PredictiveLaw:
     onset_pulse_time: float = _p(0.0, 1.0, "s", "how long the onset pulse holds pulse_pressure_bar on the outer wheel (0: no onset pulse)")
     lift_ri_on: float = _p(0.5, 2.0, "-", "observer's |RI| at which a wheel counts as up: the outer wheel is braked to bring it down")
     lift_ri_off: float = _p(0.0, 2.0, "-", "... until |RI| falls below this (or the load changes side)")
+    lift_slip_max: float = _p(0.005, 1, "-", "the recovery's own slip limit, below the tyre's peak slip: a road that cannot carry its pressure gets less")
     lift_brake_utilisation: float = _p(0.0, 1.0, "-", "that pressure as a fraction of the outer tyre's friction with the whole rear-axle load on it")
 
 

@@ -278,7 +278,10 @@ class LiftRecovery:
     the rear slide out). Its cost, the deceleration's load transfer to the front wheel
     (eq. 20), lowers the threshold of a lift that has already happened. Released below
     ``lift_ri_off`` or when the load changes side. It never acts below ``lift_ri_on``: the
-    amplitude at which a wheel first lifts is the plan search's alone.
+    amplitude at which a wheel first lifts is the plan search's alone. The pressure is sized
+    for the calibrated friction; on a road that cannot carry it (wet) a slip limit of its own,
+    ``lift_slip_max`` (90 % of the peak force, below the peak slip), cuts it to what the road
+    carries before the one loaded rear tyre slides and the rear swings out.
     """
 
     def __init__(self, cal: Calibration) -> None:
@@ -341,6 +344,8 @@ class PredictiveLaw(_Registered):
     def reset(self) -> None:
         self.slip = WheelSlipLimiter(self.p.slip_max, self.p.slip_release_bar_per_s,
                                      self.p.slip_recover_bar_per_s, self.p_max)
+        self.lift_slip = WheelSlipLimiter(self.p.lift_slip_max, self.p.slip_release_bar_per_s,
+                                          self.p.slip_recover_bar_per_s, self.p_max)
         self.predictor.load.reset()
         self.lift.reset()
         self.onset.reset()
@@ -387,8 +392,10 @@ class PredictiveLaw(_Registered):
         v, r = inp.speed, inp.yaw_rate
         pred = self.predictor
         pred.load.observe(inp.accel_lat, inp.accel_long, dt)
-        caps = self.slip.update((inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v), dt,
-                                (inp.pressure_left, inp.pressure_right))
+        slips = (inp.slip_left - r * self.b_l / v, inp.slip_right + r * self.b_r / v)
+        applied = (inp.pressure_left, inp.pressure_right)
+        caps = self.slip.update(slips, dt, applied)
+        lift_caps = self.lift_slip.update(slips, dt, applied)
         ri_now = pred.index_now()
         onset = self.onset.update(inp.steer_angle, inp.steer_rate, ri_now, dt)
         if self.lift.update(ri_now):          # a wheel is up: no plan can lower a peak that is now
@@ -404,6 +411,8 @@ class PredictiveLaw(_Registered):
         a_lt = pred.load.pitch[0] if self.use_ax else 0.0
         fz_l, fz_r = pred.wheel_loads(ri_now, a_lt)
         k = self.p.tyre_friction / self.gain
+        if self.lift.side:   # the wheel carrying the whole rear axle keeps its lateral force on any road
+            caps = (min(caps[0], lift_caps[0]), min(caps[1], lift_caps[1]))
         return self._request(side, pressure, (min(k * fz_l, caps[0]), min(k * fz_r, caps[1])))
 
     def _request(self, side: int, pressure: float, caps: Sequence[float]) -> BrakeRequest:

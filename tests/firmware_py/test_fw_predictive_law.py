@@ -9,7 +9,7 @@ from scipy import signal
 from firmware_py.bicycle_model import BicycleModel
 from firmware_py.brake_allocation import BrakeAllocator
 from firmware_py.calibration import CalibrationError, load_calibration
-from firmware_py.control_laws import (LAW_CODES, LAW_NAMES, LAWS, LawInput, LiftRecovery, PredictiveLaw,
+from firmware_py.control_laws import (LAW_CODES, LAW_NAMES, LAWS, LawInput, LiftRecovery, PredictiveLaw, SteerOnsetPulse,
                                      WheelSlipLimiter, make_law)
 from firmware_py.ri_prediction import NO_PLAN, LoadTransfer, Plan, RiPredictor
 from firmware_py.rollover_index import RolloverIndex
@@ -283,3 +283,28 @@ def test_calibration_rejects_a_lift_recovery_without_hysteresis(tmp_path):
     f.write_text('base = "paper_table1.toml"\n[control.predictive]\nlift_ri_off = 1.0\n')
     with pytest.raises(CalibrationError, match="lift_ri_off"):
         load_calibration(f)
+
+
+def test_onset_pulse_on_an_emergency_steer_only():
+    """A steer away from centre faster than onset_steer_rate with the rear still evenly
+    loaded: the outer wheel of the coming turn (left steer -> right wheel) for
+    onset_pulse_time, once per steer direction; a lane change's rate, a steer back to centre
+    or a loaded rear axle: nothing."""
+    pulse = SteerOnsetPulse(CAL)
+    fast = 1.2 * P.onset_steer_rate
+    assert pulse.update(0.01, 0.4 * P.onset_steer_rate, 0.0, DT) == 0        # a brisk lane change
+    assert pulse.update(0.01, -fast, 0.0, DT) == 0                          # back towards centre
+    assert pulse.update(0.01, fast, 0.5, DT) == 0                           # the rear already loaded
+    sides = [pulse.update(0.01, fast, 0.0, DT) for _ in range(100)]
+    assert sides[0] == -1 and sum(1 for s in sides if s) == round(P.onset_pulse_time / DT)
+    assert pulse.update(-0.01, -fast, 0.0, DT) == 1                         # the other way: left wheel
+
+
+def test_onset_pulse_is_the_pulse_pressure_on_the_outer_wheel_with_only_the_slip_limit():
+    """The still lightly loaded outer tyre may take more than mu F_z at even load (the load
+    rises within the pulse); only the slip limiter caps it."""
+    law = make_law("predictive", CAL)
+    req = law.step(_inp(steer_angle=0.005, steer_rate=1.2 * P.onset_steer_rate), DT)
+    left, right = BrakeAllocator(CAL.vehicle, CAL.actuator).pressures_for(req.yaw_moment)
+    assert left == 0 and right == pytest.approx(P.pulse_pressure_bar)
+    assert req.cap_right_bar == law.slip.cap[1] > P.pulse_pressure_bar

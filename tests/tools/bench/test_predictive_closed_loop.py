@@ -63,3 +63,15 @@ def test_a_lifted_wheel_is_brought_down_where_open_loop_rolls_over(maneuver, spe
     m = run_closed_loop(cfg).metrics
     assert off["rolled_over"] and m["wheel_lift_s"] > 0 and not m["rolled_over"]
     assert m["min_speed_mps"] >= 0.7 * speed
+
+
+@pytest.mark.parametrize("speed,amplitude", [(13.9, 1.8), (8.0, 2.9)])
+def test_an_onset_pulse_keeps_a_fishhook_on_its_wheels_where_open_loop_lifts(speed, amplitude):
+    """Above open loop's lift onset (13.9 m/s: 1.51 deg; 8 m/s at 2.9 deg, 0.98 x its onset,
+    the law without the pulse lifted there) the onset pulse on the first lobe's outer wheel
+    keeps every wheel down: less yaw and roll energy for the counter-steer to swing across."""
+    cfg = replace(DLC, maneuver="fishhook", speed=speed, amplitude_deg=amplitude)
+    m = run_closed_loop(cfg).metrics
+    assert _severity(m) == 0 and m["brake_work_bar_s"] > 0
+    if speed > 10:
+        assert _severity(run_closed_loop(replace(cfg, law="off")).metrics) == 1
