@@ -16,6 +16,7 @@ Units are SI unless the key says otherwise (``_bar``, ``_bar_per_s``).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,12 @@ class CalibratedVehicle:
     def b(self) -> float:
         """Rear track b = b_l + b_r (m)."""
         return self.b_l + self.b_r
+
+    @property
+    def roll_period(self) -> float:
+        """Undamped period (s) of the body's roll on its tyres about the ground line,
+        (I_xx + m h^2) phi'' + (K - m g h) phi = m h a_y: 0.43 s for Table I."""
+        return 2.0 * math.pi * math.sqrt((self.I_xx + self.m * self.h ** 2) / (self.roll_stiffness - self.m * self.g * self.h))
 
 
 @dataclass(frozen=True)

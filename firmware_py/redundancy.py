@@ -267,6 +267,9 @@ class AnalyticRedundancy:
         self._drive_slip = 0.0                   # low-passed mean slip of the rear wheels against the front (-)
         self._slide_until = -math.inf
         self._lift_until = -math.inf
+        # W2, W3 wait after a lift for the body to roll back and land: one period of its roll mode
+        # on the tyres (0.43 s for Table I), at least the wheel-yaw settle time
+        self.lift_settle_time = max(vc.wheel_yaw_settle_time, p.roll_period)
         self._was_sliding = False
         self._unbraked_since: float | None = None
         self._latch = {k: _Latch() for k in ("gyro", "accel_lat", "steer", "imu")}
@@ -525,7 +528,7 @@ class AnalyticRedundancy:
         # (and a sliding rear axle beyond the linear range: its slip angle comes back only as the
         # locked wheel spins up and the tyre relaxes, while the gate's low-passed loads lag by tau)
         if both or not abs(ri) <= vc.accel_yaw_ri_max or (sliding and not k.valid):
-            self._lift_until = now + vc.wheel_yaw_settle_time
+            self._lift_until = now + self.lift_settle_time
         settled = now >= self._lift_until
         b2 = self._judge(self._w2, k.w2, k.valid and settled,
                          self.sideslip_band_quiet(v) + k.allow2 + tilt, now)

@@ -130,3 +130,10 @@ def test_sensor_noise_figures_are_the_plant_sensors(name):
     s = load_calibration(name).sensors
     assert (s.yaw_rate, s.accel_lat, s.steer_angle, s.wheel_speed) == (
         plant["gyro_noise"], plant["accel_noise"], plant["steer_noise"], plant["wheel_speed_noise"])
+
+
+def test_roll_period_is_the_body_roll_mode_of_the_calibration():
+    """2 pi sqrt((I_xx + m h^2) / (K - m g h)): 0.43 s for Table I (f = 2.33 Hz, docs/control.md §2)."""
+    from firmware_py.calibration import load_calibration
+    v = load_calibration().vehicle
+    assert v.roll_period == pytest.approx(1 / 2.33, rel=0.01)

@@ -135,7 +135,7 @@ def test_no_braking_in_a_held_turn_at_the_edge():
     law = make_law("predictive", CAL)
     k, mgh = V.roll_stiffness, V.m * V.g * V.h
     a_y = 0.93 / INDEX.accel_gain * (k - mgh) / k
-    reqs = _steady(law, a_y, n=500, ramp=5 * 2 * math.pi / math.sqrt((k - mgh) / (V.I_xx + V.m * V.h ** 2)))
+    reqs = _steady(law, a_y, n=500, ramp=5 * V.roll_period)
     assert law.lift.side == 0
     assert abs(law.ri_predicted) >= P.ri_act            # the prediction did run, and saw the risk
     assert all(r.yaw_moment == 0.0 for r in reqs[-100:])
