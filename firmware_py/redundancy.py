@@ -517,7 +517,7 @@ class AnalyticRedundancy:
         # the rolling body tilts the accelerometer by g sin(phi) (W2's band)
         tilt = self.g * vc.body_roll_at_lift * abs(ri) / v
         # W2, W3 pause near a lift, while both rear tyres slip (one braked, the other spinning
-        # unloaded: the rear axle has no cornering stiffness left) and for the settle time
+        # unloaded: the rear axle has no cornering stiffness left) and for one roll period
         # after either (the tipped body rolls back and lands)
         lim = vc.accel_yaw_slip_max * vf
         # (one spinning while the other is braked; or both past their peak under lateral load,

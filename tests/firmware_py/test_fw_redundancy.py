@@ -348,3 +348,34 @@ def test_a_locked_outer_wheel_leaves_no_witness_when_the_inner_one_is_unloaded()
     straight road (RI 0) the same locked wheel leaves a witness."""
     assert _locked_outer_wheel(AnalyticRedundancy(CAL, T, RES), ri=-0.55)[1:] == (False, False)
     assert _locked_outer_wheel(AnalyticRedundancy(CAL, T, RES), ri=0.0, ay=0.3, moment=-300.0)[1:] == (True, True)
+
+
+def test_the_sideslip_witness_waits_one_roll_period_after_a_lift():
+    """After |RI| > accel_yaw_ri_max (a wheel may be up, the tipped accelerometer sees
+    g sin phi) W2 pauses for one period of the body's roll mode (0.43 s), not the 0.2 s
+    wheel-yaw settle: an a_y bias present through the lift is judged only after it."""
+    class Lifted(Drive):
+        ri = 0.95
+
+        def step(self):
+            real = self.m.update
+
+            def update(*args):
+                a = list(args)
+                a[13] = self.ri
+                return real(*a)
+            self.m.update = update
+            try:
+                return super().step()
+            finally:
+                self.m.update = real
+
+    d = Lifted(seed=7)
+    d.ay_bias = 1.0
+    d.run(1.0)                       # the bias through a long lift: W2 paused
+    d.ri = 0.0                       # the wheel is down
+    outs = d.run(1.0)
+    t = first(outs, "accel_lat")
+    settle = max(CAL.validation.wheel_yaw_settle_time, CAL.vehicle.roll_period)
+    assert settle == pytest.approx(0.43, abs=0.01)
+    assert t is not None and settle - 0.02 <= t <= settle + 0.3
