@@ -29,7 +29,9 @@ class _Rcu:
                     pass
             else:
                 if self.how == "collect":
-                    gc.collect()
+                    # the youngest generation only: a full collection after a thousand tests
+                    # can outlast the 0.6 s loop (CI: the miss fell after its last wake-up)
+                    gc.collect(0)
                 time.sleep(0.025)
         self.k += 1
 
