@@ -401,11 +401,12 @@ class PredictiveLaw(_Registered):
         if self.lift.update(ri_now):          # a wheel is up: no plan can lower a peak that is now
             self.plan, self.ri_predicted = NO_PLAN, ri_now
             side, pressure = self.lift.side, self.lift.pressure_bar
+        elif onset:                           # an emergency steer: its pulse; no plan to weigh against it
+            self.plan = NO_PLAN
+            return self._request(onset, self.p.pulse_pressure_bar, caps)
         else:
             self.plan = plan = self._choose(inp, ri_now)
             side, pressure = plan.side, plan.pressure_bar
-            if onset:                         # an emergency steer: its pulse, not the plan's
-                return self._request(onset, self.p.pulse_pressure_bar, caps)
         if not side:
             return NO_BRAKING
         a_lt = pred.load.pitch[0] if self.use_ax else 0.0
